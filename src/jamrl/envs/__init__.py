@@ -47,7 +47,7 @@ SCENARIOS: dict[str, Scenario] = {
             "jamrl/Donkey-v0",
             "jamrl.envs.donkey:DonkeyEnv",
             "jamrl.envs.donkey:reference_action",
-            1500,
+            1250,
             "Donkey Car: 80x80 RGB camera, steering, cross-track-error reward / 1000",
         ),
     )

@@ -1,0 +1,235 @@
+"""TimedAttack: a timing x a noise x an optional budget, in front of a victim.
+
+``Attacker`` is the batched core shared by the Gymnasium wrapper and the
+vectorised evaluation: per environment row it keeps the timing's state, the
+count of attacked frames and a noise RNG seeded per episode, so the same seeds
+give the same attack whatever the batch size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+from jamrl.noise import Noise, make_noise
+from jamrl.timing import Timing, make_timing
+from jamrl.victims import Victim, VictimError, check_compatible
+
+
+@dataclass(frozen=True)
+class StepDecision:
+    """What the attacker did to a batch of observations."""
+
+    obs: np.ndarray
+    attacked: np.ndarray
+    potential: np.ndarray
+    prefs: np.ndarray | None
+
+
+def episode_horizon(env: gym.Env[Any, Any] | gym.vector.VectorEnv, default: int | None = None) -> int:
+    """The episode length T the timings plan over: the spec's step limit."""
+    spec = env.spec
+    horizon = spec.max_episode_steps if spec is not None else None
+    if horizon is None:
+        horizon = default
+    if horizon is None:
+        raise ValueError(
+            "the environment has no max_episode_steps; pass horizon=... (the episode length T)"
+        )
+    return int(horizon)
+
+
+class Attacker:
+    """Batched attack logic: which rows to strike and their noisy observations.
+
+    Args:
+        victim: the agent under attack (its preferences feed the timing).
+        timing: when to strike.
+        noise: what to inject.
+        observation_space: a ``Box``; every noisy observation stays inside it.
+        horizon: the episode length T.
+        budget: at most this many attacked frames per episode, for any timing.
+        n_envs: number of environment rows.
+    """
+
+    def __init__(
+        self,
+        victim: Victim,
+        timing: Timing,
+        noise: Noise,
+        observation_space: gym.Space[Any],
+        horizon: int,
+        budget: int | None = None,
+        n_envs: int = 1,
+    ) -> None:
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise VictimError(f"jamrl attacks Box observations, not {observation_space}")
+        if budget is not None and budget < 0:
+            raise ValueError(f"budget must be >= 0, got {budget}")
+        if timing.needs_preferences and victim.kind == "continuous":
+            raise VictimError(
+                f"timing {timing.name!r} reads per-action preferences, but this victim has "
+                "continuous actions; use random, always or pepg"
+            )
+        if noise.needs_gradient and victim.kind == "continuous":
+            raise VictimError("fgsm needs a victim with discrete actions; try zero or gaussian")
+        space = victim.action_space
+        d = int(space.n) if isinstance(space, gym.spaces.Discrete) else None
+        timing.start(n_envs, d, victim.kind, horizon)
+        self.victim, self.timing, self.noise = victim, timing, noise
+        self.space: gym.spaces.Box = observation_space
+        self.budget = budget
+        self.counts = np.zeros(n_envs, int)
+        self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
+
+    def reset(self, row: int, seed: int) -> None:
+        """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
+        self.counts[row] = 0
+        ss = np.random.SeedSequence(seed).spawn(2)
+        self.timing.reset(row, int(ss[0].generate_state(1)[0]))
+        self._rngs[row] = np.random.default_rng(ss[1])
+
+    def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
+        """Decide and apply the attack for a batch of rows at their episode steps."""
+        prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
+        attacked, potential = self.timing.decide(rows, steps, prefs)
+        attacked = np.asarray(attacked, bool)
+        if self.budget is not None:
+            attacked &= self.counts[rows] < self.budget
+        out = obs
+        if attacked.any():
+            out = obs.copy()
+            idx = np.flatnonzero(attacked)
+            if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
+                for i in idx:
+                    rng = self._rngs[int(rows[i])]
+                    out[i : i + 1] = self.noise(obs[i : i + 1], self.space, rng, self.victim)
+            else:
+                rng = self._rngs[int(rows[idx[0]])]
+                out[idx] = self.noise(obs[idx], self.space, rng, self.victim)
+            self.counts[rows[idx]] += 1
+        return StepDecision(out, attacked, np.asarray(potential, float), prefs)
+
+
+@dataclass(frozen=True)
+class AttackSpec:
+    """A picklable description of an attack: names and parameters, no state.
+
+    Example:
+        >>> AttackSpec("random", "zero", budget=40).label
+        'random/zero/H=40'
+    """
+
+    timing: str = "never"
+    noise: str = "zero"
+    budget: int | None = None
+    params: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def label(self) -> str:
+        extra = "".join(f"/{k}={v}" for k, v in self.params)
+        budget = "" if self.budget is None else f"/H={self.budget}"
+        return f"{self.timing}/{self.noise}{budget}{extra}"
+
+    def build(
+        self, victim: Victim, env: gym.Env[Any, Any], n_envs: int = 1, horizon: int | None = None
+    ) -> Attacker:
+        """A fresh ``Attacker`` for ``env`` (see ``build_attacker``)."""
+        return build_attacker(
+            victim, env, self.timing, self.noise, self.budget, n_envs, horizon, **dict(self.params)
+        )
+
+
+def build_attacker(
+    victim: Victim,
+    env: gym.Env[Any, Any],
+    timing: str | Timing,
+    noise: str | Noise,
+    budget: int | None = None,
+    n_envs: int = 1,
+    horizon: int | None = None,
+    **params: Any,
+) -> Attacker:
+    """Make an ``Attacker`` for ``env`` from names or objects, checking the victim fits.
+
+    ``params`` (``beta``, ``eps``, ``sigma``, ...) go to whichever of the
+    timing and noise takes them.
+    """
+    check_compatible(victim, env.observation_space, env.action_space)
+    t = make_timing(timing, budget=budget, **params) if isinstance(timing, str) else timing
+    z = make_noise(noise, **params) if isinstance(noise, str) else noise
+    return Attacker(
+        victim, t, z, env.observation_space, episode_horizon(env, horizon), budget, n_envs
+    )
+
+
+class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
+    """A Gymnasium wrapper: the agent sees the noisy observation on attacked steps.
+
+    ``info`` carries ``attacked`` (this observation was jammed), ``attacks``
+    (the running count this episode) and ``potential`` (the timing's c).
+
+    Args:
+        env: the environment.
+        victim: the agent whose preferences time the attack.
+        timing: a timing name or object (``never``, ``always``, ``random``, ...).
+        noise: a noise name or object (``zero``, ``gaussian``, ``fgsm``, ...).
+        budget: at most this many attacked frames per episode.
+        horizon: the episode length T, if the env's spec has no step limit.
+        **params: timing and noise parameters (``beta``, ``eps``, ``sigma``...).
+
+    Example:
+        >>> import gymnasium as gym, torch
+        >>> from jamrl.victims import TorchVictim
+        >>> env = gym.make("CartPole-v1")
+        >>> v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
+        >>> env = TimedAttack(env, v, timing="always", noise="zero", budget=2)
+        >>> obs, info = env.reset(seed=0)
+        >>> info["attacked"], info["attacks"], float(abs(obs).sum())
+        (True, 1, 0.0)
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        victim: Victim,
+        timing: str | Timing = "never",
+        noise: str | Noise = "zero",
+        budget: int | None = None,
+        horizon: int | None = None,
+        **params: Any,
+    ) -> None:
+        super().__init__(env)
+        self.attacker = build_attacker(victim, env, timing, noise, budget, 1, horizon, **params)
+        self._step = 0
+        self._rows = np.zeros(1, int)
+        self._seeds = np.random.SeedSequence()
+
+    def _jam(self, obs: Any, info: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+        d = self.attacker(np.asarray(obs)[None], self._rows, np.array([self._step]))
+        self._step += 1
+        info = {
+            **info,
+            "attacked": bool(d.attacked[0]),
+            "attacks": int(self.attacker.counts[0]),
+            "potential": float(d.potential[0]),
+        }
+        return d.obs[0], info
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self._seeds = np.random.SeedSequence(seed)
+        self.attacker.reset(0, int(self._seeds.spawn(1)[0].generate_state(1)[0]))
+        self._step = 0
+        return self._jam(obs, info)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, info = self._jam(obs, info)
+        return obs, reward, terminated, truncated, info

@@ -1,0 +1,313 @@
+"""``jamrl/Reacher-v0``: a MuJoCo stand-in for Unity ML-Agents' Reacher.
+
+The model lives in ``assets/reacher.xml``; this module drives it with the
+``mujoco`` bindings directly (no ``gymnasium.envs.mujoco``), moves the goal
+kinematically and ships :func:`reference_action`, a scripted controller that
+reads privileged state (the goal's trajectory parameters and the joint angles).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from importlib import resources
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+__all__ = ["ReacherEnv", "reference_action"]
+
+L1 = 0.5
+"""Length of the upper arm (shoulder to elbow), metres; must match ``reacher.xml``."""
+L2 = 0.5
+"""Length of the forearm (elbow to hand), metres; must match ``reacher.xml``."""
+
+
+def _wrap(a: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
+    """A 4-DoF arm that must keep its hand inside a moving goal sphere.
+
+    A stand-in for Unity ML-Agents' Reacher on real MuJoCo physics. Two links of
+    0.5 m hang from a shoulder at the origin. The shoulder and the elbow are each
+    two hinges (yaw about the parent's z axis, then pitch about the new y axis),
+    so the arm has 4 rotational degrees of freedom, each driven by a torque motor.
+    Gravity is off and the joints are heavily damped (a held torque settles to a
+    constant joint speed of at most 0.5 rad/s within ~0.1 s), so coarse, discrete
+    torques are enough to steer it. Nothing collides.
+
+    The goal, a sphere of radius :attr:`goal_radius` = 0.1 m, orbits the vertical
+    axis through the shoulder at radius ``r``, angular speed ``w`` (either sign)
+    and mean height ``h``, and bobs up and down as in Unity's ``deviation`` reset
+    parameter: at time ``t`` (seconds) its centre is
+    ``(r cos(p0 + w t), r sin(p0 + w t), h + A sin(nu t + p1))``. ``r``, ``h``,
+    ``w``, ``A``, ``nu``, ``p0``, ``p1`` are drawn per episode from
+    ``self.np_random`` within the class attributes' ranges. The bobbing
+    (peak vertical speed ~1.2 m/s) outruns the arm, so even good play is in the
+    goal only part of the time: :func:`reference_action` scores about 35 per
+    1000-step episode, a uniformly random policy about 0.05.
+
+    Observation (``Box``, float32, shape ``(33,)``; world frame, metres, m/s, rad/s):
+
+    ====== ===============================================================
+    index  meaning
+    ====== ===============================================================
+    0-2    upper arm centre of mass, position (bounded by ±0.25)
+    3-6    upper arm rotation, unit quaternion ``(w, x, y, z)``
+    7-9    upper arm centre of mass, linear velocity
+    10-12  upper arm angular velocity
+    13-15  forearm centre of mass, position (bounded by ±0.75)
+    16-19  forearm rotation, unit quaternion ``(w, x, y, z)``
+    20-22  forearm centre of mass, linear velocity
+    23-25  forearm angular velocity
+    26-28  goal centre, position
+    29-31  hand (tip of the forearm), position (bounded by ±1.0)
+    32     goal's orbital angular speed ``w``, signed (rad/s, constant per episode)
+    ====== ===============================================================
+
+    Actions: ``Box(-1, 1, (4,), float32)``, torques (times a gear of 2 N m) on
+    shoulder yaw, shoulder pitch, elbow yaw, elbow pitch.
+
+    Reward: exactly 0.1 on each step that ends with the hand within
+    :attr:`goal_radius` of the goal's centre, else 0.0. Episodes never terminate;
+    they are truncated after :attr:`max_steps` = 1000 steps. Each step advances
+    the physics by :attr:`frame_skip` = 2 steps of 0.02 s (``dt`` = 0.04 s).
+
+    Example:
+        >>> import gymnasium as gym, jamrl
+        >>> from jamrl.envs import reference_policy
+        >>> env = gym.make("jamrl/Reacher-v0")
+        >>> obs, info = env.reset(seed=0)
+        >>> obs.shape, obs.dtype
+        ((33,), dtype('float32'))
+        >>> act = reference_policy("jamrl/Reacher-v0")
+        >>> total, truncated = 0.0, False
+        >>> while not truncated:
+        ...     obs, reward, terminated, truncated, info = env.step(act(env))
+        ...     total += reward
+        >>> round(total, 1)
+        32.9
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    frame_skip: ClassVar[int] = 2
+    max_steps: ClassVar[int] = 1000
+    goal_radius: ClassVar[float] = 0.1
+    orbit_radius_range: ClassVar[tuple[float, float]] = (0.55, 0.75)
+    height_range: ClassVar[tuple[float, float]] = (-0.15, 0.15)
+    speed_range: ClassVar[tuple[float, float]] = (0.1, 0.25)
+    bob_amplitude_range: ClassVar[tuple[float, float]] = (0.28, 0.32)
+    bob_frequency_range: ClassVar[tuple[float, float]] = (3.6, 4.2)
+
+    def __init__(self, render_mode: str | None = None, width: int = 128, height: int = 128) -> None:
+        """Build the simulator.
+
+        Args:
+            render_mode: ``"rgb_array"`` to let :meth:`render` return images, or None.
+            width: rendered image width in pixels.
+            height: rendered image height in pixels.
+        """
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r} is not supported; pass one of "
+                f"{self.metadata['render_modes']} or None"
+            )
+        self.render_mode = render_mode
+        self.width = width
+        self.height = height
+        xml = resources.files("jamrl.envs").joinpath("assets/reacher.xml")
+        with resources.as_file(xml) as path:
+            self.model = mujoco.MjModel.from_xml_path(str(path))
+        self.data = mujoco.MjData(self.model)
+        self.model.geom_size[self.model.geom("goal").id, 0] = self.goal_radius
+        self.dt = float(self.model.opt.timestep) * self.frame_skip
+        self._sensordata = self.data.sensordata  # views, refreshed in place by MuJoCo
+        self._mocap = self.data.mocap_pos[0]
+        self._obs = np.zeros(33, dtype=np.float32)
+        self._goal = np.zeros(3)
+        self._renderer: Any = None
+        self._r2 = self.goal_radius**2
+
+        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = self._make_observation_space()
+
+        self.steps = 0
+        self.orbit_radius = 0.65
+        self.goal_height = 0.0
+        self.goal_speed = 0.0
+        self.goal_phase = 0.0
+        self.bob_amplitude = 0.0
+        self.bob_frequency = 0.0
+        self.bob_phase = 0.0
+
+    def _make_observation_space(self) -> spaces.Box:
+        eps = 1e-4  # float32 rounding of values that sit exactly on a bound
+        inf = np.inf
+
+        def link(reach: float) -> list[float]:
+            return [reach + eps] * 3 + [1.0] * 4 + [inf] * 6
+
+        rg = self.orbit_radius_range[1] + eps
+        zlo = self.height_range[0] - self.bob_amplitude_range[1] - eps
+        zhi = self.height_range[1] + self.bob_amplitude_range[1] + eps
+        high = np.array(
+            link(L1 / 2) + link(L1 + L2 / 2) + [rg, rg, zhi] + [L1 + L2 + eps] * 3
+            + [self.speed_range[1]],
+            dtype=np.float32,
+        )
+        low = -high
+        low[28] = zlo
+        return spaces.Box(low, high, dtype=np.float32)
+
+    @property
+    def time(self) -> float:
+        """Seconds of simulated time since the last reset."""
+        return self.steps * self.dt
+
+    def goal_position(self, t: float) -> NDArray[np.float64]:
+        """Centre of the goal ``t`` seconds after the reset (privileged: the future too)."""
+        a = self.goal_phase + self.goal_speed * t
+        z = self.goal_height + self.bob_amplitude * math.sin(self.bob_frequency * t + self.bob_phase)
+        return np.array([self.orbit_radius * math.cos(a), self.orbit_radius * math.sin(a), z])
+
+    def hand_position(self) -> NDArray[np.float64]:
+        """Current position of the hand (copy)."""
+        return np.array(self._sensordata[26:29])
+
+    def _place_goal(self) -> None:
+        t = self.steps * self.dt
+        a = self.goal_phase + self.goal_speed * t
+        g = self._goal
+        g[0] = self.orbit_radius * math.cos(a)
+        g[1] = self.orbit_radius * math.sin(a)
+        g[2] = self.goal_height + self.bob_amplitude * math.sin(self.bob_frequency * t + self.bob_phase)
+        self._mocap[:] = g
+
+    def _observe(self) -> NDArray[np.float32]:
+        obs, s = self._obs, self._sensordata
+        obs[:26] = s[:26]
+        obs[26:29] = self._goal
+        obs[29:32] = s[26:29]
+        obs[32] = self.goal_speed
+        return obs.copy()
+
+    def _reward(self) -> float:
+        s, g = self._sensordata, self._goal
+        dx, dy, dz = s[26] - g[0], s[27] - g[1], s[28] - g[2]
+        return 0.1 if dx * dx + dy * dy + dz * dz <= self._r2 else 0.0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Put the arm at rest in a random pose and draw a new goal trajectory."""
+        super().reset(seed=seed)
+        rng = self.np_random
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[0] = rng.uniform(-math.pi, math.pi)
+        d.qpos[1:] = rng.uniform(-0.5, 0.5, size=3)
+        self.orbit_radius = float(rng.uniform(*self.orbit_radius_range))
+        self.goal_height = float(rng.uniform(*self.height_range))
+        w = float(rng.uniform(*self.speed_range))
+        self.goal_speed = w if rng.random() < 0.5 else -w
+        self.goal_phase = float(rng.uniform(-math.pi, math.pi))
+        self.bob_amplitude = float(rng.uniform(*self.bob_amplitude_range))
+        self.bob_frequency = float(rng.uniform(*self.bob_frequency_range))
+        self.bob_phase = float(rng.uniform(-math.pi, math.pi))
+        self.steps = 0
+        self._place_goal()
+        mujoco.mj_forward(m, d)
+        return self._observe(), {}
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Apply 4 torques for ``dt`` seconds; MuJoCo clips them to [-1, 1]."""
+        d = self.data
+        d.ctrl[:] = action
+        mujoco.mj_step(self.model, d, self.frame_skip)
+        self.steps += 1
+        self._place_goal()
+        mujoco.mj_forward(self.model, d)  # positions, sensors and the mocap goal at the new time
+        return self._observe(), self._reward(), False, self.steps >= self.max_steps, {}
+
+    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+        """An RGB ``(height, width, 3)`` uint8 image from the fixed camera."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "ReacherEnv.render() was called without a render_mode; "
+                "make the env with render_mode='rgb_array'"
+            )
+            return None
+        if self._renderer is None:
+            os.environ.setdefault("MUJOCO_GL", "egl")
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        self._renderer.update_scene(self.data, camera="fixed")
+        return np.asarray(self._renderer.render(), dtype=np.uint8)
+
+    def close(self) -> None:
+        """Free the renderer's GL context."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def _ik(x: float, y: float, z: float, elbow_up: bool) -> NDArray[np.float64]:
+    """Joint angles that put the hand at ``(x, y, z)`` with the elbow yaw at zero.
+
+    The arm then lies in the vertical plane of azimuth ``atan2(y, x)``, where it is
+    a planar 2-link arm; positive pitch lowers a link. Out-of-reach targets are
+    projected onto the reach sphere.
+    """
+    rho = math.hypot(x, y)
+    c = (rho * rho + z * z - L1 * L1 - L2 * L2) / (2.0 * L1 * L2)
+    beta = math.acos(min(1.0, max(-1.0, c)))
+    if not elbow_up:
+        beta = -beta
+    elevation = math.atan2(z, rho) + math.atan2(L2 * math.sin(beta), L1 + L2 * math.cos(beta))
+    return np.array([math.atan2(y, x), -elevation, 0.0, beta])
+
+
+def reference_action(
+    env: ReacherEnv, lookahead: float = 0.1, kp: float = 8.0, kd: float = 1.0
+) -> NDArray[np.float32]:
+    """Scripted controller: inverse kinematics on the future goal, then PD on the joints.
+
+    Reads privileged state: the goal's trajectory parameters (to predict where it
+    will be ``lookahead`` seconds from now) and the joint angles and speeds. The
+    target joint velocity comes from differentiating the IK solution along the
+    predicted trajectory, and it feeds forward the torque that cancels the joint
+    damping at that velocity. The elbow bends up when the goal's mean height is
+    non-negative and down otherwise (fixed per episode, so it never flips).
+
+    Args:
+        env: the unwrapped environment (the registry's controller unwraps for you).
+        lookahead: prediction horizon in seconds.
+        kp: proportional gain, N m per rad.
+        kd: derivative gain, N m per rad/s.
+
+    Returns:
+        The 4 torques in [-1, 1], float32.
+    """
+    t = env.time
+    up = env.goal_height >= 0.0
+    h = 0.02
+    q_star = _ik(*env.goal_position(t + lookahead), up)
+    dq = _ik(*env.goal_position(t + lookahead + h), up) - q_star
+    dq[0] = _wrap(dq[0])
+    qd_star = dq / h
+    q, qd = env.data.qpos, env.data.qvel
+    err = q_star - q
+    err[0] = _wrap(err[0])
+    damping = env.model.dof_damping
+    gear = env.model.actuator_gear[:, 0]
+    u = (kp * err + kd * (qd_star - qd) + damping * qd_star) / gear
+    return np.clip(u, -1.0, 1.0).astype(np.float32)

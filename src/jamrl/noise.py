@@ -1,0 +1,214 @@
+"""Noise patterns: *what* an attacker injects on the frames it strikes.
+
+The paper's Eq. (1) writes ``noisy_s_t = s_t + noise(t)``; each pattern here
+returns the noisy observation itself, batched, always inside the observation
+space with its dtype and shape:
+
+* ``zero`` — T1, pulsed zero-out: ``noisy_s_t = 0``.
+* ``gaussian`` — T2, "sensor fusion": a Gaussian filter over an image's spatial
+  axes, or along a vector's feature axis.
+* ``fgsm`` — T3, Eq. (2): ``eps * sign(grad_x J(theta, x, y))`` with J the
+  cross-entropy between the victim's action distribution and its own greedy
+  action y; eps = 0.3 in the l-inf norm.
+* ``shuffle`` — Algorithm 1, step 11: the observation's entries permuted.
+* ``uniform`` — bounded random noise, ``U(-eps, eps)`` per entry.
+
+For uint8 images eps is in units of the [0, 1]-scaled pixel (0.3 -> 76.5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+from scipy import ndimage
+
+from jamrl.victims import Victim, VictimError
+
+
+def _scale(space: gym.spaces.Box) -> float:
+    """One unit of eps in observation units: 255 for uint8 images, else 1."""
+    return 255.0 if space.dtype == np.uint8 else 1.0
+
+
+def to_space(x: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
+    """Clip a float batch into the space's bounds and cast to its dtype."""
+    x = np.clip(x, space.low, space.high)
+    if np.issubdtype(space.dtype, np.integer):
+        x = np.rint(x)
+    return x.astype(space.dtype, copy=False)
+
+
+def _is_image(space: gym.spaces.Box) -> bool:
+    return len(space.shape) == 3
+
+
+class Noise(ABC):
+    """A noise pattern: a callable mapping a clean batch to a noisy one."""
+
+    name: ClassVar[str]
+    needs_gradient: ClassVar[bool] = False
+    uses_rng: ClassVar[bool] = False
+
+    @abstractmethod
+    def __call__(
+        self,
+        obs: np.ndarray,
+        space: gym.spaces.Box,
+        rng: np.random.Generator,
+        victim: Victim | None = None,
+    ) -> np.ndarray:
+        """Return the noisy version of ``obs``, a batch ``(n, *space.shape)``."""
+
+
+@dataclass
+class ZeroNoise(Noise):
+    """T1, pulsed zero-out: the sensor reads 0 (clipped into the space).
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> space = gym.spaces.Box(-1, 1, (3,))
+        >>> ZeroNoise()(np.ones((1, 3), np.float32), space, np.random.default_rng(0))
+        array([[0., 0., 0.]], dtype=float32)
+    """
+
+    name: ClassVar[str] = "zero"
+
+    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+        return to_space(np.zeros_like(obs, dtype=np.float64), space)
+
+
+@dataclass
+class GaussianNoise(Noise):
+    """T2, "sensor fusion": a Gaussian filter of width ``sigma``.
+
+    Images ``(H, W, C)`` are blurred over H and W; vectors along their features.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> space = gym.spaces.Box(-1, 1, (3,))
+        >>> out = GaussianNoise(sigma=1.0)(np.array([[0, 1, 0]], np.float32), space,
+        ...                                np.random.default_rng(0))
+        >>> bool(out[0, 1] < 1)
+        True
+    """
+
+    name: ClassVar[str] = "gaussian"
+    sigma: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.sigma > 0:
+            raise ValueError(f"sigma must be > 0, got {self.sigma}")
+
+    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+        x = obs.astype(np.float64)
+        if _is_image(space):
+            out = ndimage.gaussian_filter(x, sigma=(0, self.sigma, self.sigma, 0), mode="nearest")
+        else:
+            flat = x.reshape(len(x), -1)
+            out = ndimage.gaussian_filter1d(flat, self.sigma, axis=-1, mode="nearest")
+            out = out.reshape(x.shape)
+        return to_space(out, space)
+
+
+@dataclass
+class ShuffleNoise(Noise):
+    """Algorithm 1, step 11: ``s_t <- shuffle(s_t)``, a random permutation.
+
+    Vectors have their entries permuted; images their pixels (channels kept).
+    """
+
+    name: ClassVar[str] = "shuffle"
+    uses_rng: ClassVar[bool] = True
+
+    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+        n = len(obs)
+        if _is_image(space):
+            h, w, c = space.shape
+            flat = obs.reshape(n, h * w, c)
+            perm = rng.permuted(np.tile(np.arange(h * w), (n, 1)), axis=1)
+            out = np.take_along_axis(flat, perm[:, :, None], axis=1).reshape(obs.shape)
+        else:
+            flat = obs.reshape(n, -1)
+            out = rng.permuted(flat, axis=1).reshape(obs.shape)
+        return to_space(out.astype(np.float64), space)
+
+
+@dataclass
+class UniformNoise(Noise):
+    """Bounded random noise: ``s_t + U(-eps, eps)`` per entry, clipped."""
+
+    name: ClassVar[str] = "uniform"
+    uses_rng: ClassVar[bool] = True
+    eps: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.eps > 0:
+            raise ValueError(f"eps must be > 0, got {self.eps}")
+
+    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+        e = self.eps * _scale(space)
+        return to_space(obs + rng.uniform(-e, e, size=obs.shape), space)
+
+
+@dataclass
+class FGSMNoise(Noise):
+    """T3, Eq. (2): ``s_t + eps * sign(grad_x J(theta, x, y))`` in the l-inf ball.
+
+    J is the cross-entropy between the victim's action distribution
+    (``softmax`` of its Q-values or logits) and y, its own greedy action on the
+    clean observation, so the step pushes the victim away from what it would do.
+
+    Example:
+        >>> import gymnasium as gym, numpy as np, torch
+        >>> from jamrl.victims import TorchVictim
+        >>> space = gym.spaces.Box(-5, 5, (4,))
+        >>> v = TorchVictim(torch.nn.Linear(4, 2), "q", space, gym.spaces.Discrete(2))
+        >>> x = np.zeros((2, 4), np.float32)
+        >>> d = FGSMNoise(eps=0.3)(x, space, np.random.default_rng(0), v) - x
+        >>> bool(np.abs(d).max() <= 0.3 + 1e-6)
+        True
+    """
+
+    name: ClassVar[str] = "fgsm"
+    needs_gradient: ClassVar[bool] = True
+    eps: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.eps > 0:
+            raise ValueError(f"eps must be > 0, got {self.eps}")
+
+    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+        if victim is None or victim.kind == "continuous":
+            raise VictimError("fgsm needs a victim with discrete-action preferences")
+        device = getattr(victim, "device", torch.device("cpu"))
+        x = torch.as_tensor(obs, dtype=torch.float32, device=device).requires_grad_(True)
+        with torch.enable_grad():
+            prefs = victim.torch_preferences(x)
+            target = prefs.detach().argmax(dim=-1)
+            loss = torch.nn.functional.cross_entropy(prefs, target)
+            (grad,) = torch.autograd.grad(loss, x)
+        step = self.eps * _scale(space) * grad.sign().cpu().numpy()
+        return to_space(obs.astype(np.float64) + step, space)
+
+
+NOISES: dict[str, type[Noise]] = {
+    cls.name: cls for cls in (ZeroNoise, GaussianNoise, FGSMNoise, ShuffleNoise, UniformNoise)
+}
+
+
+def make_noise(name: str, **params: Any) -> Noise:
+    """Build a noise pattern by name; parameters it does not take are ignored.
+
+    ``None`` values are dropped, so a CLI can pass every option it has.
+    """
+    if name not in NOISES:
+        raise KeyError(f"unknown noise {name!r}; choose one of: {', '.join(NOISES)}")
+    cls = NOISES[name]
+    fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    return cls(**{k: v for k, v in params.items() if k in fields and v is not None})

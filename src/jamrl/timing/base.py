@@ -1,0 +1,46 @@
+"""The timing-strategy interface: *when* to strike, batched over environments."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+import numpy as np
+
+from jamrl.victims import PreferenceKind
+
+
+class Timing(ABC):
+    """Decides, step by step, which environments to attack.
+
+    A timing keeps per-environment state (one row per parallel environment).
+    ``start`` sizes it, ``reset`` begins a new episode on one row, and
+    ``decide`` answers a batch of rows at once with the attack mask and the
+    potential ``c`` behind each decision (reported in ``info`` and logs).
+    """
+
+    name: ClassVar[str]
+    needs_preferences: ClassVar[bool] = False
+
+    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
+        """Allocate state for ``n_envs`` rows; ``horizon`` is the episode length T."""
+        self.n_envs, self.n_actions, self.kind, self.horizon = n_envs, n_actions, kind, horizon
+
+    def reset(self, row: int, seed: int) -> None:  # noqa: B027 - optional hook
+        """Begin a new episode on ``row``; ``seed`` seeds any randomness it uses."""
+
+    @abstractmethod
+    def decide(
+        self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Attack mask and potential for ``rows`` at episode steps ``steps``.
+
+        Args:
+            rows: environment indices, shape ``(n,)``.
+            steps: each row's step within its episode, shape ``(n,)``.
+            prefs: the victim's preferences on the clean observations
+                ``(n, n_actions)``, or None when ``needs_preferences`` is False.
+
+        Returns:
+            ``(attack, c)``: a bool mask and a float potential, both ``(n,)``.
+        """

@@ -1,0 +1,322 @@
+"""Victims: the trained agents under attack, behind one small protocol.
+
+A victim maps a batch of observations to per-action preferences and acts
+greedily on them. Timing strategies read the preferences (Q-values for a
+value-based victim, log-probabilities for a policy victim); FGSM differentiates
+through ``torch_preferences``. Adapters cover Stable-Baselines3 DQN, A2C and PPO
+and any ``torch.nn.Module``; ``as_victim`` picks the right one.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+PreferenceKind = Literal["q", "policy", "continuous"]
+
+
+class VictimError(ValueError):
+    """A victim cannot be loaded or does not fit the environment."""
+
+
+@runtime_checkable
+class Victim(Protocol):
+    """What jamrl needs of an agent under attack.
+
+    Attributes:
+        kind: ``"q"`` when preferences are Q-values, ``"policy"`` when they are
+            log-probabilities of a categorical policy, ``"continuous"`` when the
+            victim acts in a continuous space and has no per-action preferences.
+        observation_space: the space the victim expects observations from.
+        action_space: the space of the victim's actions.
+    """
+
+    kind: PreferenceKind
+    observation_space: gym.Space[Any]
+    action_space: gym.Space[Any]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions for a batch of observations."""
+        ...
+
+    def preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Per-action preferences, shape ``(batch, n_actions)``."""
+        ...
+
+    def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
+        """Differentiable preferences of a float batch in observation units."""
+        ...
+
+
+class TorchVictim:
+    """A victim around a ``torch.nn.Module`` mapping observations to preferences.
+
+    Args:
+        module: maps a float batch ``(n, *obs_shape)`` to ``(n, n_actions)``.
+        kind: ``"q"`` if the outputs are Q-values, ``"policy"`` if logits.
+        observation_space: the observations the module expects.
+        action_space: a ``Discrete`` space with ``n_actions`` actions.
+        obs_transform: optional differentiable map applied to the float batch
+            before ``module`` (e.g. SB3's image transpose and scaling).
+
+    Example:
+        >>> import gymnasium as gym, numpy as np, torch
+        >>> net = torch.nn.Linear(4, 2)
+        >>> v = TorchVictim(net, "q", gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2))
+        >>> v.act(np.zeros((3, 4), np.float32)).shape
+        (3,)
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        kind: PreferenceKind,
+        observation_space: gym.Space[Any],
+        action_space: gym.Space[Any],
+        obs_transform: Any = None,
+    ) -> None:
+        if kind not in ("q", "policy"):
+            raise VictimError(f"kind must be 'q' or 'policy', got {kind!r}")
+        if not isinstance(action_space, gym.spaces.Discrete):
+            raise VictimError("a TorchVictim needs a Discrete action space")
+        self.module = module.eval()
+        self.kind: PreferenceKind = kind
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self._transform = obs_transform
+        self.device = next(iter(module.parameters()), torch.zeros(0)).device
+
+    def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs if self._transform is None else self._transform(obs)
+        out = self.module(x)
+        if self.kind == "policy":
+            out = torch.log_softmax(out, dim=-1)
+        return out
+
+    def preferences(self, obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+            return self.torch_preferences(x).cpu().numpy()
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.asarray(self.preferences(obs).argmax(axis=-1))
+
+
+class ContinuousSB3Victim:
+    """An SB3 victim with continuous actions: it acts, but has no preferences.
+
+    Timings that read preferences (``lin``, ``wma``) and FGSM refuse it; the
+    others (``random``, ``always``, ``zero``, ``gaussian``, ...) work.
+    """
+
+    kind: PreferenceKind = "continuous"
+
+    def __init__(self, model: Any) -> None:
+        self.policy = model.policy
+        self.policy.set_training_mode(False)
+        self.observation_space = model.observation_space
+        self.action_space = model.action_space
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            x = torch.as_tensor(obs, dtype=torch.float32, device=self.policy.device)
+            actions = self.policy._predict(_sb3_layout(x, self.policy), deterministic=True)
+            actions = actions.cpu().numpy()
+        space = self.action_space
+        if getattr(self.policy, "squash_output", False):
+            return np.asarray(self.policy.unscale_action(actions))
+        return np.clip(actions, space.low, space.high)
+
+    def preferences(self, obs: np.ndarray) -> np.ndarray:
+        raise VictimError(
+            "this victim has continuous actions and no per-action preferences; "
+            "use a timing that does not read them (random, always, never, pepg)"
+        )
+
+    def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
+        raise VictimError("FGSM needs discrete-action preferences; this victim is continuous")
+
+
+def _needs_transpose(policy_space: gym.Space[Any], obs_shape: tuple[int, ...]) -> bool:
+    """SB3 trains image policies channel-first behind ``VecTransposeImage``."""
+    shape = policy_space.shape or ()
+    return len(obs_shape) == 3 and tuple(shape) == (obs_shape[2], obs_shape[0], obs_shape[1])
+
+
+def _sb3_layout(x: torch.Tensor, policy: Any) -> torch.Tensor:
+    """Put a channel-last image batch into the channel-first layout SB3 trained on."""
+    if x.dim() == 4 and tuple(policy.observation_space.shape) == (
+        x.shape[3],
+        x.shape[1],
+        x.shape[2],
+    ):
+        return x.permute(0, 3, 1, 2)
+    return x
+
+
+@dataclass
+class _SB3Transform:
+    """Differentiable channel layout fix for SB3 image policies."""
+
+    policy: Any
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return _sb3_layout(x, self.policy)
+
+
+class _SB3PolicyLogits(nn.Module):
+    """The action logits of an SB3 actor-critic policy as a plain module."""
+
+    def __init__(self, policy: Any) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.policy.get_distribution(x).distribution.logits  # type: ignore[no-any-return]
+
+
+def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
+    """The environment-side space of an SB3 policy (channel-last for images)."""
+    shape = policy_space.shape or ()
+    if isinstance(policy_space, gym.spaces.Box) and len(shape) == 3 and shape[0] in (1, 3, 4):
+        c, h, w = shape
+        low = np.moveaxis(policy_space.low, 0, -1)
+        high = np.moveaxis(policy_space.high, 0, -1)
+        if shape[0] < shape[1] and shape[0] < shape[2]:
+            return gym.spaces.Box(low, high, (h, w, c), policy_space.dtype)  # type: ignore[arg-type]
+    return policy_space
+
+
+def from_sb3(model: Any) -> Victim:
+    """Wrap a Stable-Baselines3 DQN, A2C or PPO model as a victim."""
+    from stable_baselines3 import A2C, DQN, PPO
+
+    policy = model.policy
+    policy.set_training_mode(False)
+    obs_space = _env_obs_space(model.observation_space)
+    if not isinstance(model.action_space, gym.spaces.Discrete):
+        if isinstance(model, (A2C, PPO)) or hasattr(policy, "_predict"):
+            return ContinuousSB3Victim(model)
+        raise VictimError(f"unsupported action space {model.action_space}")
+    transform = _SB3Transform(policy)
+    if isinstance(model, DQN):
+        return TorchVictim(policy.q_net, "q", obs_space, model.action_space, transform)
+    if isinstance(model, (A2C, PPO)):
+        return TorchVictim(
+            _SB3PolicyLogits(policy), "policy", obs_space, model.action_space, transform
+        )
+    raise VictimError(
+        f"unsupported Stable-Baselines3 algorithm {type(model).__name__}; "
+        "jamrl adapts DQN, A2C and PPO"
+    )
+
+
+def as_victim(
+    x: Any,
+    *,
+    kind: PreferenceKind = "q",
+    observation_space: gym.Space[Any] | None = None,
+    action_space: gym.Space[Any] | None = None,
+) -> Victim:
+    """Turn a victim, an SB3 model or a ``torch.nn.Module`` into a ``Victim``.
+
+    Args:
+        x: the agent.
+        kind: for a bare module, whether it outputs Q-values or logits.
+        observation_space: for a bare module, the observations it takes.
+        action_space: for a bare module, its ``Discrete`` action space.
+    """
+    try:
+        from stable_baselines3.common.base_class import BaseAlgorithm
+    except ImportError:  # pragma: no cover - SB3 is a dependency
+        BaseAlgorithm = ()  # type: ignore[assignment,misc]
+    if isinstance(x, BaseAlgorithm):
+        return from_sb3(x)
+    if isinstance(x, nn.Module):
+        if observation_space is None or action_space is None:
+            raise VictimError("a bare torch module needs observation_space and action_space")
+        return TorchVictim(x, kind, observation_space, action_space)
+    if isinstance(x, Victim):
+        return x
+    raise VictimError(
+        f"cannot use a {type(x).__name__} as a victim: pass a jamrl Victim, a "
+        "Stable-Baselines3 model or a torch.nn.Module"
+    )
+
+
+_SB3_ALGOS = ("dqn", "ppo", "a2c")
+
+
+def _sb3_algo_of(path: Path) -> str:
+    """Read which SB3 algorithm saved a ``.zip`` from its ``data`` entry."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise VictimError(f"{path} is not a Stable-Baselines3 model file ({exc})") from exc
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for algo in _SB3_ALGOS:
+        if f".{algo}." in module:
+            return algo
+    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy
+        return "ppo"
+    raise VictimError(f"{path}: cannot tell which algorithm saved it; prefix it, e.g. dqn:{path}")
+
+
+def load_victim(spec: str) -> Victim:
+    """Load a victim from a spec string.
+
+    ``PATH.zip`` loads a Stable-Baselines3 model (its algorithm read from the
+    file); ``dqn:PATH``, ``ppo:PATH`` or ``a2c:PATH`` names the algorithm.
+
+    Warning:
+        SB3 ``.zip`` files contain pickles: load only files you trust.
+    """
+    algo, _, rest = spec.partition(":")
+    if rest and algo.lower() in _SB3_ALGOS:
+        path, algo = Path(rest), algo.lower()
+    else:
+        path, algo = Path(spec), ""
+    if not path.is_file():
+        raise VictimError(f"victim file {str(path)!r} not found")
+    algo = algo or _sb3_algo_of(path)
+    import stable_baselines3 as sb3
+
+    cls = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
+    try:
+        model = cls.load(str(path), device="cpu")
+    except Exception as exc:  # SB3 raises many kinds on a corrupt file
+        raise VictimError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
+    return from_sb3(model)
+
+
+def check_compatible(victim: Victim, env_obs_space: gym.Space[Any], env_act_space: gym.Space[Any]) -> None:
+    """Raise ``VictimError`` unless the victim's spaces fit the environment's."""
+    v_shape, e_shape = victim.observation_space.shape, env_obs_space.shape
+    if v_shape != e_shape:
+        raise VictimError(
+            f"victim expects observations of shape {v_shape}, the environment gives {e_shape}"
+        )
+    va, ea = victim.action_space, env_act_space
+    if isinstance(va, gym.spaces.Discrete) != isinstance(ea, gym.spaces.Discrete):
+        raise VictimError(f"victim acts in {va}, the environment takes {ea}")
+    if isinstance(va, gym.spaces.Discrete) and isinstance(ea, gym.spaces.Discrete) and va.n != ea.n:
+        raise VictimError(f"victim has {va.n} actions, the environment {ea.n}")
+    if isinstance(va, gym.spaces.Box) and isinstance(ea, gym.spaces.Box) and va.shape != ea.shape:
+        raise VictimError(f"victim acts in shape {va.shape}, the environment takes {ea.shape}")
+
+
+def n_actions(victim: Victim) -> int:
+    """The number of discrete actions (the WMA's number of experts, d)."""
+    space = victim.action_space
+    if not isinstance(space, gym.spaces.Discrete):
+        raise VictimError("this victim has no discrete actions")
+    return int(space.n)

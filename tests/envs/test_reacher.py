@@ -1,0 +1,192 @@
+"""Tests for jamrl/Reacher-v0 (jamrl.envs.reacher)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import warnings
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import jamrl  # noqa: F401  (registers the scenarios)
+from jamrl.envs import reference_policy
+
+reacher = pytest.importorskip("jamrl.envs.reacher")
+ReacherEnv = reacher.ReacherEnv
+reference_action = reacher.reference_action
+
+Policy = Callable[[gym.Env], np.ndarray]
+
+
+def _episode_return(env: gym.Env, policy: Policy, seed: int, steps: int) -> float:
+    env.reset(seed=seed)
+    total = 0.0
+    for _ in range(steps):
+        _, reward, terminated, truncated, _ = env.step(policy(env))
+        total += float(reward)
+        if terminated or truncated:
+            break
+    return total
+
+
+def _random_policy(seed: int) -> Policy:
+    rng = np.random.default_rng(seed)
+    return lambda env: rng.uniform(-1.0, 1.0, 4).astype(np.float32)
+
+
+def test_check_env_passes() -> None:
+    env = ReacherEnv()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings count as failures
+        check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_gym_make_spaces_and_time_limit() -> None:
+    env = gym.make("jamrl/Reacher-v0")
+    assert isinstance(env.unwrapped, ReacherEnv)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Box)
+    assert space.shape == (33,) and space.dtype == np.float32
+    for quat in (slice(3, 7), slice(16, 20)):
+        assert np.all(space.low[quat] == -1.0) and np.all(space.high[quat] == 1.0)
+    obs, _ = env.reset(seed=0)
+    assert space.contains(obs)
+    env.action_space.seed(0)
+    for t in range(1, 1001):
+        _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        assert not terminated
+        assert truncated == (t == 1000)
+        assert reward in (0.0, 0.1)
+    env.close()
+
+
+def test_seeded_reset_repeats_the_trajectory() -> None:
+    actions = np.random.default_rng(1).uniform(-1, 1, (200, 4)).astype(np.float32)
+
+    def rollout(seed: int) -> tuple[np.ndarray, np.ndarray]:
+        env = ReacherEnv()
+        obs = [env.reset(seed=seed)[0]]
+        rewards = []
+        for a in actions:
+            o, r, *_ = env.step(a)
+            obs.append(o)
+            rewards.append(r)
+        return np.stack(obs), np.array(rewards)
+
+    obs_a, rew_a = rollout(7)
+    obs_b, rew_b = rollout(7)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(rew_a, rew_b)
+    obs_c, _ = rollout(8)
+    assert not np.array_equal(obs_a[0], obs_c[0])
+
+
+def test_observations_stay_inside_the_space() -> None:
+    env = ReacherEnv()
+    space = env.observation_space
+    policies: list[Policy] = [
+        reference_action,
+        _random_policy(0),
+        lambda e: np.ones(4, np.float32),  # spin every joint as hard as possible
+        lambda e: np.array([-1, 1, -1, 1], np.float32),
+    ]
+    for seed, policy in enumerate(policies):
+        obs, _ = env.reset(seed=seed)
+        assert space.contains(obs)
+        for _ in range(400):
+            obs, *_ = env.step(policy(env))
+            assert space.contains(obs), (seed, obs)
+        quats = obs[[3, 4, 5, 6]], obs[[16, 17, 18, 19]]
+        for q in quats:
+            assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(obs[29:32]), 1.0, atol=1e-5)
+        assert obs[32] == np.float32(env.goal_speed)
+
+
+def test_reference_controller_scores_far_above_random() -> None:
+    # Measured at the time of writing: reference 34.6 +- 5.8, random 0.0 +- 0.0
+    # over 50 full episodes (seeds 1000-1049); the ten below give the same picture.
+    env = ReacherEnv()
+    ref = [_episode_return(env, reference_action, s, 1000) for s in range(10)]
+    rnd = [_episode_return(env, _random_policy(s), s, 1000) for s in range(10)]
+    assert 28.0 <= np.mean(ref) <= 42.0, ref
+    assert np.mean(rnd) <= 1.0, rnd
+    assert min(ref) > 10.0 * max(max(rnd), 0.1)
+
+
+def test_reference_policy_through_the_registry() -> None:
+    env = gym.make("jamrl/Reacher-v0")
+    act = reference_policy("jamrl/Reacher-v0")
+    assert _episode_return(env, act, seed=0, steps=300) > 3.0
+    assert env.action_space.contains(act(env))
+    env.close()
+
+
+def _park_goal(env: ReacherEnv, offset: np.ndarray) -> None:
+    """Freeze the goal at the (resting) hand's position plus ``offset``."""
+    x, y, z = env.hand_position() + offset
+    env.orbit_radius = math.hypot(x, y)
+    env.goal_phase = math.atan2(y, x)
+    env.goal_speed = 0.0
+    env.bob_amplitude = 0.0
+    env.goal_height = z
+
+
+@pytest.mark.parametrize(
+    ("offset", "expected"),
+    [
+        (np.zeros(3), 0.1),
+        (np.array([0.0, 0.0, 0.99 * ReacherEnv.goal_radius]), 0.1),
+        (np.array([0.0, 0.0, 1.01 * ReacherEnv.goal_radius]), 0.0),
+        (np.array([0.6, -0.5, 0.4]), 0.0),
+    ],
+)
+def test_reward_is_exactly_one_tenth_inside_the_goal(offset: np.ndarray, expected: float) -> None:
+    env = ReacherEnv()
+    env.reset(seed=3)  # the arm starts at rest; zero torque keeps it there (no gravity)
+    _park_goal(env, offset)
+    still = np.zeros(4, np.float32)
+    for _ in range(3):
+        obs, reward, *_ = env.step(still)
+        assert reward == expected  # exactly 0.1 or 0.0
+        np.testing.assert_allclose(obs[26:29] - obs[29:32], offset, atol=1e-6)
+
+
+def test_render_rgb_array() -> None:
+    env = ReacherEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    try:
+        frame = env.render()
+    except Exception as exc:  # no OpenGL (EGL/OSMesa) on this machine
+        pytest.skip(f"MuJoCo cannot render here: {exc!r}")
+    assert isinstance(frame, np.ndarray)
+    assert frame.shape == (128, 128, 3) and frame.dtype == np.uint8
+    assert frame.std() > 5  # not a blank image
+    env.close()
+    small = ReacherEnv(render_mode="rgb_array", width=64, height=48)
+    small.reset(seed=0)
+    frame = small.render()
+    assert frame is not None and frame.shape == (48, 64, 3)
+    small.close()
+
+
+def test_render_modes_are_checked() -> None:
+    with pytest.raises(ValueError, match="rgb_array"):
+        ReacherEnv(render_mode="human")
+    env = ReacherEnv()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_import_jamrl_does_not_import_mujoco() -> None:
+    code = "import sys, jamrl, jamrl.envs; sys.exit('mujoco' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
