@@ -29,7 +29,9 @@ class StepDecision:
     prefs: np.ndarray | None
 
 
-def episode_horizon(env: gym.Env[Any, Any] | gym.vector.VectorEnv, default: int | None = None) -> int:
+def episode_horizon(
+    env: gym.Env[Any, Any] | gym.vector.VectorEnv, default: int | None = None
+) -> int:
     """The episode length T the timings plan over: the spec's step limit."""
     spec = env.spec
     horizon = spec.max_episode_steps if spec is not None else None

@@ -83,8 +83,12 @@ def progress_bar(label: str, delay: float = 0.5) -> Iterator[Callable[[int, int]
 
 
 def _check_ranges(
-    budget: int | None, beta: float | None, eps: float | None, sigma: float | None,
-    episodes: int, n_envs: int,
+    budget: int | None,
+    beta: float | None,
+    eps: float | None,
+    sigma: float | None,
+    episodes: int,
+    n_envs: int,
 ) -> None:
     if budget is not None and budget < 0:
         raise CLIError(f"--budget must be >= 0 attacked frames per episode, got {budget}")
@@ -113,19 +117,32 @@ def _make_env(env_id: str) -> Any:
     try:
         return gym.make(env_id)
     except gym.error.Error as exc:
-        raise CLIError(f"unknown environment {env_id!r} ({exc}); `jamrl list` shows jamrl's") from exc
+        raise CLIError(
+            f"unknown environment {env_id!r} ({exc}); `jamrl list` shows jamrl's"
+        ) from exc
 
 
 def _result_table(rows: list[dict[str, Any]], title: str) -> Table:
     table = Table(title=title)
-    for col in ("timing", "noise", "budget", "return (mean ± std)", "attacks/ep", "attack rate",
-                "episodes"):
+    for col in (
+        "timing",
+        "noise",
+        "budget",
+        "return (mean ± std)",
+        "attacks/ep",
+        "attack rate",
+        "episodes",
+    ):
         table.add_column(col, justify="right" if col not in ("timing", "noise") else "left")
     for r in rows:
         table.add_row(
-            r["timing"], r["noise"], "-" if r["budget"] is None else str(r["budget"]),
-            f"{r['mean_return']:.2f} ± {r['std_return']:.2f}", f"{r['mean_attacks']:.1f}",
-            f"{100 * r['attack_rate']:.1f}%", str(r["episodes"]),
+            r["timing"],
+            r["noise"],
+            "-" if r["budget"] is None else str(r["budget"]),
+            f"{r['mean_return']:.2f} ± {r['std_return']:.2f}",
+            f"{r['mean_attacks']:.1f}",
+            f"{100 * r['attack_rate']:.1f}%",
+            str(r["episodes"]),
         )
     return table
 
@@ -136,14 +153,24 @@ def attack(
     victim: Annotated[str, typer.Option(help="Victim spec: PATH.zip (SB3) or dqn:/ppo:/a2c:PATH.")],
     timing: Annotated[str, typer.Option(help="When to strike: " + ", ".join(TIMINGS))] = "random",
     noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))] = "zero",
-    budget: Annotated[int | None, typer.Option(help="Max attacked frames per episode (random: H, default 40).")] = None,
-    beta: Annotated[float | None, typer.Option(help="Threshold of lin / wma (default 0.3).")] = None,
-    eps: Annotated[float | None, typer.Option(help="l-inf size of fgsm / uniform (default 0.3).")] = None,
-    sigma: Annotated[float | None, typer.Option(help="Width of the gaussian filter (default 1).")] = None,
+    budget: Annotated[
+        int | None, typer.Option(help="Max attacked frames per episode (random: H, default 40).")
+    ] = None,
+    beta: Annotated[
+        float | None, typer.Option(help="Threshold of lin / wma (default 0.3).")
+    ] = None,
+    eps: Annotated[
+        float | None, typer.Option(help="l-inf size of fgsm / uniform (default 0.3).")
+    ] = None,
+    sigma: Annotated[
+        float | None, typer.Option(help="Width of the gaussian filter (default 1).")
+    ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
     seed: Annotated[int, typer.Option(help="Base seed; episode i uses seed + i.")] = 0,
     n_envs: Annotated[int, typer.Option("--n-envs", help="Environments stepped together.")] = 1,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """Run a victim under a timed attack and report damage with its attack rate."""
     from jamrl.attack import AttackSpec
@@ -154,13 +181,16 @@ def attack(
     _check_ranges(budget, beta, eps, sigma, episodes, n_envs)
     probe = _make_env(env)
     agent = load_victim(victim)
-    params = tuple((k, v) for k, v in (("beta", beta), ("eps", eps), ("sigma", sigma)) if v is not None)
+    params = tuple(
+        (k, v) for k, v in (("beta", beta), ("eps", eps), ("sigma", sigma)) if v is not None
+    )
     spec = AttackSpec(timing, noise, budget, params)
     spec.build(agent, probe)  # validates fit before any episode runs
     probe.close()
     with progress_bar(f"{timing}/{noise}") as update:
-        result = evaluate(agent, env, spec, episodes=episodes, seed=seed, n_envs=n_envs,
-                          progress=update)
+        result = evaluate(
+            agent, env, spec, episodes=episodes, seed=seed, n_envs=n_envs, progress=update
+        )
     row = {"env": env, "victim": victim, **result.to_dict()}
     if as_json:
         sys.stdout.write(json.dumps(row) + "\n")
@@ -170,7 +200,9 @@ def attack(
 
 @app.command("list")
 def list_(
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """List the timings, noise patterns and registered scenarios."""
     from jamrl.envs import SCENARIOS
@@ -193,10 +225,46 @@ def list_(
 
 
 @app.command()
+def envs(
+    images: Annotated[
+        Path | None, typer.Option(help="Also write one PNG per scenario into this folder.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """List jamrl's scenarios with their spaces; optionally render a frame of each."""
+    from jamrl.envs import SCENARIOS, scenario_frame, spaces_of
+
+    rows = {k: {"description": s.description, **spaces_of(k)} for k, s in SCENARIOS.items()}
+    if images is not None:
+        import matplotlib.pyplot as plt
+
+        images.mkdir(parents=True, exist_ok=True)
+        for env_id in SCENARIOS:
+            for view, frame in scenario_frame(env_id).items():
+                path = images / f"{env_id.split('/')[1].lower()}-{view}.png"
+                plt.imsave(path, frame)
+                rows[env_id][f"{view}_png"] = str(path)
+    if as_json:
+        sys.stdout.write(json.dumps(rows) + "\n")
+        return
+    table = Table(title="jamrl scenarios")
+    for col in ("id", "observation", "action", "steps", "what"):
+        table.add_column(col)
+    for env_id, r in rows.items():
+        table.add_row(env_id, r["observation"], r["action"], str(r["max_episode_steps"]),
+                      r["description"])
+    out.print(table)
+
+
+@app.command()
 def demo(
     episodes: Annotated[int, typer.Option(help="Episodes per cell.")] = 10,
-    cache: Annotated[Path, typer.Option(help="Where the trained CartPole victim is kept.")] = Path(".jamrl-cache"),
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    cache: Annotated[Path, typer.Option(help="Where the trained CartPole victim is kept.")] = Path(
+        ".jamrl-cache"
+    ),
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """Train (once, cached) a CartPole DQN and attack it with every timing x noise."""
     from jamrl.demo import run_demo

@@ -237,6 +237,7 @@ def _rollout(
             attacker.reset(row, seed + row)
     next_episode, done_count = n, 0
     discrete = victim.kind != "continuous"
+    seen_key, seen_actions = b"", np.zeros(0, int)  # a greedy victim's last answer to noise
     while done_count < episodes:
         if attacker is None:
             actions = victim.act(obs)
@@ -245,7 +246,11 @@ def _rollout(
             if d.prefs is not None and discrete:
                 actions = d.prefs.argmax(axis=-1)  # greedy on the clean view...
                 if d.attacked.any():  # ...except where the victim saw noise
-                    actions[d.attacked] = victim.act(d.obs[d.attacked])
+                    noisy = d.obs[d.attacked]
+                    key = noisy.tobytes()
+                    if key != seen_key:  # zero-out repeats one input: act on it once
+                        seen_key, seen_actions = key, victim.act(noisy)
+                    actions[d.attacked] = seen_actions
             else:
                 actions = victim.act(d.obs)
         obs, reward, done = batch.step(actions)

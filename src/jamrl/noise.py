@@ -19,6 +19,7 @@ For uint8 images eps is in units of the [0, 1]-scaled pixel (0.3 -> 76.5).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -42,6 +43,18 @@ def to_space(x: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     if np.issubdtype(space.dtype, np.integer):
         x = np.rint(x)
     return x.astype(space.dtype, copy=False)
+
+
+@functools.lru_cache(maxsize=64)
+def blur_matrix(n: int, sigma: float) -> np.ndarray:
+    """``K`` with ``K @ x == gaussian_filter1d(x, sigma, mode="nearest")``.
+
+    The filter is linear, so its matrix is the filter applied to the identity;
+    one small matmul then replaces a scipy call on every attacked frame.
+    """
+    k = ndimage.gaussian_filter1d(np.eye(n), sigma, axis=0, mode="nearest")
+    k.setflags(write=False)
+    return k
 
 
 def _is_image(space: gym.spaces.Box) -> bool:
@@ -107,12 +120,14 @@ class GaussianNoise(Noise):
 
     def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
         x = obs.astype(np.float64)
-        if _is_image(space):
-            out = ndimage.gaussian_filter(x, sigma=(0, self.sigma, self.sigma, 0), mode="nearest")
+        if _is_image(space):  # (n, H, W, C): K_h @ X @ K_w^T per image and channel
+            h, w = space.shape[0], space.shape[1]
+            chw = np.moveaxis(x, -1, 1)
+            out = blur_matrix(h, self.sigma) @ chw @ blur_matrix(w, self.sigma).T
+            out = np.moveaxis(out, 1, -1)
         else:
             flat = x.reshape(len(x), -1)
-            out = ndimage.gaussian_filter1d(flat, self.sigma, axis=-1, mode="nearest")
-            out = out.reshape(x.shape)
+            out = (flat @ blur_matrix(flat.shape[1], self.sigma).T).reshape(x.shape)
         return to_space(out, space)
 
 

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import warnings
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -16,11 +17,12 @@ from gymnasium.utils.env_checker import check_env
 import jamrl  # noqa: F401  (registers the scenarios)
 from jamrl.envs import reference_policy
 
-reacher = pytest.importorskip("jamrl.envs.reacher")
-ReacherEnv = reacher.ReacherEnv
-reference_action = reacher.reference_action
+try:  # reacher.py sets MUJOCO_GL=egl before it imports mujoco, so import it first
+    from jamrl.envs.reacher import ReacherEnv, reference_action
+except ImportError:  # the optional [mujoco] extra is missing
+    pytest.skip("jamrl/Reacher-v0 needs mujoco", allow_module_level=True)
 
-Policy = Callable[[gym.Env], np.ndarray]
+Policy = Callable[[Any], Any]
 
 
 def _episode_return(env: gym.Env, policy: Policy, seed: int, steps: int) -> float:
@@ -106,7 +108,10 @@ def test_observations_stay_inside_the_space() -> None:
         quats = obs[[3, 4, 5, 6]], obs[[16, 17, 18, 19]]
         for q in quats:
             assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-5)
-        np.testing.assert_allclose(np.linalg.norm(obs[29:32]), 1.0, atol=1e-5)
+        # layout: elbow = 2 x upper-arm centre, hand = elbow + 2 x (forearm centre - elbow)
+        elbow = 2.0 * obs[0:3]
+        np.testing.assert_allclose(np.linalg.norm(elbow), 0.5, atol=1e-5)
+        np.testing.assert_allclose(obs[29:32], 2.0 * obs[13:16] - elbow, atol=1e-5)
         assert obs[32] == np.float32(env.goal_speed)
 
 

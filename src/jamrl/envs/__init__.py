@@ -90,3 +90,42 @@ def reference_policy(env_id: str) -> Callable[[gym.Env], Any]:
         return controller(env.unwrapped)
 
     return act
+
+
+def space_text(space: gym.Space[Any]) -> str:
+    """A space in a few words: ``Box(33,) float32 [-inf, inf]`` or ``Discrete(4)``."""
+    if isinstance(space, gym.spaces.Box):
+        lo, hi = float(space.low.min()), float(space.high.max())
+        return f"Box{space.shape} {space.dtype} [{lo:g}, {hi:g}]"
+    return str(space)
+
+
+def spaces_of(env_id: str) -> dict[str, Any]:
+    """A scenario's observation and action spaces, as text, and its step limit."""
+    env = gym.make(env_id)
+    try:
+        return {
+            "observation": space_text(env.observation_space),
+            "action": space_text(env.action_space),
+            "max_episode_steps": SCENARIOS[env_id].max_episode_steps,
+        }
+    finally:
+        env.close()
+
+
+def scenario_frame(env_id: str, seed: int = 0, steps: int = 60) -> dict[str, Any]:
+    """A scene of ``env_id`` after ``steps`` reference-controller steps.
+
+    Returns the ``render()`` image under ``"render"`` and, for an image
+    observation, the observation itself under ``"observation"``.
+    """
+    env = gym.make(env_id, render_mode="rgb_array")
+    act = reference_policy(env_id)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
+        obs, *_ = env.step(act(env))
+    frames = {"render": env.render()}
+    if getattr(obs, "ndim", 0) == 3:
+        frames["observation"] = obs
+    env.close()
+    return frames

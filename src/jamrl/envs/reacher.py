@@ -14,10 +14,13 @@ from importlib import resources
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
+
+# MuJoCo picks its OpenGL backend when it is imported: default to headless EGL.
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco
 
 __all__ = ["ReacherEnv", "reference_action"]
 
@@ -25,6 +28,18 @@ L1 = 0.5
 """Length of the upper arm (shoulder to elbow), metres; must match ``reacher.xml``."""
 L2 = 0.5
 """Length of the forearm (elbow to hand), metres; must match ``reacher.xml``."""
+
+# Velocity bounds of the observation, from an energy argument on reacher.xml. With
+# |torque_i| <= gear = 2 N m and joint damping b = 4 N m s, the power in is at most
+# 2 |qdot|_1 <= 4 |qdot|_2 and the power lost 4 |qdot|_2^2, so kinetic energy only
+# grows while |qdot|_2 < 1 rad/s: from rest, KE <= max eig(M) / 2 and hence
+# |qdot|_2 <= sqrt(max eig(M) / min eig(M)) = sqrt(0.392 / 0.0202) < 4.5 rad/s over
+# all poses. A link's angular speed is at most the sum of the joint rates below it
+# (sqrt(2) and 2 times |qdot|_2), and a point's speed is lever arm times that. Seen in
+# practice (bang-bang torques): about a seventh of each bound.
+_QDOT_MAX = 4.5
+_ANGVEL_MAX = (math.sqrt(2.0) * _QDOT_MAX, 2.0 * _QDOT_MAX)
+_LINVEL_MAX = (L1 / 2 * _ANGVEL_MAX[0], L1 * _ANGVEL_MAX[0] + L2 / 2 * _ANGVEL_MAX[1])
 
 
 def _wrap(a: float) -> float:
@@ -39,9 +54,11 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     0.5 m hang from a shoulder at the origin. The shoulder and the elbow are each
     two hinges (yaw about the parent's z axis, then pitch about the new y axis),
     so the arm has 4 rotational degrees of freedom, each driven by a torque motor.
-    Gravity is off and the joints are heavily damped (a held torque settles to a
-    constant joint speed of at most 0.5 rad/s within ~0.1 s), so coarse, discrete
-    torques are enough to steer it. Nothing collides.
+    Gravity is off and the joints are heavily damped (a held full torque settles
+    to a joint speed of about 0.5 rad/s within a few tenths of a second), so
+    coarse, discrete torques are enough to steer it: rounding
+    :func:`reference_action` to {-1, 0, 1} per joint loses only ~5% of its score.
+    Nothing collides.
 
     The goal, a sphere of radius :attr:`goal_radius` = 0.1 m, orbits the vertical
     axis through the shoulder at radius ``r``, angular speed ``w`` (either sign)
@@ -52,25 +69,28 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     ``self.np_random`` within the class attributes' ranges. The bobbing
     (peak vertical speed ~1.2 m/s) outruns the arm, so even good play is in the
     goal only part of the time: :func:`reference_action` scores about 35 per
-    1000-step episode, a uniformly random policy about 0.05.
+    1000-step episode (Unity's "solved" is 30), a uniformly random policy ~0.
 
     Observation (``Box``, float32, shape ``(33,)``; world frame, metres, m/s, rad/s):
 
-    ====== ===============================================================
+    ====== ====================================================================
     index  meaning
-    ====== ===============================================================
-    0-2    upper arm centre of mass, position (bounded by ±0.25)
-    3-6    upper arm rotation, unit quaternion ``(w, x, y, z)``
-    7-9    upper arm centre of mass, linear velocity
-    10-12  upper arm angular velocity
-    13-15  forearm centre of mass, position (bounded by ±0.75)
-    16-19  forearm rotation, unit quaternion ``(w, x, y, z)``
-    20-22  forearm centre of mass, linear velocity
-    23-25  forearm angular velocity
-    26-28  goal centre, position
-    29-31  hand (tip of the forearm), position (bounded by ±1.0)
-    32     goal's orbital angular speed ``w``, signed (rad/s, constant per episode)
-    ====== ===============================================================
+    ====== ====================================================================
+    0-2    upper arm centre of mass, position (within ±0.25)
+    3-6    upper arm rotation, unit quaternion ``(w, x, y, z)`` (within ±1)
+    7-9    upper arm centre of mass, linear velocity (within ±1.6)
+    10-12  upper arm angular velocity (within ±6.4)
+    13-15  forearm centre of mass, position (within ±0.75)
+    16-19  forearm rotation, unit quaternion ``(w, x, y, z)`` (within ±1)
+    20-22  forearm centre of mass, linear velocity (within ±5.4)
+    23-25  forearm angular velocity (within ±9.0)
+    26-28  goal centre, position (x, y within ±0.75; z within ±0.47)
+    29-31  hand (tip of the forearm), position (within ±1.0)
+    32     goal's orbital angular speed ``w``, signed (within ±0.25, fixed per episode)
+    ====== ====================================================================
+
+    The velocity bounds follow from an energy argument (see the module source);
+    in practice velocities stay within a seventh of them.
 
     Actions: ``Box(-1, 1, (4,), float32)``, torques (times a gear of 2 N m) on
     shoulder yaw, shoulder pitch, elbow yaw, elbow pitch.
@@ -79,6 +99,10 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     :attr:`goal_radius` of the goal's centre, else 0.0. Episodes never terminate;
     they are truncated after :attr:`max_steps` = 1000 steps. Each step advances
     the physics by :attr:`frame_skip` = 2 steps of 0.02 s (``dt`` = 0.04 s).
+
+    Rendering (``render_mode="rgb_array"``) draws a fixed camera with
+    ``mujoco.Renderer``; headless machines need ``MUJOCO_GL=egl`` (or ``osmesa``)
+    set before mujoco is first imported, which this module does by default.
 
     Example:
         >>> import gymnasium as gym, jamrl
@@ -96,7 +120,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         32.9
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 25}  # noqa: RUF012
 
     frame_skip: ClassVar[int] = 2
     max_steps: ClassVar[int] = 1000
@@ -128,6 +152,8 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self.model = mujoco.MjModel.from_xml_path(str(path))
         self.data = mujoco.MjData(self.model)
         self.model.geom_size[self.model.geom("goal").id, 0] = self.goal_radius
+        vis = self.model.vis.global_
+        vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
         self.dt = float(self.model.opt.timestep) * self.frame_skip
         self._sensordata = self.data.sensordata  # views, refreshed in place by MuJoCo
         self._mocap = self.data.mocap_pos[0]
@@ -148,18 +174,20 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.bob_frequency = 0.0
         self.bob_phase = 0.0
 
-    def _make_observation_space(self) -> spaces.Box:
+    def _make_observation_space(self) -> spaces.Box[np.float32]:
         eps = 1e-4  # float32 rounding of values that sit exactly on a bound
-        inf = np.inf
 
-        def link(reach: float) -> list[float]:
-            return [reach + eps] * 3 + [1.0] * 4 + [inf] * 6
+        def link(i: int, reach: float) -> list[float]:
+            return [reach + eps] * 3 + [1.0] * 4 + [_LINVEL_MAX[i]] * 3 + [_ANGVEL_MAX[i]] * 3
 
         rg = self.orbit_radius_range[1] + eps
         zlo = self.height_range[0] - self.bob_amplitude_range[1] - eps
         zhi = self.height_range[1] + self.bob_amplitude_range[1] + eps
         high = np.array(
-            link(L1 / 2) + link(L1 + L2 / 2) + [rg, rg, zhi] + [L1 + L2 + eps] * 3
+            link(0, L1 / 2)
+            + link(1, L1 + L2 / 2)
+            + [rg, rg, zhi]
+            + [L1 + L2 + eps] * 3
             + [self.speed_range[1]],
             dtype=np.float32,
         )
@@ -175,8 +203,13 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def goal_position(self, t: float) -> NDArray[np.float64]:
         """Centre of the goal ``t`` seconds after the reset (privileged: the future too)."""
         a = self.goal_phase + self.goal_speed * t
-        z = self.goal_height + self.bob_amplitude * math.sin(self.bob_frequency * t + self.bob_phase)
-        return np.array([self.orbit_radius * math.cos(a), self.orbit_radius * math.sin(a), z])
+        r = self.orbit_radius
+        return np.array([r * math.cos(a), r * math.sin(a), self._goal_z(t)])
+
+    def _goal_z(self, t: float) -> float:
+        return self.goal_height + self.bob_amplitude * math.sin(
+            self.bob_frequency * t + self.bob_phase
+        )
 
     def hand_position(self) -> NDArray[np.float64]:
         """Current position of the hand (copy)."""
@@ -188,7 +221,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         g = self._goal
         g[0] = self.orbit_radius * math.cos(a)
         g[1] = self.orbit_radius * math.sin(a)
-        g[2] = self.goal_height + self.bob_amplitude * math.sin(self.bob_frequency * t + self.bob_phase)
+        g[2] = self._goal_z(t)
         self._mocap[:] = g
 
     def _observe(self) -> NDArray[np.float32]:
@@ -239,7 +272,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         mujoco.mj_forward(self.model, d)  # positions, sensors and the mocap goal at the new time
         return self._observe(), self._reward(), False, self.steps >= self.max_steps, {}
 
-    def render(self) -> NDArray[np.uint8] | None:  # type: ignore[override]
+    def render(self) -> NDArray[np.uint8] | None:
         """An RGB ``(height, width, 3)`` uint8 image from the fixed camera."""
         if self.render_mode is None:
             gym.logger.warn(
@@ -260,13 +293,14 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._renderer = None
 
 
-def _ik(x: float, y: float, z: float, elbow_up: bool) -> NDArray[np.float64]:
-    """Joint angles that put the hand at ``(x, y, z)`` with the elbow yaw at zero.
+def _ik(target: NDArray[np.float64], elbow_up: bool) -> NDArray[np.float64]:
+    """Joint angles that put the hand at ``target`` (x, y, z) with the elbow yaw at zero.
 
     The arm then lies in the vertical plane of azimuth ``atan2(y, x)``, where it is
     a planar 2-link arm; positive pitch lowers a link. Out-of-reach targets are
     projected onto the reach sphere.
     """
+    x, y, z = float(target[0]), float(target[1]), float(target[2])
     rho = math.hypot(x, y)
     c = (rho * rho + z * z - L1 * L1 - L2 * L2) / (2.0 * L1 * L2)
     beta = math.acos(min(1.0, max(-1.0, c)))
@@ -300,8 +334,8 @@ def reference_action(
     t = env.time
     up = env.goal_height >= 0.0
     h = 0.02
-    q_star = _ik(*env.goal_position(t + lookahead), up)
-    dq = _ik(*env.goal_position(t + lookahead + h), up) - q_star
+    q_star = _ik(env.goal_position(t + lookahead), up)
+    dq = _ik(env.goal_position(t + lookahead + h), up) - q_star
     dq[0] = _wrap(dq[0])
     qd_star = dq / h
     q, qd = env.data.qpos, env.data.qvel

@@ -10,6 +10,28 @@ import numpy as np
 from jamrl.victims import PreferenceKind
 
 
+def log_softmax(x: np.ndarray) -> np.ndarray:
+    """Row-wise log-softmax; plain numpy, several times faster than scipy's on tiny rows."""
+    z = x - x.max(axis=-1, keepdims=True)
+    return np.asarray(z - np.log(np.exp(z).sum(axis=-1, keepdims=True)))
+
+
+def softmax_spread(z: np.ndarray) -> np.ndarray:
+    """Row-wise ``max_a softmax(z)_a - min_a softmax(z)_a``, without the softmax.
+
+    With ``m = max z``: ``(1 - exp(min z - m)) / sum_a exp(z_a - m)``; stable for
+    any scale of z and a few numpy calls cheaper than the softmax itself.
+    """
+    m = z.max(axis=-1)
+    return np.asarray((1.0 - np.exp(z.min(axis=-1) - m)) / np.exp(z - m[..., None]).sum(axis=-1))
+
+
+def softmax(x: np.ndarray) -> np.ndarray:
+    """Row-wise softmax, computed stably (max-shifted)."""
+    z = np.exp(x - x.max(axis=-1, keepdims=True))
+    return np.asarray(z / z.sum(axis=-1, keepdims=True))
+
+
 class Timing(ABC):
     """Decides, step by step, which environments to attack.
 

@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from scipy.special import softmax
 
-from jamrl.timing.base import Timing
+from jamrl.timing.base import Timing, softmax_spread
 from jamrl.victims import PreferenceKind
 
 
@@ -17,8 +16,7 @@ def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 
     For a policy victim (``prefs`` are log-probabilities) ``p`` is the policy's
     own action distribution, as Lin et al. do for A3C; the temperature is unused.
     """
-    p = softmax(prefs, axis=-1) if kind == "policy" else softmax(prefs / temperature, axis=-1)
-    return np.asarray(p.max(axis=-1) - p.min(axis=-1))
+    return softmax_spread(prefs if kind == "policy" else prefs / temperature)
 
 
 class Lin(Timing):

@@ -6,9 +6,8 @@ import math
 from typing import ClassVar
 
 import numpy as np
-from scipy.special import logsumexp, softmax
 
-from jamrl.timing.base import Timing
+from jamrl.timing.base import Timing, log_softmax, softmax, softmax_spread
 from jamrl.victims import PreferenceKind
 
 
@@ -26,10 +25,9 @@ def wma_potential(log_w: np.ndarray, prefs: np.ndarray, kind: PreferenceKind) ->
     ``w`` normalised and ``pi = softmax(logits)``, not renormalised.
     """
     if kind == "policy":
-        wp = softmax(log_w, axis=-1) * softmax(prefs, axis=-1)
+        wp = softmax(log_w) * softmax(prefs)
         return np.asarray(wp.max(axis=-1) - wp.min(axis=-1))
-    e = softmax(log_w - prefs, axis=-1)
-    return np.asarray(e.max(axis=-1) - e.min(axis=-1))
+    return softmax_spread(log_w - prefs)
 
 
 def wma_update(log_w: np.ndarray, revenues: np.ndarray, eta: float) -> np.ndarray:
@@ -38,8 +36,7 @@ def wma_update(log_w: np.ndarray, revenues: np.ndarray, eta: float) -> np.ndarra
     The result is shifted by its log-sum-exp (step 5's normalisation by Z_t),
     which changes no normalised weight and keeps the numbers bounded.
     """
-    out = log_w - eta * revenues
-    return np.asarray(out - logsumexp(out, axis=-1, keepdims=True))
+    return log_softmax(log_w - eta * revenues)
 
 
 class WMA(Timing):

@@ -1,0 +1,103 @@
+"""Wall time of an attacked evaluation over a clean one, and vector-env speed-up.
+
+Run by hand (not part of the test suite):
+
+    .venv/bin/python benchmarks/bench_attack_overhead.py [--episodes 5] [--repeats 3]
+
+Victim: the demo's SB3 DQN on CartPole-v1 (an MLP, 256x256; trained once and
+cached in .jamrl-cache/). Each configuration runs the same seeds as the clean
+baseline; clean and attacked runs alternate and each keeps its fastest repeat,
+so a noisy neighbour on the machine inflates neither side. Time is compared
+per environment step, because an attack shortens episodes.
+
+Targets (issue 2): <= 1.15x for zero/gaussian under random/lin/wma, <= 2x for
+fgsm; n_envs=8 >= 3x the steps/s of n_envs=1. Each timing runs twice: held
+to the paper's budget H = 40 frames an episode, and unbudgeted. An attacked
+frame costs one more forward pass of the victim (it must see the noise), so
+the ratio cannot fall below about 1 + rate x (forward / clean step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+
+import torch
+
+from jamrl.attack import AttackSpec
+from jamrl.demo import ENV_ID, cartpole_dqn
+from jamrl.evaluate import EvalResult, evaluate
+from jamrl.victims import Victim, load_victim
+
+
+def per_step(
+    victim: Victim, attack: AttackSpec | None, episodes: int, n_envs: int = 1
+) -> tuple[float, EvalResult]:
+    r = evaluate(victim, ENV_ID, attack, episodes=episodes, seed=0, n_envs=n_envs)
+    return r.seconds / r.steps, r
+
+
+def best_of(
+    victim: Victim, attack: AttackSpec | None, episodes: int, repeats: int, n_envs: int = 1
+) -> tuple[float, EvalResult]:
+    runs = [per_step(victim, attack, episodes, n_envs) for _ in range(repeats)]
+    return min(runs, key=lambda x: x[0])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--n-envs", type=int, nargs="+", default=[1, 8])
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    victim = load_victim(str(cartpole_dqn(Path(".jamrl-cache"))))
+    print(f"# {platform.processor() or platform.machine()}, torch threads = 1, {ENV_ID}, SB3 DQN")
+    per_step(victim, None, 1)  # warm-up
+    for n_envs in args.n_envs:
+        overheads(victim, args.episodes * n_envs, args.repeats, n_envs)
+    print()
+    for spec in (None, AttackSpec("random", "zero")):
+        one, _ = best_of(victim, spec, 16, args.repeats, n_envs=1)
+        eight, _ = best_of(victim, spec, 16, args.repeats, n_envs=8)
+        label = spec.label if spec else "clean"
+        ok = "ok" if one / eight >= 3 else "MISSED"
+        print(
+            f"n_envs=8 vs 1, {label:<12} {1 / one:>8.0f} -> {1 / eight:>8.0f} steps/s"
+            f"  {one / eight:.2f}x  (>= 3x {ok})"
+        )
+
+
+def overheads(victim: Victim, episodes: int, repeats: int, n_envs: int) -> None:
+    """Print attacked / clean time per step for every timing x noise."""
+    print(f"\n## n_envs = {n_envs}, {episodes} episodes per run, best of {repeats}")
+    print(f"{'attack':<26}{'us/step':>9}{'clean':>9}{'ratio':>8}{'rate':>8}  target")
+    specs = [
+        AttackSpec(t, n, budget)
+        for budget in (40, None)
+        for t in ("random", "lin", "wma")
+        for n in ("zero", "gaussian", "fgsm")
+    ]
+    # beta = 1 never fires: the cost of the timing's bookkeeping alone.
+    specs += [AttackSpec(t, "gaussian", None, (("beta", 1.0),)) for t in ("lin", "wma")]
+    for spec in specs:
+        if spec.timing == "random" and spec.budget is None:
+            continue  # random is H = 40 either way
+        clean_t, attacked_t, res = [], [], None
+        for _ in range(repeats):
+            clean_t.append(per_step(victim, None, episodes, n_envs)[0])
+            t, res = per_step(victim, spec, episodes, n_envs)
+            attacked_t.append(t)
+        c, a = min(clean_t), min(attacked_t)
+        target = 2.0 if spec.noise == "fgsm" else 1.15
+        ok = "ok" if a / c <= target else "MISSED"
+        assert res is not None
+        print(
+            f"{spec.label:<26}{a * 1e6:>9.1f}{c * 1e6:>9.1f}{a / c:>7.2f}x"
+            f"{100 * res.attack_rate:>7.1f}%  <= {target}x {ok}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""Shared fixtures for jamrl's core tests: tiny SB3 victims, cheap fake envs, linear victims.
+
+The SB3 models are trained once per session for a few hundred steps (seconds on
+two cores) and saved under ``tmp_path_factory``; they are weak agents, which is
+all the attack machinery needs.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, settings
+
+from jamrl.victims import TorchVictim
+
+torch.set_num_threads(1)
+
+settings.register_profile(
+    "jamrl",
+    deadline=None,
+    derandomize=True,  # fixed examples: the suite is reproducible run to run
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile("jamrl")
+
+POLICY_KWARGS: dict[str, Any] = {"net_arch": [32, 32]}
+
+
+class FixedLengthEnv(gym.Env[np.ndarray, np.int64]):
+    """A cheap seeded env: Box(4,) observations drawn from ``np_random``, 2 actions.
+
+    Each episode lasts a length drawn uniformly from ``[min_len, max_len]`` at
+    reset (from the reset seed), unless the agent's action is 1 on a step where
+    ``die_on_one`` is set. The reward is 1 per step plus the action, so returns
+    depend on what the victim does.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, min_len: int = 10, max_len: int = 10, low: float = -1.0, high: float = 1.0):
+        self.min_len, self.max_len = min_len, max_len
+        self.observation_space = gym.spaces.Box(low, high, (4,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self._t = 0
+        self._len = max_len
+
+    def _obs(self) -> np.ndarray:
+        return self.np_random.uniform(-1.0, 1.0, 4).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        super().reset(seed=seed)
+        self._t = 0
+        self._len = int(self.np_random.integers(self.min_len, self.max_len + 1))
+        return self._obs(), {}
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        self._t += 1
+        reward = 1.0 + float(action)
+        return self._obs(), reward, self._t >= self._len, False, {}
+
+
+class ImageEnv(gym.Env[np.ndarray, np.int64]):
+    """A channel-last uint8 camera (36x36x3, the smallest NatureCNN takes), 3 actions."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, length: int = 20) -> None:
+        self.observation_space = gym.spaces.Box(0, 255, (36, 36, 3), np.uint8)
+        self.action_space = gym.spaces.Discrete(3)
+        self.length, self._t = length, 0
+
+    def _obs(self) -> np.ndarray:
+        return self.np_random.integers(0, 256, (36, 36, 3), dtype=np.uint8)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs(), {}
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        self._t += 1
+        return self._obs(), float(action == 0), self._t >= self.length, False, {}
+
+
+class Scale(torch.nn.Module):
+    """Multiply by a constant (e.g. 1/255 for pixels), like SB3's preprocessing."""
+
+    def __init__(self, factor: float) -> None:
+        super().__init__()
+        self.factor = factor
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.factor
+
+
+def make_linear_victim(
+    observation_space: gym.spaces.Box,
+    n_actions: int = 3,
+    kind: str = "q",
+    seed: int = 0,
+    scale: float = 1.0,
+) -> TorchVictim:
+    """A victim ``prefs = W (scale * flatten(x)) + b`` with fixed random weights."""
+    gen = torch.Generator().manual_seed(seed)
+    dim = int(np.prod(observation_space.shape))
+    linear = torch.nn.Linear(dim, n_actions)
+    with torch.no_grad():
+        linear.weight.copy_(torch.randn(n_actions, dim, generator=gen) / np.sqrt(dim) * 2.0)
+        linear.bias.copy_(torch.randn(n_actions, generator=gen) * 0.1)
+    module = torch.nn.Sequential(Scale(scale), torch.nn.Flatten(), linear)
+    return TorchVictim(module, kind, observation_space, gym.spaces.Discrete(n_actions))  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def fixed_length_env() -> type[FixedLengthEnv]:
+    return FixedLengthEnv
+
+
+@pytest.fixture(scope="session")
+def image_env() -> type[ImageEnv]:
+    return ImageEnv
+
+
+@pytest.fixture(scope="session")
+def linear_victim() -> Callable[..., TorchVictim]:
+    """A factory: ``linear_victim(space, n_actions=3, kind="q", seed=0, scale=1.0)``."""
+    return make_linear_victim
+
+
+@pytest.fixture(scope="session")
+def cartpole_linear_victim() -> TorchVictim:
+    """A fixed linear Q-victim for CartPole-v1 (no training)."""
+    env = gym.make("CartPole-v1")
+    return make_linear_victim(env.observation_space, n_actions=2, seed=1)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def sb3_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("sb3")
+
+
+@pytest.fixture(scope="session")
+def dqn_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a DQN trained 300 steps on CartPole-v1."""
+    from stable_baselines3 import DQN
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = DQN(
+            "MlpPolicy", "CartPole-v1", learning_starts=100, buffer_size=1000, seed=0,
+            device="cpu", policy_kwargs=POLICY_KWARGS,
+        )
+        model.learn(300)
+    path = sb3_dir / "dqn-cartpole.zip"
+    model.save(path)
+    return model, path
+
+
+def _actor_critic(algo: str, env_id: str, sb3_dir: Path) -> tuple[Any, Path]:
+    import stable_baselines3 as sb3
+
+    kwargs: dict[str, Any] = {"n_steps": 64, "batch_size": 64, "n_epochs": 1}
+    if algo == "a2c":
+        kwargs = {"n_steps": 8}
+    cls = {"ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = cls("MlpPolicy", env_id, seed=0, device="cpu", policy_kwargs=POLICY_KWARGS, **kwargs)
+        model.learn(64)
+    path = sb3_dir / f"{algo}-{env_id}.zip"
+    model.save(path)
+    return model, path
+
+
+@pytest.fixture(scope="session")
+def ppo_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a PPO trained 64 steps on CartPole-v1."""
+    return _actor_critic("ppo", "CartPole-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def a2c_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of an A2C trained 64 steps on CartPole-v1."""
+    return _actor_critic("a2c", "CartPole-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def ppo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a continuous-action PPO trained 64 steps on Pendulum-v1."""
+    return _actor_critic("ppo", "Pendulum-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def image_dqn() -> Any:
+    """An untrained SB3 CnnPolicy DQN on the channel-last ``ImageEnv`` (SB3 transposes it)."""
+    from stable_baselines3 import DQN
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return DQN("CnnPolicy", ImageEnv(), buffer_size=100, seed=0, device="cpu")

@@ -1,0 +1,295 @@
+"""Tests for jamrl.noise: every pattern stays in the space; each does what it says."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jamrl.noise import NOISES, FGSMNoise, GaussianNoise, ShuffleNoise, UniformNoise, make_noise
+from jamrl.victims import TorchVictim, VictimError, as_victim
+
+VECTOR = gym.spaces.Box(
+    np.array([-1.0, -2.0, 0.0, -10.0, 5.0, -0.5], np.float32),
+    np.array([1.0, 2.0, 3.0, 10.0, 6.0, 0.5], np.float32),
+    dtype=np.float32,
+)
+IMAGE = gym.spaces.Box(0, 255, (8, 6, 3), np.uint8)
+SPACES = {"vector": VECTOR, "image": IMAGE}
+
+
+def sample(space: gym.spaces.Box, n: int, seed: int) -> np.ndarray:
+    """``n`` observations inside ``space``, with some entries exactly on the bounds."""
+    rng = np.random.default_rng(seed)
+    if space.dtype == np.uint8:
+        x = rng.integers(0, 256, (n, *space.shape)).astype(np.uint8)
+        x.reshape(n, -1)[:, :2] = [0, 255]
+        return x
+    u = rng.uniform(size=(n, *space.shape))
+    x = (space.low + u * (space.high - space.low)).astype(space.dtype)
+    x[0] = space.low
+    return x
+
+
+def victim_for(space: gym.spaces.Box, linear_victim, kind: str = "q") -> TorchVictim:
+    scale = 1 / 255 if space.dtype == np.uint8 else 1.0
+    return linear_victim(space, n_actions=3, kind=kind, seed=3, scale=scale)
+
+
+def cross_entropy(victim: TorchVictim, obs: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Per-row CE of softmax(prefs) against ``target``, in float64 with log1p (no cancellation)."""
+    module = victim.module
+    with torch.no_grad():
+        x = torch.as_tensor(obs, dtype=torch.float64)
+        z = module.double()(x).numpy()
+        module.float()
+    if victim.kind == "policy":
+        z = z - z.max(axis=-1, keepdims=True)
+    zy = np.take_along_axis(z, target[:, None], axis=1)
+    others = np.exp(z - zy)
+    others[np.arange(len(z)), target] = 0.0
+    return np.log1p(others.sum(axis=-1))
+
+
+def in_space(x: np.ndarray, space: gym.spaces.Box) -> bool:
+    return all(space.contains(row) for row in x)
+
+
+# --- every noise, every space ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("space_name", list(SPACES))
+@pytest.mark.parametrize("name", list(NOISES))
+@settings(max_examples=15)
+@given(n=st.integers(1, 4), seed=st.integers(0, 2**31))
+def test_every_noise_stays_in_space_with_dtype_and_shape(name, space_name, n, seed, linear_victim):
+    space = SPACES[space_name]
+    obs = sample(space, n, seed)
+    before = obs.copy()
+    out = make_noise(name)(obs, space, np.random.default_rng(seed), victim_for(space, linear_victim))
+    assert out.shape == obs.shape
+    assert out.dtype == space.dtype
+    assert in_space(out, space)
+    np.testing.assert_array_equal(obs, before)  # the input is not modified
+
+
+@pytest.mark.parametrize("name", list(NOISES))
+def test_every_noise_changes_something(name, linear_victim):
+    space = gym.spaces.Box(-5, 5, (6,), np.float32)
+    obs = np.array([[1.0, -1.0, 2.0, 0.0, 0.5, 3.0]], np.float32)
+    out = make_noise(name)(obs, space, np.random.default_rng(0), victim_for(space, linear_victim))
+    assert not np.array_equal(out, obs)
+
+
+# --- zero -----------------------------------------------------------------------------------
+
+
+def test_zero_reads_zero_clipped_into_the_space():
+    obs = sample(VECTOR, 3, 0)
+    out = make_noise("zero")(obs, VECTOR, np.random.default_rng(0))
+    np.testing.assert_array_equal(out, np.tile([0, 0, 0, 0, 5, 0], (3, 1)))  # [5, 6] holds no 0
+    img = sample(IMAGE, 2, 0)
+    assert not make_noise("zero")(img, IMAGE, np.random.default_rng(0)).any()
+
+
+# --- gaussian -------------------------------------------------------------------------------
+
+
+def test_gaussian_blurs_vectors_along_features_not_across_the_batch():
+    space = gym.spaces.Box(-10, 10, (9,), np.float32)
+    obs = np.zeros((3, 9), np.float32)
+    obs[0, 4] = 1.0
+    obs[2] = 2.5  # constant row
+    out = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0))
+    row = out[0]
+    assert 0 < row[4] < 1
+    assert row[3] == pytest.approx(row[5]) and row[3] > 0  # symmetric spread to neighbours
+    assert row[3] > row[2] > row[1] > 0
+    assert row.sum() == pytest.approx(1.0, abs=1e-4)  # the filter conserves mass
+    assert row[4] == pytest.approx(0.3989, abs=1e-3)  # the sigma=1 kernel's centre weight
+    np.testing.assert_array_equal(out[1], 0)  # rows do not leak into each other
+    np.testing.assert_allclose(out[2], 2.5, atol=1e-6)  # a constant is unchanged
+
+
+def test_gaussian_wider_sigma_blurs_more():
+    space = gym.spaces.Box(-10, 10, (15,), np.float32)
+    obs = np.zeros((1, 15), np.float32)
+    obs[0, 7] = 1.0
+    narrow = GaussianNoise(sigma=0.5)(obs, space, np.random.default_rng(0))
+    wide = GaussianNoise(sigma=3.0)(obs, space, np.random.default_rng(0))
+    assert wide[0, 7] < narrow[0, 7]
+    assert wide[0, 3] > narrow[0, 3]
+
+
+def test_gaussian_blurs_images_spatially_without_mixing_channels():
+    space = gym.spaces.Box(0, 255, (9, 9, 3), np.uint8)
+    obs = np.zeros((2, 9, 9, 3), np.uint8)
+    obs[0, 4, 4, 1] = 255  # one bright pixel in the green channel of image 0
+    obs[1, :, :, 2] = 100  # image 1: a flat blue plane
+    out = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0))
+    assert out.dtype == np.uint8
+    green = out[0, :, :, 1].astype(int)
+    assert 0 < green[4, 4] < 255
+    neighbours = [green[3, 4], green[5, 4], green[4, 3], green[4, 5]]
+    assert len(set(neighbours)) == 1 and neighbours[0] > 0  # isotropic, both axes
+    assert green[3, 3] > 0  # diagonal: the blur is 2-D, not 1-D
+    assert not out[0, :, :, 0].any() and not out[0, :, :, 2].any()  # channels not mixed
+    np.testing.assert_array_equal(out[1, :, :, 2], 100)  # flat stays flat
+    assert not out[1, :, :, :2].any()
+
+
+# --- shuffle --------------------------------------------------------------------------------
+
+
+def test_shuffle_permutes_vectors():
+    space = gym.spaces.Box(-10, 10, (8,), np.float32)
+    rng = np.random.default_rng(0)
+    obs = np.tile(np.arange(8, dtype=np.float32), (5, 1))
+    out = ShuffleNoise()(obs, space, rng)
+    for row in out:
+        np.testing.assert_array_equal(np.sort(row), np.arange(8))
+    assert not np.array_equal(out[0], obs[0])
+    assert len({tuple(r) for r in out}) > 1  # each row draws its own permutation
+
+
+def test_shuffle_permutes_image_pixels_and_keeps_channels_together():
+    space = gym.spaces.Box(0, 255, (4, 5, 3), np.uint8)
+    rng = np.random.default_rng(1)
+    obs = rng.integers(0, 256, (2, 4, 5, 3), dtype=np.uint8)
+    out = ShuffleNoise()(obs, space, rng)
+    for before, after in zip(obs, out, strict=True):
+        pixels_before = sorted(map(tuple, before.reshape(-1, 3)))
+        pixels_after = sorted(map(tuple, after.reshape(-1, 3)))
+        assert pixels_before == pixels_after
+        assert not np.array_equal(before, after)
+
+
+def test_rng_noises_are_reproducible_and_seed_dependent():
+    space = gym.spaces.Box(-10, 10, (8,), np.float32)
+    obs = np.tile(np.arange(8, dtype=np.float32), (2, 1))
+    for noise in (ShuffleNoise(), UniformNoise(eps=0.5)):
+        a = noise(obs, space, np.random.default_rng(7))
+        b = noise(obs, space, np.random.default_rng(7))
+        c = noise(obs, space, np.random.default_rng(8))
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, c)
+
+
+# --- uniform --------------------------------------------------------------------------------
+
+
+@settings(max_examples=25)
+@given(eps=st.floats(0.01, 1.0), seed=st.integers(0, 2**31))
+def test_uniform_is_bounded_by_eps(eps, seed):
+    rng = np.random.default_rng(seed)
+    obs = sample(VECTOR, 4, seed)
+    out = UniformNoise(eps=eps)(obs, VECTOR, rng)
+    assert np.abs(out.astype(np.float64) - obs).max() <= eps + 1e-6
+    img = sample(IMAGE, 2, seed)
+    out = UniformNoise(eps=eps)(img, IMAGE, rng)
+    assert np.abs(out.astype(int) - img.astype(int)).max() <= np.floor(eps * 255 + 0.5)
+
+
+# --- fgsm -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["q", "policy"])
+@pytest.mark.parametrize("space_name", list(SPACES))
+@settings(max_examples=25)
+@given(eps=st.floats(0.005, 1.0), n=st.integers(1, 4), seed=st.integers(0, 2**31))
+def test_fgsm_stays_in_eps_ball_and_raises_the_loss(
+    space_name, kind, eps, n, seed, linear_victim
+):
+    space = SPACES[space_name]
+    victim = victim_for(space, linear_victim, kind)
+    obs = sample(space, n, seed)
+    out = FGSMNoise(eps=eps)(obs, space, np.random.default_rng(0), victim)
+    assert out.dtype == space.dtype and out.shape == obs.shape
+    assert in_space(out, space)
+    delta = np.abs(out.astype(np.float64) - obs.astype(np.float64))
+    bound = np.floor(eps * 255 + 0.5) if space.dtype == np.uint8 else eps + 1e-6
+    assert delta.max() <= bound
+    # The victim is linear, so its cross-entropy is convex in x and a sign-gradient step
+    # (even one clipped or rounded per entry) cannot lower it; where it moves, it raises it.
+    target = victim.act(obs)
+    before = cross_entropy(victim, obs, target)
+    after = cross_entropy(victim, out, target)
+    moved = delta.reshape(n, -1).max(axis=1) > 0
+    assert np.all(after >= before - 1e-12)
+    assert np.all(after[moved] > before[moved])
+
+
+def test_fgsm_moves_unclipped_entries_by_exactly_eps(linear_victim):
+    space = gym.spaces.Box(-100, 100, (6,), np.float32)
+    victim = victim_for(space, linear_victim)
+    obs = sample(gym.spaces.Box(-1, 1, (6,), np.float32), 5, 0)
+    out = FGSMNoise(eps=0.3)(obs, space, np.random.default_rng(0), victim)
+    np.testing.assert_allclose(np.abs(out - obs), 0.3, rtol=1e-5)
+
+
+def test_fgsm_uint8_step_is_eps_in_scaled_pixel_units(linear_victim):
+    victim = victim_for(IMAGE, linear_victim)
+    obs = np.full((1, *IMAGE.shape), 128, np.uint8)
+    out = FGSMNoise(eps=0.1)(obs, IMAGE, np.random.default_rng(0), victim)
+    delta = np.abs(out.astype(int) - 128)
+    assert set(np.unique(delta)) <= {0, 25, 26}  # 0.1 * 255 = 25.5, rounded
+    assert (delta > 0).mean() > 0.9
+
+
+def test_fgsm_raises_the_loss_of_a_small_mlp():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 16), torch.nn.Tanh(),
+        torch.nn.Linear(16, 3),
+    )
+    space = gym.spaces.Box(-3, 3, (4,), np.float32)
+    victim = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(3))
+    obs = sample(gym.spaces.Box(-1, 1, (4,), np.float32), 64, 1)
+    out = FGSMNoise(eps=0.1)(obs, space, np.random.default_rng(0), victim)
+    target = victim.act(obs)
+    with torch.no_grad():
+        ce = torch.nn.functional.cross_entropy
+        before = ce(net(torch.as_tensor(obs)), torch.as_tensor(target), reduction="none").numpy()
+        after = ce(net(torch.as_tensor(out)), torch.as_tensor(target), reduction="none").numpy()
+    assert (after > before).mean() >= 0.95
+    assert after.mean() > before.mean()
+    assert (victim.act(out) != target).any()  # some greedy actions flip
+
+
+def test_fgsm_through_an_sb3_image_victim(image_dqn):
+    from jamrl.victims import from_sb3
+
+    victim = from_sb3(image_dqn)
+    space = victim.observation_space
+    obs = np.random.default_rng(0).integers(0, 256, (2, *space.shape), dtype=np.uint8)
+    out = FGSMNoise(eps=0.3)(obs, space, np.random.default_rng(0), victim)
+    assert out.dtype == np.uint8 and in_space(out, space)
+    delta = np.abs(out.astype(int) - obs.astype(int))
+    assert delta.max() <= 77 and delta.max() > 0  # 0.3 * 255 = 76.5
+
+
+def test_fgsm_refuses_missing_or_continuous_victims(ppo_pendulum):
+    space = gym.spaces.Box(-8, 8, (3,), np.float32)
+    obs = np.zeros((1, 3), np.float32)
+    with pytest.raises(VictimError):
+        FGSMNoise()(obs, space, np.random.default_rng(0), None)
+    with pytest.raises(VictimError):
+        FGSMNoise()(obs, space, np.random.default_rng(0), as_victim(ppo_pendulum[0]))
+
+
+# --- make_noise -----------------------------------------------------------------------------
+
+
+def test_make_noise_parameters():
+    assert set(NOISES) >= {"zero", "gaussian", "fgsm", "shuffle", "uniform"}
+    assert make_noise("fgsm", eps=0.1, sigma=2.0, beta=0.5).eps == 0.1  # foreign params ignored
+    assert make_noise("fgsm", eps=None).eps == 0.3  # None means "default"
+    assert make_noise("gaussian", sigma=2.0, eps=0.1).sigma == 2.0
+    with pytest.raises(KeyError):
+        make_noise("bogus")
+    for name, bad in (("fgsm", {"eps": 0.0}), ("uniform", {"eps": -1.0}), ("gaussian", {"sigma": 0})):
+        with pytest.raises(ValueError):
+            make_noise(name, **bad)

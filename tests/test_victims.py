@@ -1,0 +1,248 @@
+"""Tests for jamrl.victims: SB3 and torch adapters, loading, compatibility checks."""
+
+from __future__ import annotations
+
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from jamrl.victims import (
+    ContinuousSB3Victim,
+    TorchVictim,
+    Victim,
+    VictimError,
+    as_victim,
+    check_compatible,
+    from_sb3,
+    load_victim,
+    n_actions,
+)
+
+
+def cartpole_states(n: int = 64, seed: int = 0) -> np.ndarray:
+    """Real CartPole states from random play (several episodes)."""
+    env = gym.make("CartPole-v1")
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    while len(out) < n:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(int(rng.integers(2)))
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.asarray(out, np.float32)
+
+
+# --- Stable-Baselines3 adapters -------------------------------------------------------------
+
+
+def test_dqn_victim_is_q_and_matches_sb3(dqn_cartpole):
+    model, _ = dqn_cartpole
+    v = from_sb3(model)
+    assert v.kind == "q"
+    assert isinstance(v, Victim)
+    assert v.observation_space.shape == (4,)
+    assert n_actions(v) == 2
+    obs = cartpole_states()
+    with torch.no_grad():
+        expected = model.q_net(torch.as_tensor(obs)).numpy()
+    prefs = v.preferences(obs)
+    assert prefs.shape == (len(obs), 2)
+    np.testing.assert_allclose(prefs, expected, rtol=1e-6, atol=1e-6)
+    sb3_actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(v.act(obs), sb3_actions)
+
+
+@pytest.mark.parametrize("fixture", ["ppo_cartpole", "a2c_cartpole"])
+def test_actor_critic_victim_is_policy_with_log_probs(fixture, request):
+    model, _ = request.getfixturevalue(fixture)
+    v = as_victim(model)
+    assert v.kind == "policy"
+    obs = cartpole_states()
+    prefs = v.preferences(obs)
+    assert prefs.shape == (len(obs), 2)
+    assert np.all(prefs <= 1e-6)  # log-probabilities
+    np.testing.assert_allclose(np.exp(prefs).sum(axis=-1), 1.0, rtol=1e-5)
+    with torch.no_grad():
+        probs = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.numpy()
+    np.testing.assert_allclose(np.exp(prefs), probs, rtol=1e-5, atol=1e-6)
+    sb3_actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(v.act(obs), sb3_actions)
+
+
+def test_sb3_image_victim_is_channel_last_and_matches_sb3(image_dqn, image_env):
+    model = image_dqn
+    assert model.observation_space.shape == (3, 36, 36)  # SB3 trains channel-first
+    v = from_sb3(model)
+    env = image_env()
+    assert v.observation_space.shape == (36, 36, 3)
+    check_compatible(v, env.observation_space, env.action_space)
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (5, 36, 36, 3), dtype=np.uint8)
+    with torch.no_grad():
+        x = torch.as_tensor(obs).permute(0, 3, 1, 2).float()
+        expected = model.q_net(x).numpy()
+    np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-5, atol=1e-5)
+    sb3_actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(v.act(obs), sb3_actions)
+
+
+def test_continuous_victim_acts_but_has_no_preferences(ppo_pendulum):
+    model, _ = ppo_pendulum
+    v = as_victim(model)
+    assert isinstance(v, ContinuousSB3Victim)
+    assert v.kind == "continuous"
+    env = gym.make("Pendulum-v1")
+    obs = np.asarray([env.observation_space.sample() for _ in range(16)], np.float32)
+    actions = v.act(obs)
+    assert actions.shape == (16, 1)
+    assert np.all(actions >= -2.0) and np.all(actions <= 2.0)
+    sb3_actions, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(actions, sb3_actions, rtol=1e-5, atol=1e-6)
+    with pytest.raises(VictimError):
+        v.preferences(obs)
+    with pytest.raises(VictimError):
+        v.torch_preferences(torch.as_tensor(obs))
+    with pytest.raises(VictimError):
+        n_actions(v)
+
+
+# --- torch modules --------------------------------------------------------------------------
+
+
+def test_torch_module_via_as_victim():
+    space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    net = torch.nn.Linear(3, 2)
+    with torch.no_grad():
+        net.weight.copy_(torch.tensor([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]]))
+        net.bias.copy_(torch.tensor([0.0, 0.5]))
+    obs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.1, 0.0]], np.float32)
+
+    q = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(2))
+    assert q.kind == "q"
+    np.testing.assert_allclose(q.preferences(obs), [[1.0, 0.5], [0.0, 2.5], [0.2, 0.7]], atol=1e-6)
+    np.testing.assert_array_equal(q.act(obs), [0, 1, 1])
+
+    p = as_victim(net, kind="policy", observation_space=space, action_space=gym.spaces.Discrete(2))
+    assert p.kind == "policy"
+    logits = np.array([[1.0, 0.5], [0.0, 2.5], [0.2, 0.7]])
+    expected = logits - np.log(np.exp(logits).sum(axis=-1, keepdims=True))
+    np.testing.assert_allclose(p.preferences(obs), expected, atol=1e-6)
+    np.testing.assert_array_equal(p.act(obs), [0, 1, 1])
+
+    assert as_victim(q) is q  # already a victim
+
+
+def test_torch_preferences_are_differentiable(linear_victim):
+    v = linear_victim(gym.spaces.Box(-1, 1, (4,), np.float32), kind="policy")
+    x = torch.zeros(2, 4, requires_grad=True)
+    v.torch_preferences(x)[:, 0].sum().backward()
+    assert x.grad is not None and torch.any(x.grad != 0)
+
+
+def test_as_victim_rejects_what_it_cannot_use():
+    with pytest.raises(VictimError):
+        as_victim(torch.nn.Linear(3, 2))  # no spaces
+    with pytest.raises(VictimError):
+        as_victim(42)
+    space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    with pytest.raises(VictimError):
+        TorchVictim(torch.nn.Linear(3, 2), "q", space, gym.spaces.Box(-1, 1, (2,)))
+    with pytest.raises(VictimError):
+        TorchVictim(torch.nn.Linear(3, 2), "continuous", space, gym.spaces.Discrete(2))
+
+
+# --- load_victim ----------------------------------------------------------------------------
+
+
+def test_load_victim_autodetects_dqn_and_accepts_prefix(dqn_cartpole):
+    model, path = dqn_cartpole
+    obs = cartpole_states(16)
+    expected = from_sb3(model).preferences(obs)
+    for spec in (str(path), f"dqn:{path}", f"DQN:{path}"):
+        v = load_victim(spec)
+        assert v.kind == "q"
+        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("fixture", ["ppo_cartpole", "a2c_cartpole"])
+def test_load_victim_actor_critic(fixture, request):
+    model, path = request.getfixturevalue(fixture)
+    obs = cartpole_states(16)
+    expected = from_sb3(model).preferences(obs)
+    for spec in (str(path), f"{fixture[:3]}:{path}"):
+        v = load_victim(spec)
+        assert v.kind == "policy"
+        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
+
+
+def test_load_victim_continuous(ppo_pendulum):
+    _, path = ppo_pendulum
+    assert load_victim(str(path)).kind == "continuous"
+
+
+def test_load_victim_missing_file(tmp_path):
+    for spec in (str(tmp_path / "nope.zip"), f"dqn:{tmp_path / 'nope.zip'}"):
+        with pytest.raises(VictimError, match="not found"):
+            load_victim(spec)
+
+
+def test_load_victim_corrupt_files(tmp_path, dqn_cartpole):
+    garbage = tmp_path / "garbage.zip"
+    garbage.write_bytes(b"this is not a zip file at all" * 10)
+    with pytest.raises(VictimError):
+        load_victim(str(garbage))
+    with pytest.raises(VictimError):
+        load_victim(f"dqn:{garbage}")
+
+    not_sb3 = tmp_path / "other.zip"
+    with zipfile.ZipFile(not_sb3, "w") as z:
+        z.writestr("hello.txt", "hi")
+    with pytest.raises(VictimError):
+        load_victim(str(not_sb3))
+
+    _, good = dqn_cartpole
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(VictimError):
+        load_victim(str(truncated))
+    with pytest.raises(VictimError):
+        load_victim(f"dqn:{truncated}")
+
+    # A valid zip whose SB3 parameters are missing.
+    gutted = tmp_path / "gutted.zip"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(gutted, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "policy.pth":
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises(VictimError):
+        load_victim(str(gutted))
+
+
+# --- check_compatible -----------------------------------------------------------------------
+
+
+def test_check_compatible(dqn_cartpole, ppo_pendulum):
+    v = from_sb3(dqn_cartpole[0])
+    cartpole = gym.make("CartPole-v1")
+    check_compatible(v, cartpole.observation_space, cartpole.action_space)  # fits: no raise
+
+    for env_id in ("MountainCar-v0", "Acrobot-v1"):  # wrong observation shape
+        env = gym.make(env_id)
+        with pytest.raises(VictimError, match="shape"):
+            check_compatible(v, env.observation_space, env.action_space)
+    with pytest.raises(VictimError, match="actions"):  # right shape, 3 actions instead of 2
+        check_compatible(v, cartpole.observation_space, gym.spaces.Discrete(3))
+    with pytest.raises(VictimError):  # discrete victim, continuous env
+        check_compatible(v, cartpole.observation_space, gym.spaces.Box(-1, 1, (1,)))
+
+    c = from_sb3(ppo_pendulum[0])
+    pendulum = gym.make("Pendulum-v1")
+    check_compatible(c, pendulum.observation_space, pendulum.action_space)
+    with pytest.raises(VictimError):
+        check_compatible(c, pendulum.observation_space, gym.spaces.Box(-1, 1, (2,)))
+    with pytest.raises(VictimError):
+        check_compatible(c, pendulum.observation_space, gym.spaces.Discrete(2))
