@@ -154,8 +154,13 @@ def dqn_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = DQN(
-            "MlpPolicy", "CartPole-v1", learning_starts=100, buffer_size=1000, seed=0,
-            device="cpu", policy_kwargs=POLICY_KWARGS,
+            "MlpPolicy",
+            "CartPole-v1",
+            learning_starts=100,
+            buffer_size=1000,
+            seed=0,
+            device="cpu",
+            policy_kwargs=POLICY_KWARGS,
         )
         model.learn(300)
     path = sb3_dir / "dqn-cartpole.zip"
@@ -172,7 +177,9 @@ def _actor_critic(algo: str, env_id: str, sb3_dir: Path) -> tuple[Any, Path]:
     cls = {"ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = cls("MlpPolicy", env_id, seed=0, device="cpu", policy_kwargs=POLICY_KWARGS, **kwargs)
+        model = cls(
+            "MlpPolicy", env_id, seed=0, device="cpu", policy_kwargs=POLICY_KWARGS, **kwargs
+        )
         model.learn(64)
     path = sb3_dir / f"{algo}-{env_id}.zip"
     model.save(path)

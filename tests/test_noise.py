@@ -69,7 +69,9 @@ def test_every_noise_stays_in_space_with_dtype_and_shape(name, space_name, n, se
     space = SPACES[space_name]
     obs = sample(space, n, seed)
     before = obs.copy()
-    out = make_noise(name)(obs, space, np.random.default_rng(seed), victim_for(space, linear_victim))
+    out = make_noise(name)(
+        obs, space, np.random.default_rng(seed), victim_for(space, linear_victim)
+    )
     assert out.shape == obs.shape
     assert out.dtype == space.dtype
     assert in_space(out, space)
@@ -200,9 +202,7 @@ def test_uniform_is_bounded_by_eps(eps, seed):
 @pytest.mark.parametrize("space_name", list(SPACES))
 @settings(max_examples=25)
 @given(eps=st.floats(0.005, 1.0), n=st.integers(1, 4), seed=st.integers(0, 2**31))
-def test_fgsm_stays_in_eps_ball_and_raises_the_loss(
-    space_name, kind, eps, n, seed, linear_victim
-):
+def test_fgsm_stays_in_eps_ball_and_raises_the_loss(space_name, kind, eps, n, seed, linear_victim):
     space = SPACES[space_name]
     victim = victim_for(space, linear_victim, kind)
     obs = sample(space, n, seed)
@@ -242,7 +242,10 @@ def test_fgsm_uint8_step_is_eps_in_scaled_pixel_units(linear_victim):
 def test_fgsm_raises_the_loss_of_a_small_mlp():
     torch.manual_seed(0)
     net = torch.nn.Sequential(
-        torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 16), torch.nn.Tanh(),
+        torch.nn.Linear(4, 16),
+        torch.nn.Tanh(),
+        torch.nn.Linear(16, 16),
+        torch.nn.Tanh(),
         torch.nn.Linear(16, 3),
     )
     space = gym.spaces.Box(-3, 3, (4,), np.float32)
@@ -290,6 +293,10 @@ def test_make_noise_parameters():
     assert make_noise("gaussian", sigma=2.0, eps=0.1).sigma == 2.0
     with pytest.raises(KeyError):
         make_noise("bogus")
-    for name, bad in (("fgsm", {"eps": 0.0}), ("uniform", {"eps": -1.0}), ("gaussian", {"sigma": 0})):
+    for name, bad in (
+        ("fgsm", {"eps": 0.0}),
+        ("uniform", {"eps": -1.0}),
+        ("gaussian", {"sigma": 0}),
+    ):
         with pytest.raises(ValueError):
             make_noise(name, **bad)

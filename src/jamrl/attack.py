@@ -86,6 +86,14 @@ class Attacker:
         self.budget = budget
         self.counts = np.zeros(n_envs, int)
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
+        self._seen_key, self._seen_actions = b"", np.zeros(0, int)
+        self._one_pass = (
+            timing.needs_preferences
+            and victim.kind != "continuous"
+            and not noise.needs_gradient
+            and not noise.uses_rng
+            and len(observation_space.shape) == 1
+        )
 
     def reset(self, row: int, seed: int) -> None:
         """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
@@ -97,10 +105,7 @@ class Attacker:
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
         """Decide and apply the attack for a batch of rows at their episode steps."""
         prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
-        attacked, potential = self.timing.decide(rows, steps, prefs)
-        attacked = np.asarray(attacked, bool)
-        if self.budget is not None:
-            attacked &= self.counts[rows] < self.budget
+        attacked, potential = self._decide(rows, steps, prefs)
         out = obs
         if attacked.any():
             out = obs.copy()
@@ -112,8 +117,58 @@ class Attacker:
             else:
                 rng = self._rngs[int(rows[idx[0]])]
                 out[idx] = self.noise(obs[idx], self.space, rng, self.victim)
-            self.counts[rows[idx]] += 1
-        return StepDecision(out, attacked, np.asarray(potential, float), prefs)
+        return StepDecision(out, attacked, potential, prefs)
+
+    def _decide(
+        self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The timing's decision, held to the budget; counts the attacked frames."""
+        attacked, potential = self.timing.decide(rows, steps, prefs)
+        attacked = np.asarray(attacked, bool)
+        if self.budget is not None:
+            attacked &= self.counts[rows] < self.budget
+        self.counts[rows[attacked]] += 1
+        return attacked, np.asarray(potential, float)
+
+    def act(
+        self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
+    ) -> tuple[np.ndarray, StepDecision]:
+        """The victim's greedy actions under the attack, and the decision behind them.
+
+        Same actions as ``victim.act(self(obs, rows, steps).obs)``, with fewer
+        forward passes: un-attacked rows reuse the preferences the timing read,
+        a repeated noisy input (zero-out) is answered once, and for a vector
+        observation with a victim-independent, deterministic noise the clean and
+        noisy batches go through the victim in one call.
+        """
+        victim = self.victim
+        if victim.kind == "continuous" or not self.timing.needs_preferences:
+            d = self(obs, rows, steps)
+            return victim.act(d.obs), d
+        if self._one_pass:
+            return self._act_one_pass(obs, rows, steps)
+        d = self(obs, rows, steps)
+        assert d.prefs is not None
+        actions = d.prefs.argmax(axis=-1)
+        if d.attacked.any():
+            noisy = d.obs[d.attacked]
+            key = noisy.tobytes()
+            if key != self._seen_key:
+                self._seen_key, self._seen_actions = key, victim.act(noisy)
+            actions[d.attacked] = self._seen_actions
+        return actions, d
+
+    def _act_one_pass(
+        self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
+    ) -> tuple[np.ndarray, StepDecision]:
+        """Clean and noisy views through the victim together; the timing picks."""
+        noisy = self.noise(obs, self.space, self._rngs[0], self.victim)
+        both = self.victim.preferences(np.concatenate([obs, noisy]))
+        prefs, noisy_prefs = both[: len(obs)], both[len(obs) :]
+        attacked, potential = self._decide(rows, steps, prefs)
+        actions = np.where(attacked, noisy_prefs.argmax(axis=-1), prefs.argmax(axis=-1))
+        out = np.where(attacked[:, None], noisy, obs) if attacked.any() else obs
+        return actions, StepDecision(out, attacked, potential, prefs)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Measure how fragile a trained RL agent is when its sensors are jammed at the worst moments.",
 )
-out = Console()
+console = Console()
 err = Console(stderr=True)
 
 
@@ -39,7 +39,7 @@ def _first_line(doc: str | None) -> str:
 
 def _version(value: bool) -> None:
     if value:
-        out.print(f"jamrl {jamrl.__version__}")
+        console.print(f"jamrl {jamrl.__version__}")
         raise typer.Exit()
 
 
@@ -53,7 +53,9 @@ def _root(
 
 
 @contextmanager
-def progress_bar(label: str, delay: float = 0.5) -> Iterator[Callable[[int, int], None]]:
+def progress_bar(
+    label: str, delay: float = 0.5, unit: str = "ep"
+) -> Iterator[Callable[[int, int], None]]:
     """A progress callback that shows a bar on stderr once the work outlasts ``delay``."""
     start = time.perf_counter()
     columns = (
@@ -73,7 +75,7 @@ def progress_bar(label: str, delay: float = 0.5) -> Iterator[Callable[[int, int]
         if not task:
             bar.start()
             task.append(bar.add_task(label, total=total, rate=""))
-        bar.update(task[0], completed=done, rate=f"{done / max(elapsed, 1e-9):.1f} ep/s")
+        bar.update(task[0], completed=done, rate=f"{done / max(elapsed, 1e-9):.1f} {unit}/s")
 
     try:
         yield update
@@ -195,7 +197,7 @@ def attack(
     if as_json:
         sys.stdout.write(json.dumps(row) + "\n")
     else:
-        out.print(_result_table([row], f"{env} · {victim}"))
+        console.print(_result_table([row], f"{env} · {victim}"))
 
 
 @app.command("list")
@@ -221,7 +223,7 @@ def list_(
         table.add_column("what")
         for k, v in items.items():
             table.add_row(k, v)
-        out.print(table)
+        console.print(table)
 
 
 @app.command()
@@ -229,7 +231,9 @@ def envs(
     images: Annotated[
         Path | None, typer.Option(help="Also write one PNG per scenario into this folder.")
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
 ) -> None:
     """List jamrl's scenarios with their spaces; optionally render a frame of each."""
     from jamrl.envs import SCENARIOS, scenario_frame, spaces_of
@@ -251,9 +255,77 @@ def envs(
     for col in ("id", "observation", "action", "steps", "what"):
         table.add_column(col)
     for env_id, r in rows.items():
-        table.add_row(env_id, r["observation"], r["action"], str(r["max_episode_steps"]),
-                      r["description"])
-    out.print(table)
+        table.add_row(
+            env_id, r["observation"], r["action"], str(r["max_episode_steps"]), r["description"]
+        )
+    console.print(table)
+
+
+@app.command()
+def train(
+    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. jamrl/Banana-v0.")],
+    out: Annotated[
+        Path, typer.Option(help="Path prefix: writes OUT.safetensors, .json, .curve.csv/.png.")
+    ],
+    algo: Annotated[
+        str, typer.Option(help="dqn (Stable-Baselines3) or a3c (jamrl's own).")
+    ] = "dqn",
+    steps: Annotated[
+        int | None, typer.Option(help="Environment steps (default: the recipe's).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+) -> None:
+    """Train a DQN or A3C victim, score it over 100 clean episodes, write a zoo entry."""
+    from jamrl.train.run import ALGOS, train_victim
+
+    if algo not in ALGOS:
+        raise CLIError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
+    if steps is not None and steps < 1:
+        raise CLIError(f"--steps must be >= 1, got {steps}")
+    _make_env(env).close()
+    with progress_bar(f"train {algo}", unit="steps") as update:
+        meta = train_victim(env, algo, out, steps, seed, progress=update, log=err.print)
+    c = meta["clean"]
+    console.print(
+        f"{out.name}: clean return {c['mean']:.2f} ± {c['std']:.2f} over {c['episodes']} "
+        f"episodes ({meta['train']['seconds']:.0f} s of training)"
+    )
+
+
+@app.command()
+def zoo(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the manifests as JSON.")] = False,
+) -> None:
+    """List the shipped victims and adversaries (use them as --victim zoo:NAME)."""
+    from jamrl import zoo as z
+
+    entries = {name: z.manifest(name) for name in z.names()}
+    if as_json:
+        sys.stdout.write(json.dumps(entries) + "\n")
+        return
+    table = Table(title="jamrl zoo")
+    for col in (
+        "name",
+        "env",
+        "algo",
+        "clean return (mean ± std)",
+        "episodes",
+        "train steps",
+        "train time",
+    ):
+        table.add_column(col)
+    for name, m in entries.items():
+        c, t = m.get("clean", {}), m.get("train", {})
+        table.add_row(
+            name,
+            m.get("env", ""),
+            m.get("algo", ""),
+            f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}",
+            str(c.get("episodes", "")),
+            str(t.get("steps", "")),
+            f"{t.get('seconds', 0) / 60:.1f} min",
+        )
+    console.print(table)
 
 
 @app.command()
@@ -276,7 +348,7 @@ def demo(
     if as_json:
         sys.stdout.write(json.dumps(rows) + "\n")
     else:
-        out.print(_result_table(rows, f"CartPole-v1 · SB3 DQN · {episodes} episodes per cell"))
+        console.print(_result_table(rows, f"CartPole-v1 · SB3 DQN · {episodes} episodes per cell"))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -16,22 +16,7 @@ from jamrl.timing import TIMINGS
 from jamrl.victims import load_victim
 
 ENV_ID = "CartPole-v1"
-TRAIN_STEPS = 50_000
 TRAIN_SEED = 0
-# rl-baselines3-zoo's tuned DQN hyperparameters for CartPole-v1.
-DQN_KWARGS: dict[str, Any] = {
-    "learning_rate": 2.3e-3,
-    "batch_size": 64,
-    "buffer_size": 100_000,
-    "learning_starts": 1000,
-    "gamma": 0.99,
-    "target_update_interval": 10,
-    "train_freq": 256,
-    "gradient_steps": 128,
-    "exploration_fraction": 0.16,
-    "exploration_final_eps": 0.04,
-    "policy_kwargs": {"net_arch": [256, 256]},
-}
 
 
 def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
@@ -45,12 +30,23 @@ def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
     import torch
     from stable_baselines3 import DQN
 
+    from jamrl.train.dqn import DQN_RECIPES
+
+    recipe = DQN_RECIPES[ENV_ID]
     cache.mkdir(parents=True, exist_ok=True)
-    log(f"training a CartPole DQN for {TRAIN_STEPS} steps (once; cached in {cache})...")
+    log(f"training a CartPole DQN for {recipe.steps} steps (once; cached in {cache})...")
     torch.set_num_threads(1)
     start = time.perf_counter()
-    model = DQN("MlpPolicy", ENV_ID, seed=TRAIN_SEED, device="cpu", **DQN_KWARGS)
-    model.learn(TRAIN_STEPS)
+    policy_kwargs = {"net_arch": list(recipe.hidden)}
+    model = DQN(
+        "MlpPolicy",
+        ENV_ID,
+        seed=TRAIN_SEED,
+        device="cpu",
+        policy_kwargs=policy_kwargs,
+        **recipe.sb3,
+    )
+    model.learn(recipe.steps)
     seconds = time.perf_counter() - start
     tmp = path.with_suffix(".tmp.zip")
     model.save(tmp)
@@ -58,9 +54,9 @@ def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
     manifest = {
         "env": ENV_ID,
         "algo": "sb3-dqn",
-        "steps": TRAIN_STEPS,
+        "steps": recipe.steps,
         "seed": TRAIN_SEED,
-        "hyperparameters": DQN_KWARGS,
+        "hyperparameters": {**recipe.sb3, "net_arch": list(recipe.hidden)},
         "train_seconds": round(seconds, 1),
         "machine": platform.platform(),
     }

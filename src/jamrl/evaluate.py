@@ -236,23 +236,11 @@ def _rollout(
         for row in range(n):
             attacker.reset(row, seed + row)
     next_episode, done_count = n, 0
-    discrete = victim.kind != "continuous"
-    seen_key, seen_actions = b"", np.zeros(0, int)  # a greedy victim's last answer to noise
     while done_count < episodes:
         if attacker is None:
             actions = victim.act(obs)
         else:
-            d = attacker(obs, rows, step_of)
-            if d.prefs is not None and discrete:
-                actions = d.prefs.argmax(axis=-1)  # greedy on the clean view...
-                if d.attacked.any():  # ...except where the victim saw noise
-                    noisy = d.obs[d.attacked]
-                    key = noisy.tobytes()
-                    if key != seen_key:  # zero-out repeats one input: act on it once
-                        seen_key, seen_actions = key, victim.act(noisy)
-                    actions[d.attacked] = seen_actions
-            else:
-                actions = victim.act(d.obs)
+            actions, _ = attacker.act(obs, rows, step_of)
         obs, reward, done = batch.step(actions)
         ret_of += reward
         step_of += 1

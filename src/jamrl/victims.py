@@ -274,12 +274,17 @@ def _sb3_algo_of(path: Path) -> str:
 def load_victim(spec: str) -> Victim:
     """Load a victim from a spec string.
 
-    ``PATH.zip`` loads a Stable-Baselines3 model (its algorithm read from the
-    file); ``dqn:PATH``, ``ppo:PATH`` or ``a2c:PATH`` names the algorithm.
+    ``zoo:NAME`` loads a shipped victim (safetensors, no pickle); ``PATH.zip``
+    a Stable-Baselines3 model (its algorithm read from the file); ``dqn:PATH``,
+    ``ppo:PATH`` or ``a2c:PATH`` names the algorithm.
 
     Warning:
         SB3 ``.zip`` files contain pickles: load only files you trust.
     """
+    if spec.startswith("zoo:"):
+        from jamrl.zoo import load_zoo_victim
+
+        return load_zoo_victim(spec[4:])
     algo, _, rest = spec.partition(":")
     if rest and algo.lower() in _SB3_ALGOS:
         path, algo = Path(rest), algo.lower()

@@ -32,7 +32,12 @@ def test_lin_potential_q_by_hand(q, temperature, expected):
 
 @pytest.mark.parametrize(
     ("probs", "expected"),
-    [([0.7, 0.2, 0.1], 0.6), ([0.5, 0.5], 0.0), ([0.25, 0.25, 0.4, 0.1], 0.3), ([0.99, 0.01], 0.98)],
+    [
+        ([0.7, 0.2, 0.1], 0.6),
+        ([0.5, 0.5], 0.0),
+        ([0.25, 0.25, 0.4, 0.1], 0.3),
+        ([0.99, 0.01], 0.98),
+    ],
 )
 def test_lin_potential_policy_uses_the_action_distribution(probs, expected):
     log_p = np.log(np.array([probs]))
@@ -59,8 +64,9 @@ def test_lin_attacks_when_the_potential_exceeds_beta():
     np.testing.assert_allclose(c, [math.tanh(1), math.tanh(0.05), math.tanh(0.35)])
     strict = Lin(beta=0.5)
     strict.start(3, 2, "q", horizon=100)
-    np.testing.assert_array_equal(strict.decide(np.arange(3), np.zeros(3, int), prefs)[0],
-                                  [True, False, False])
+    np.testing.assert_array_equal(
+        strict.decide(np.arange(3), np.zeros(3, int), prefs)[0], [True, False, False]
+    )
 
 
 def test_lin_threshold_is_strict():

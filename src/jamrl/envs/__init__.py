@@ -50,6 +50,20 @@ SCENARIOS: dict[str, Scenario] = {
             1250,
             "Donkey Car: 80x80 RGB camera, steering, cross-track-error reward / 1000",
         ),
+        Scenario(
+            "jamrl/ReacherDiscrete-v0",
+            "jamrl.envs.discrete:make_reacher_discrete",
+            "jamrl.envs.discrete:reacher_discrete_reference",
+            1000,
+            "Reacher with 81 discrete torque vectors {-1, 0, 1}^4, for DQN / A3C victims",
+        ),
+        Scenario(
+            "jamrl/DonkeyDiscrete-v0",
+            "jamrl.envs.discrete:make_donkey_discrete",
+            "jamrl.envs.discrete:donkey_discrete_reference",
+            1250,
+            "Donkey with 9 discrete steering values in [-1, 1], for DQN / A3C victims",
+        ),
     )
 }
 

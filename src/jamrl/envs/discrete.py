@@ -67,7 +67,7 @@ def nearest_action(actions: NDArray[np.floating[Any]], action: ArrayLike) -> int
     return int(np.argmin(((actions.reshape(len(actions), -1) - a) ** 2).sum(axis=1)))
 
 
-class DiscreteActions(gym.ActionWrapper[Any, np.int64, Any]):
+class DiscreteActions(gym.ActionWrapper[Any, np.int64, Any], gym.utils.RecordConstructorArgs):
     """Replace a continuous action space by ``Discrete(len(actions))``.
 
     Action ``i`` of the wrapped environment sends ``actions[i]`` to the inner one.
@@ -93,7 +93,8 @@ class DiscreteActions(gym.ActionWrapper[Any, np.int64, Any]):
     """
 
     def __init__(self, env: gym.Env[Any, Any], actions: ArrayLike) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, actions=actions)
+        gym.ActionWrapper.__init__(self, env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box):
             raise TypeError(f"DiscreteActions needs a Box action space, got {space}")

@@ -1,0 +1,628 @@
+"""Asynchronous advantage actor-critic (A3C), Mnih et al., ICML 2016.
+
+The paper's Algorithm S3 ("asynchronous advantage actor-critic, pseudocode for
+each actor-learner thread"), with one process per actor-learner:
+
+1. reset gradients ``dθ ← 0``; synchronise the thread-specific parameters
+   ``θ' = θ`` (:func:`_worker` copies the shared model into its local one);
+2. act with ``π(a|s; θ')`` for at most ``t_max`` steps (:attr:`A3CConfig.n_steps`)
+   or until the episode ends, counting every step in the global counter ``T``;
+3. ``R = 0`` at a terminal state, else ``R = V(s_t; θ')`` (bootstrap from the
+   critic; a time-limit truncation bootstraps too);
+4. for ``i = t-1 … t_start``: ``R ← r_i + γR`` and accumulate
+   ``∇θ' log π(a_i|s_i; θ') (R − V(s_i; θ'))`` plus the entropy bonus
+   ``β ∇θ' H(π(·|s_i; θ'))`` for the actor, ``∂(R − V(s_i; θ'))² / ∂θ'`` for the critic;
+5. apply ``dθ`` to the shared ``θ`` asynchronously (Hogwild: no lock) through an
+   optimiser whose statistics are shared too (the paper's "shared RMSProp");
+6. repeat until ``T > T_max`` (:attr:`A3CConfig.total_steps`).
+
+Actor and critic share every layer but their heads, as in the paper. The losses
+are averaged over the rollout rather than summed (the paper sums); a learning
+rate tuned here is for that mean. The learning rate is annealed linearly to zero
+over ``T_max`` as in the paper.
+
+Processes start with ``spawn`` by default: ``fork`` copies a parent that may hold
+threads (OpenMP pools, a test runner's, a GUI's) and can deadlock in the child,
+and it is unavailable off Linux. Spawned workers re-import this module, so a
+script that calls :func:`train_a3c` must do so under ``if __name__ == "__main__":``.
+
+Training is asynchronous, hence not reproducible bit for bit even with fixed
+seeds: each worker ``i`` seeds torch, numpy, its environment and its action space
+with ``seed + i``, but the interleaving of updates is up to the OS.
+
+Example:
+    >>> from jamrl.train.a3c import A3CConfig, train_a3c, a3c_victim
+    >>> model, curve = train_a3c(A3CConfig("CartPole-v1", total_steps=200, n_workers=2))
+    ... # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import queue as queue_module
+import time
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+from torch import nn
+
+from jamrl.victims import TorchVictim, VictimError
+
+__all__ = [
+    "A3CConfig",
+    "A3CCurve",
+    "ActorCritic",
+    "Episode",
+    "PolicyLogits",
+    "SharedAdam",
+    "SharedRMSprop",
+    "WorkerStats",
+    "a3c_victim",
+    "load_a3c",
+    "save_a3c",
+    "train_a3c",
+]
+
+Torso = Literal["auto", "mlp", "cnn"]
+
+
+def _cpu_count() -> int:
+    return os.cpu_count() or 1
+
+
+@dataclass
+class A3CConfig:
+    """One A3C run; the fields are the knobs.
+
+    Attributes:
+        env_id: a Gymnasium id with ``Box`` observations and ``Discrete`` actions
+            (e.g. ``"CartPole-v1"``, ``"jamrl/Banana-v0"``, ``"jamrl/ReacherDiscrete-v0"``).
+        env_kwargs: keyword arguments for ``gym.make``.
+        total_steps: ``T_max``, environment steps summed over all workers.
+        n_workers: actor-learner processes (default: ``os.cpu_count()``).
+        n_steps: ``t_max``, the longest rollout between two updates.
+        gamma: discount factor.
+        lr: initial learning rate, annealed linearly to 0 when ``anneal_lr``.
+        anneal_lr: anneal the learning rate to 0 over ``total_steps``.
+        optimizer: ``"adam"`` (:class:`SharedAdam`) or ``"rmsprop"``
+            (:class:`SharedRMSprop`, the paper's shared-statistics RMSProp).
+        rmsprop_alpha: RMSProp decay (the paper: 0.99).
+        optim_eps: the optimiser's epsilon (Adam: 1e-8 is usual; the paper's RMSProp: 0.1).
+        entropy_coef: ``β``, weight of the entropy bonus (the paper: 0.01).
+        value_coef: weight of the critic's squared-error loss.
+        max_grad_norm: clip each worker's gradient to this global norm (the paper: 40).
+        hidden: widths of the fully connected layers (after the convolutions for
+            the CNN torso; the paper uses a single 256-unit layer there).
+        torso: ``"mlp"`` for vectors, ``"cnn"`` for ``(H, W, C)`` images, ``"auto"``
+            picks by the observation's rank.
+        seed: worker ``i`` uses ``seed + i``; the shared model is initialised with ``seed``.
+        start_method: ``torch.multiprocessing`` start method for the workers.
+    """
+
+    env_id: str = "CartPole-v1"
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    total_steps: int = 200_000
+    n_workers: int = field(default_factory=_cpu_count)
+    n_steps: int = 20
+    gamma: float = 0.99
+    lr: float = 1e-3
+    anneal_lr: bool = True
+    optimizer: Literal["adam", "rmsprop"] = "adam"
+    rmsprop_alpha: float = 0.99
+    optim_eps: float = 1e-8
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    max_grad_norm: float = 40.0
+    hidden: tuple[int, ...] = (64, 64)
+    torso: Torso = "auto"
+    seed: int = 0
+    start_method: Literal["spawn", "fork", "forkserver"] = "spawn"
+
+    def __post_init__(self) -> None:
+        if self.total_steps < 1 or self.n_workers < 1 or self.n_steps < 1:
+            raise ValueError("total_steps, n_workers and n_steps must all be at least 1")
+        self.hidden = tuple(int(h) for h in self.hidden)
+
+
+# --------------------------------------------------------------------------- model
+
+
+class ActorCritic(nn.Module):
+    """A shared torso with a policy head (logits) and a value head.
+
+    The MLP torso takes flat float vectors. The CNN torso (the A3C paper's
+    network: 16 8x8 filters with stride 4, 32 4x4 filters with stride 2, then
+    ``hidden``) takes ``(N, H, W, C)`` images in ``[0, 255]``, channel last as
+    Gymnasium gives them, and scales and transposes them itself. Either way
+    ``forward`` takes observations in the environment's own units.
+
+    Args:
+        obs_shape: shape of one observation.
+        n_actions: number of discrete actions.
+        hidden: fully connected widths.
+        torso: ``"mlp"``, ``"cnn"`` or ``"auto"`` (CNN for rank-3 observations).
+
+    Example:
+        >>> import torch
+        >>> net = ActorCritic((4,), 2)
+        >>> logits, value = net(torch.zeros(3, 4))
+        >>> logits.shape, value.shape
+        (torch.Size([3, 2]), torch.Size([3]))
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        n_actions: int,
+        hidden: Sequence[int] = (64, 64),
+        torso: Torso = "auto",
+    ) -> None:
+        super().__init__()
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.n_actions = int(n_actions)
+        self.hidden = tuple(int(h) for h in hidden)
+        if torso == "auto":
+            torso = "cnn" if len(self.obs_shape) == 3 else "mlp"
+        if torso not in ("mlp", "cnn"):
+            raise ValueError(f"torso must be 'mlp', 'cnn' or 'auto', got {torso!r}")
+        self.torso_kind: Literal["mlp", "cnn"] = torso
+        layers: list[nn.Module] = []
+        if torso == "cnn":
+            if len(self.obs_shape) != 3:
+                raise ValueError(f"the CNN torso needs (H, W, C) observations, got {obs_shape}")
+            h, w, c = self.obs_shape
+            conv = nn.Sequential(
+                nn.Conv2d(c, 16, 8, stride=4),
+                nn.ReLU(),
+                nn.Conv2d(16, 32, 4, stride=2),
+                nn.ReLU(),
+                nn.Flatten(),
+            )
+            with torch.no_grad():
+                width = int(conv(torch.zeros(1, c, h, w)).shape[1])
+            layers.append(conv)
+        else:
+            width = int(np.prod(self.obs_shape))
+            layers.append(nn.Flatten())
+        for size in self.hidden:
+            layers += [nn.Linear(width, size), nn.ReLU() if torso == "cnn" else nn.Tanh()]
+            width = size
+        self.torso = nn.Sequential(*layers)
+        self.policy_head = nn.Linear(width, self.n_actions)
+        self.value_head = nn.Linear(width, 1)
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(m.weight, gain=float(np.sqrt(2.0)))
+                nn.init.zeros_(m.bias)
+        nn.init.orthogonal_(self.policy_head.weight, gain=0.01)
+        nn.init.orthogonal_(self.value_head.weight, gain=1.0)
+
+    def _features(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float()
+        if self.torso_kind == "cnn":
+            x = x.permute(0, 3, 1, 2) / 255.0
+        return self.torso(x)  # type: ignore[no-any-return]
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits ``(N, n_actions)`` and values ``(N,)`` of a batch of observations."""
+        h = self._features(obs)
+        return self.policy_head(h), self.value_head(h).squeeze(-1)
+
+    @property
+    def policy(self) -> PolicyLogits:
+        """A plain module mapping an observation batch to logits (for ``TorchVictim``)."""
+        return PolicyLogits(self)
+
+    @property
+    def arch(self) -> dict[str, Any]:
+        """The architecture as a JSON-able dict; :meth:`from_arch` rebuilds it."""
+        return {
+            "obs_shape": list(self.obs_shape),
+            "n_actions": self.n_actions,
+            "hidden": list(self.hidden),
+            "torso": self.torso_kind,
+        }
+
+    @classmethod
+    def from_arch(cls, arch: Mapping[str, Any]) -> ActorCritic:
+        """A freshly initialised network of the architecture ``arch`` describes."""
+        missing = {"obs_shape", "n_actions", "hidden", "torso"} - set(arch)
+        if missing:
+            raise ValueError(f"arch lacks {sorted(missing)}; it comes from ActorCritic.arch")
+        return cls(arch["obs_shape"], arch["n_actions"], arch["hidden"], arch["torso"])
+
+
+class PolicyLogits(nn.Module):
+    """The policy head of an :class:`ActorCritic` alone: observations to logits."""
+
+    def __init__(self, model: ActorCritic) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model(obs)[0]  # type: ignore[no-any-return]
+
+
+def a3c_victim(
+    model: ActorCritic, observation_space: gym.Space[Any], action_space: gym.Space[Any]
+) -> TorchVictim:
+    """Wrap a trained :class:`ActorCritic` as a ``"policy"`` victim (greedy on the logits)."""
+    if tuple(observation_space.shape or ()) != model.obs_shape:
+        raise VictimError(
+            f"the model takes observations of shape {model.obs_shape}, "
+            f"the space has {observation_space.shape}"
+        )
+    if not isinstance(action_space, gym.spaces.Discrete) or int(action_space.n) != model.n_actions:
+        raise VictimError(f"the model has {model.n_actions} actions; the space is {action_space}")
+    return TorchVictim(model.policy, "policy", observation_space, action_space)
+
+
+def save_a3c(model: ActorCritic, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Save the weights as safetensors; return the architecture dict ``load_a3c`` needs.
+
+    The architecture is also stored in the file's metadata (as JSON), so
+    ``load_a3c(path)`` works without it.
+    """
+    from safetensors.torch import save_file
+
+    arch = model.arch
+    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+    save_file(tensors, str(path), metadata={"format": "jamrl-a3c", "arch": json.dumps(arch)})
+    return arch
+
+
+def load_a3c(path: str | os.PathLike[str], arch: Mapping[str, Any] | None = None) -> ActorCritic:
+    """Load an :class:`ActorCritic` saved by :func:`save_a3c`; never unpickles.
+
+    Args:
+        path: the ``.safetensors`` file.
+        arch: the dict ``save_a3c`` returned; read from the file's metadata if omitted.
+    """
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"no A3C weights at {str(path)!r}")
+    if arch is None:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        if "arch" not in meta:
+            raise ValueError(f"{path} stores no architecture; pass the dict save_a3c returned")
+        arch = json.loads(meta["arch"])
+    model = ActorCritic.from_arch(arch)
+    try:
+        model.load_state_dict(load_file(str(path)), strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"{path} does not fit the architecture {dict(arch)}: {exc}") from exc
+    return model
+
+
+# ----------------------------------------------------------------------- optimisers
+
+
+class SharedAdam(torch.optim.Adam):
+    """Adam whose moment estimates and step counts live in shared memory.
+
+    The state is created eagerly and moved to shared memory, so every worker
+    process that receives this optimiser updates the same statistics (Hogwild,
+    without a lock).
+    """
+
+    def __init__(
+        self,
+        params: Iterable[nn.Parameter],
+        lr: float = 1e-3,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        super().__init__(params, lr=lr, betas=betas, eps=eps, foreach=False)
+        for group in self.param_groups:
+            for p in group["params"]:
+                state = self.state[p]
+                state["step"] = torch.zeros((), dtype=torch.float32).share_memory_()
+                state["exp_avg"] = torch.zeros_like(p).share_memory_()
+                state["exp_avg_sq"] = torch.zeros_like(p).share_memory_()
+
+
+class SharedRMSprop(torch.optim.RMSprop):
+    """RMSProp with shared statistics ``g`` (the A3C paper's "Shared RMSProp").
+
+    ``g ← α g + (1 − α) Δθ²`` and ``θ ← θ − η Δθ / sqrt(g + ε)``, with ``g`` in
+    shared memory and updated by every worker without a lock.
+    """
+
+    def __init__(
+        self,
+        params: Iterable[nn.Parameter],
+        lr: float = 7e-4,
+        alpha: float = 0.99,
+        eps: float = 0.1,
+    ) -> None:
+        super().__init__(params, lr=lr, alpha=alpha, eps=eps, foreach=False)
+        for group in self.param_groups:
+            for p in group["params"]:
+                state = self.state[p]
+                state["step"] = torch.zeros((), dtype=torch.float32).share_memory_()
+                state["square_avg"] = torch.zeros_like(p).share_memory_()
+
+
+def _make_optimizer(model: ActorCritic, config: A3CConfig) -> torch.optim.Optimizer:
+    if config.optimizer == "adam":
+        return SharedAdam(model.parameters(), lr=config.lr, eps=config.optim_eps)
+    if config.optimizer == "rmsprop":
+        return SharedRMSprop(
+            model.parameters(), lr=config.lr, alpha=config.rmsprop_alpha, eps=config.optim_eps
+        )
+    raise ValueError(f"optimizer must be 'adam' or 'rmsprop', got {config.optimizer!r}")
+
+
+# ------------------------------------------------------------------------- results
+
+
+class Episode(NamedTuple):
+    """One finished training episode: a row of the learning curve."""
+
+    global_step: int
+    """The global step counter ``T`` when the episode ended."""
+    episode_return: float
+    length: int
+    worker: int
+    pid: int
+
+
+@dataclass(frozen=True)
+class WorkerStats:
+    """What one actor-learner did, read from the shared counters after training."""
+
+    worker: int
+    pid: int
+    steps: int
+    updates: int
+
+
+class A3CCurve(list[Episode]):
+    """The learning curve: :class:`Episode` rows sorted by ``global_step``.
+
+    ``row[0], row[1]`` are ``(global_step, episode_return)``.
+
+    Attributes:
+        workers: per-worker :class:`WorkerStats`, by worker index.
+        optimizer_steps: the shared optimiser's step count as the parent sees it
+            (equal to the total of ``updates`` unless two lock-free increments collided).
+        wall_time: seconds from starting the workers to their exit.
+    """
+
+    def __init__(
+        self,
+        rows: Iterable[Episode] = (),
+        workers: Sequence[WorkerStats] = (),
+        optimizer_steps: int = 0,
+        wall_time: float = 0.0,
+    ) -> None:
+        super().__init__(sorted(rows, key=lambda e: e.global_step))
+        self.workers = tuple(workers)
+        self.optimizer_steps = optimizer_steps
+        self.wall_time = wall_time
+
+    def returns(self) -> np.ndarray:
+        """The returns in order of ``global_step``."""
+        return np.array([e.episode_return for e in self], dtype=np.float64)
+
+
+# -------------------------------------------------------------------------- workers
+
+
+def _worker(
+    rank: int,
+    config: A3CConfig,
+    shared: ActorCritic,
+    optimizer: torch.optim.Optimizer,
+    counter: Any,
+    stats: Any,
+    messages: Any,
+    ready: Any,
+) -> None:
+    """One actor-learner (the loop of Algorithm S3); reports through ``messages``."""
+    pid = os.getpid()
+    try:
+        torch.set_num_threads(1)
+        import jamrl  # noqa: F401  (registers jamrl's scenarios in a spawned process)
+
+        seed = config.seed + rank
+        torch.manual_seed(seed)
+        rng = np.random.default_rng(seed)
+        env = gym.make(config.env_id, **config.env_kwargs)
+        env.action_space.seed(seed)
+        local = ActorCritic.from_arch(shared.arch)
+        shared_params = list(shared.parameters())
+        local_params = list(local.parameters())
+        obs, _ = env.reset(seed=seed)
+        importlib.import_module("torch._dynamo")  # optimizer.step imports it (~1 s): now
+
+        ready.wait(timeout=300.0)  # start together, or the first worker eats T_max alone
+        ep_return, ep_len, steps, updates = 0.0, 0, 0, 0
+        out_of_steps = False
+        while not out_of_steps:
+            local.load_state_dict(shared.state_dict())  # θ' = θ
+            batch_obs: list[np.ndarray] = []
+            batch_act: list[int] = []
+            batch_rew: list[float] = []
+            terminated = truncated = False
+            global_step = 0
+            for _ in range(config.n_steps):
+                with counter.get_lock():
+                    if counter.value >= config.total_steps:
+                        out_of_steps = True
+                        break
+                    counter.value += 1
+                    global_step = int(counter.value)
+                with torch.inference_mode():
+                    x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+                    probs = torch.softmax(local.policy_head(local._features(x))[0], -1).numpy()
+                action = min(int(np.searchsorted(np.cumsum(probs), rng.random())), len(probs) - 1)
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                batch_obs.append(np.asarray(obs))
+                batch_act.append(action)
+                batch_rew.append(float(reward))
+                steps += 1
+                stats[2 * rank] = steps
+                ep_return += float(reward)
+                ep_len += 1
+                obs = next_obs
+                if terminated or truncated:
+                    messages.put(("episode", rank, pid, global_step, ep_return, ep_len))
+                    ep_return, ep_len = 0.0, 0
+                    break
+            if not batch_obs:
+                break
+            if terminated:
+                bootstrap = 0.0
+            else:  # V(s_t; θ'), also at a time-limit truncation
+                with torch.no_grad():
+                    x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+                    bootstrap = float(local(x)[1][0])
+            if terminated or truncated:
+                obs, _ = env.reset()
+            returns = np.empty(len(batch_rew), dtype=np.float32)
+            ret = bootstrap
+            for i in reversed(range(len(batch_rew))):  # R ← r_i + γR
+                ret = batch_rew[i] + config.gamma * ret
+                returns[i] = ret
+            logits, values = local(torch.as_tensor(np.stack(batch_obs), dtype=torch.float32))
+            log_probs = torch.log_softmax(logits, dim=-1)
+            taken = log_probs.gather(1, torch.as_tensor(batch_act).unsqueeze(1)).squeeze(1)
+            advantage = torch.as_tensor(returns) - values
+            entropy = -(log_probs.exp() * log_probs).sum(dim=-1)
+            loss = (
+                -(taken * advantage.detach()).mean()
+                + config.value_coef * advantage.pow(2).mean()
+                - config.entropy_coef * entropy.mean()
+            )
+            local.zero_grad(set_to_none=False)
+            loss.backward()
+            nn.utils.clip_grad_norm_(local_params, config.max_grad_norm)
+            for lp, sp in zip(local_params, shared_params):
+                sp.grad = lp.grad  # dθ, applied to the shared θ below
+            if config.anneal_lr:
+                frac = max(0.0, 1.0 - global_step / config.total_steps)
+                for group in optimizer.param_groups:
+                    group["lr"] = config.lr * frac
+            optimizer.step()
+            updates += 1
+            stats[2 * rank + 1] = updates
+        env.close()
+        messages.put(("done", rank, pid, steps, updates))
+    except BaseException:
+        messages.put(("error", rank, pid, traceback.format_exc()))
+        raise SystemExit(1) from None  # reported through the queue: no second traceback
+
+
+def train_a3c(
+    config: A3CConfig, progress: Callable[[int, int], Any] | None = None
+) -> tuple[ActorCritic, A3CCurve]:
+    """Train an :class:`ActorCritic` with ``config.n_workers`` asynchronous workers.
+
+    The parent builds the shared model (``share_memory()``) and the shared
+    optimiser, starts the workers, collects finished episodes from a queue and
+    returns when every worker has stopped at the shared step budget.
+
+    Args:
+        config: the run.
+        progress: called in the parent as ``progress(steps_done, total_steps)``
+            about 5 times a second while it waits, and once at the end.
+
+    Returns:
+        The trained shared model and the learning curve (an :class:`A3CCurve`,
+        a list of :class:`Episode` rows ``(global_step, episode_return, ...)``).
+
+    Raises:
+        RuntimeError: a worker failed (its traceback is in the message).
+    """
+    env = gym.make(config.env_id, **config.env_kwargs)
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    if not isinstance(act_space, gym.spaces.Discrete):
+        raise ValueError(
+            f"A3C here needs Discrete actions; {config.env_id} has {act_space}. For the "
+            "continuous scenarios use jamrl/ReacherDiscrete-v0 or jamrl/DonkeyDiscrete-v0"
+        )
+    if not isinstance(obs_space, gym.spaces.Box):
+        raise ValueError(f"A3C here needs Box observations; {config.env_id} has {obs_space}")
+    torch.manual_seed(config.seed)
+    model = ActorCritic(obs_space.shape, int(act_space.n), config.hidden, config.torso)
+    model.share_memory()
+    optimizer = _make_optimizer(model, config)
+
+    ctx = mp.get_context(config.start_method)
+    counter = ctx.Value("q", 0)
+    stats = ctx.Array("q", 2 * config.n_workers, lock=False)
+    messages = ctx.Queue()
+    ready = ctx.Barrier(config.n_workers)
+    procs = [
+        ctx.Process(
+            target=_worker,
+            args=(rank, config, model, optimizer, counter, stats, messages, ready),
+            name=f"a3c-worker-{rank}",
+            daemon=True,
+        )
+        for rank in range(config.n_workers)
+    ]
+    rows: list[Episode] = []
+    pids: dict[int, int] = {}
+    dead_since: dict[int, float] = {}
+    start = time.perf_counter()
+    last_report = 0.0
+    try:
+        for p in procs:
+            p.start()
+        while len(pids) < config.n_workers:
+            try:
+                msg = messages.get(timeout=0.2)
+            except queue_module.Empty:
+                msg = None
+            if msg is not None:
+                kind, rank, pid = msg[0], msg[1], msg[2]
+                if kind == "episode":
+                    rows.append(Episode(msg[3], msg[4], msg[5], rank, pid))
+                elif kind == "done":
+                    pids[rank] = pid
+                else:
+                    raise RuntimeError(f"A3C worker {rank} (pid {pid}) failed:\n{msg[3]}")
+            now = time.perf_counter()
+            for rank, p in enumerate(procs):
+                if rank not in pids and p.exitcode is not None:
+                    # Give its last messages a moment to arrive before calling it dead.
+                    if now - dead_since.setdefault(rank, now) > 2.0:
+                        raise RuntimeError(
+                            f"A3C worker {rank} died with exit code {p.exitcode} and no report"
+                        )
+            if progress is not None and now - last_report >= 0.2:
+                progress(min(int(counter.value), config.total_steps), config.total_steps)
+                last_report = now
+        for p in procs:
+            p.join(timeout=10.0)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=5.0)
+        messages.close()
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(min(int(counter.value), config.total_steps), config.total_steps)
+    workers = [
+        WorkerStats(rank, pids[rank], int(stats[2 * rank]), int(stats[2 * rank + 1]))
+        for rank in range(config.n_workers)
+    ]
+    first = next(iter(model.parameters()))
+    opt_steps = int(optimizer.state[first]["step"].item())
+    return model, A3CCurve(rows, workers, opt_steps, wall)

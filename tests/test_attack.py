@@ -1,0 +1,312 @@
+"""Tests for jamrl.attack: the batched Attacker, AttackSpec and the TimedAttack wrapper."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from jamrl.attack import Attacker, AttackSpec, TimedAttack, build_attacker, episode_horizon
+from jamrl.noise import UniformNoise, ZeroNoise, make_noise
+from jamrl.timing import Always, RandomJamming, lin_potential, make_timing
+from jamrl.victims import VictimError, as_victim
+
+BOX = gym.spaces.Box(-1, 1, (4,), np.float32)
+CORE_TIMINGS = ["never", "always", "random", "lin", "wma"]
+
+
+class _BoxEnv(gym.Env):
+    """Spaces only, no spec: for building attackers."""
+
+    observation_space = BOX
+    action_space = gym.spaces.Discrete(2)
+
+
+def _box_env() -> gym.Env:
+    return _BoxEnv()
+
+
+@pytest.fixture(scope="module")
+def victim(linear_victim):
+    return linear_victim(BOX, n_actions=2, seed=2)
+
+
+def drive(attacker: Attacker, lengths: list[list[int]], seed: int) -> list[list[int]]:
+    """Run episodes of the given lengths on each row; return attacked frames per episode.
+
+    Rows step together while they have episodes left, so ``rows`` is a shrinking subset.
+    """
+    rng = np.random.default_rng(seed)
+    n = len(lengths)
+    done: list[list[int]] = [[] for _ in range(n)]
+    ep, step, count = [0] * n, np.zeros(n, int), np.zeros(n, int)
+    for row in range(n):
+        attacker.reset(row, seed=seed * 100 + row)
+    while True:
+        rows = np.array([r for r in range(n) if ep[r] < len(lengths[r])], int)
+        if len(rows) == 0:
+            return done
+        obs = rng.uniform(-1, 1, (len(rows), 4)).astype(np.float32)
+        d = attacker(obs, rows, step[rows])
+        assert d.attacked.shape == (len(rows),) and d.potential.shape == (len(rows),)
+        count[rows] += d.attacked
+        np.testing.assert_array_equal(attacker.counts[rows], count[rows])
+        if attacker.budget is not None:
+            assert (attacker.counts <= attacker.budget).all()
+        step[rows] += 1
+        for r in rows:
+            if step[r] == lengths[r][ep[r]]:
+                done[r].append(int(count[r]))
+                ep[r] += 1
+                step[r], count[r] = 0, 0
+                attacker.reset(r, seed=seed * 100 + r + 10 * ep[r])
+
+
+@settings(max_examples=40)
+@given(
+    timing=st.sampled_from(CORE_TIMINGS),
+    budget=st.none() | st.integers(0, 15),
+    lengths=st.lists(st.lists(st.integers(1, 40), min_size=1, max_size=3), min_size=1, max_size=3),
+    seed=st.integers(0, 1000),
+)
+def test_attacker_never_exceeds_the_budget(victim, timing, budget, lengths, seed):
+    horizon = 40
+    t = make_timing(timing, budget=budget, beta=0.1)
+    attacker = Attacker(victim, t, ZeroNoise(), BOX, horizon, budget, n_envs=len(lengths))
+    per_episode = drive(attacker, lengths, seed)
+    for row_lengths, row_attacks in zip(lengths, per_episode, strict=True):
+        for length, attacks in zip(row_lengths, row_attacks, strict=True):
+            assert attacks <= length
+            if budget is not None:
+                assert attacks <= budget
+            if timing == "always":
+                assert attacks == (length if budget is None else min(budget, length))
+            if timing == "never":
+                assert attacks == 0
+            if timing == "random" and length == horizon:  # a full-length episode
+                frames = 40 if budget is None else budget
+                assert attacks == min(frames, horizon)
+
+
+@pytest.mark.parametrize(("frames", "horizon"), [(40, 100), (40, 25), (7, 30), (0, 10)])
+def test_random_through_the_attacker_jams_min_h_horizon(victim, frames, horizon):
+    a = build_attacker(victim, _box_env(), "random", "zero", budget=frames, horizon=horizon)
+    assert drive(a, [[horizon] * 3], seed=1) == [[min(frames, horizon)] * 3]
+    # Without a budget, random still jams H = 40.
+    a = Attacker(victim, RandomJamming(), ZeroNoise(), BOX, horizon, None)
+    assert drive(a, [[horizon]], seed=2) == [[min(40, horizon)]]
+
+
+def test_budget_caps_random_below_its_own_h(victim):
+    a = Attacker(victim, RandomJamming(frames=30), ZeroNoise(), BOX, 50, budget=5)
+    assert drive(a, [[50, 50]], seed=0) == [[5, 5]]
+
+
+def test_always_attacks_the_first_budget_frames(victim):
+    a = Attacker(victim, Always(), ZeroNoise(), BOX, horizon=20, budget=3)
+    a.reset(0, seed=0)
+    obs = np.ones((1, 4), np.float32)
+    attacked = [bool(a(obs, np.zeros(1, int), np.array([s])).attacked[0]) for s in range(6)]
+    assert attacked == [True, True, True, False, False, False]
+    a.reset(0, seed=1)  # a new episode: the budget is back
+    assert a(obs, np.zeros(1, int), np.array([0])).attacked[0]
+    assert a.counts[0] == 1
+
+
+def test_attacker_replaces_only_attacked_rows(victim):
+    obs = np.random.default_rng(0).uniform(-1, 1, (3, 4)).astype(np.float32)
+    clean = obs.copy()
+    c = lin_potential(victim.preferences(clean), "q")
+    beta = float(np.median(c))  # exactly one row (the largest c) is attacked
+    a = Attacker(victim, make_timing("lin", beta=beta), ZeroNoise(), BOX, horizon=10, n_envs=3)
+    for row in range(3):
+        a.reset(row, seed=row)
+    d = a(obs, np.arange(3), np.zeros(3, int))
+    np.testing.assert_array_equal(obs, clean)  # the input is not modified
+    np.testing.assert_allclose(d.potential, c, rtol=1e-6)
+    np.testing.assert_array_equal(d.attacked, c == c.max())
+    for i in range(3):
+        expected = np.zeros(4) if d.attacked[i] else clean[i]
+        np.testing.assert_array_equal(d.obs[i], expected)
+    np.testing.assert_allclose(d.prefs, victim.preferences(clean))
+    np.testing.assert_array_equal(a.counts, d.attacked.astype(int))
+
+
+def test_noise_streams_are_per_row_so_batching_changes_nothing(victim):
+    noise = UniformNoise(eps=0.5)
+    obs = np.zeros((3, 4), np.float32)
+    batched = Attacker(victim, Always(), noise, BOX, horizon=10, n_envs=3)
+    for row in range(3):
+        batched.reset(row, seed=20 + row)
+    together = [batched(obs, np.arange(3), np.full(3, s)).obs for s in range(4)]
+    for row in range(3):
+        alone = Attacker(victim, Always(), noise, BOX, horizon=10, n_envs=1)
+        alone.reset(0, seed=20 + row)
+        for s in range(4):
+            out = alone(obs[:1], np.zeros(1, int), np.array([s])).obs
+            np.testing.assert_array_equal(out[0], together[s][row])
+    assert not np.array_equal(together[0][0], together[0][1])  # rows draw different noise
+
+
+def test_attacker_validates(victim, ppo_pendulum):
+    with pytest.raises(VictimError):
+        Attacker(victim, Always(), ZeroNoise(), gym.spaces.Discrete(3), horizon=10)
+    with pytest.raises(ValueError):
+        Attacker(victim, Always(), ZeroNoise(), BOX, horizon=10, budget=-1)
+    continuous = as_victim(ppo_pendulum[0])
+    space = continuous.observation_space
+    for timing in ("lin", "wma"):
+        with pytest.raises(VictimError):
+            Attacker(continuous, make_timing(timing), ZeroNoise(), space, horizon=10)
+    with pytest.raises(VictimError):
+        Attacker(continuous, Always(), make_noise("fgsm"), space, horizon=10)
+    for timing in ("random", "always", "never"):  # these need no preferences
+        for noise in ("zero", "gaussian", "uniform"):
+            a = Attacker(continuous, make_timing(timing), make_noise(noise), space, horizon=10)
+            a.reset(0, seed=0)
+            d = a(np.zeros((1, 3), np.float32), np.zeros(1, int), np.zeros(1, int))
+            assert d.prefs is None and space.contains(d.obs[0])
+
+
+def test_episode_horizon():
+    assert episode_horizon(gym.make("CartPole-v1")) == 500
+    assert episode_horizon(gym.make("CartPole-v1", max_episode_steps=77)) == 77
+    assert episode_horizon(_BoxEnv(), default=12) == 12
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        episode_horizon(_BoxEnv())
+
+
+def test_attack_spec(victim):
+    spec = AttackSpec("lin", "fgsm", budget=4, params=(("beta", 0.6), ("eps", 0.05)))
+    assert spec.label == "lin/fgsm/H=4/beta=0.6/eps=0.05"
+    assert AttackSpec().label == "never/zero"
+    a = spec.build(victim, _BoxEnv(), n_envs=2, horizon=30)
+    assert a.timing.beta == 0.6 and a.noise.eps == 0.05 and a.budget == 4
+    assert a.timing.horizon == 30 and len(a.counts) == 2
+    with pytest.raises(VictimError):  # the CartPole-shaped victim does not fit MountainCar
+        spec.build(victim, gym.make("MountainCar-v0"))
+
+
+# --- TimedAttack ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cartpole_victim(cartpole_linear_victim):
+    return cartpole_linear_victim
+
+
+def test_timed_attack_shows_noise_only_on_attacked_steps(cartpole_victim):
+    clean_env = gym.make("CartPole-v1", max_episode_steps=40)
+    env = TimedAttack(
+        gym.make("CartPole-v1", max_episode_steps=40),
+        cartpole_victim,
+        timing="random",
+        noise="uniform",
+        budget=8,
+        eps=0.2,
+    )
+    assert env.attacker.timing.horizon == 40
+    obs, info = env.reset(seed=3)
+    clean, _ = clean_env.reset(seed=3)
+    kinds, prev_attacks = [], 0
+    for _ in range(100):
+        assert set(info) >= {"attacked", "attacks", "potential"}
+        assert isinstance(info["attacked"], bool)
+        assert env.observation_space.contains(obs) and obs.dtype == np.float32
+        kinds.append(info["attacked"])
+        if info["attacked"]:
+            assert not np.array_equal(obs, clean)
+            assert np.abs(obs - clean).max() <= 0.2 + 1e-6
+            assert info["attacks"] == prev_attacks + 1
+            assert info["potential"] == 1.0
+        else:
+            np.testing.assert_array_equal(obs, clean)
+            assert info["attacks"] == prev_attacks
+            assert info["potential"] == 0.0
+        assert info["attacks"] <= 8
+        prev_attacks = info["attacks"]
+        action = int(clean[2] + clean[3] > 0)  # balance on the true state: both envs agree
+        obs, _, term, trunc, info = env.step(action)
+        clean, _, cterm, ctrunc, _ = clean_env.step(action)
+        assert (term, trunc) == (cterm, ctrunc)
+        if term or trunc:
+            break
+    assert len(kinds) == 40  # the balancing policy lasts the (shortened) episode
+    assert sum(kinds) == 8  # random: exactly H attacked frames over a full-length episode
+
+
+def test_timed_attack_budget_and_reset(cartpole_victim):
+    env = TimedAttack(gym.make("CartPole-v1"), cartpole_victim, "always", "zero", budget=3)
+    for seed in (0, 1):
+        obs, info = env.reset(seed=seed)
+        history = [(info["attacked"], info["attacks"])]
+        np.testing.assert_array_equal(obs, np.zeros(4))
+        for _ in range(5):
+            obs, _, term, trunc, info = env.step(0 if len(history) % 2 else 1)
+            history.append((info["attacked"], info["attacks"]))
+            if term or trunc:
+                break
+        assert history[:5] == [(True, 1), (True, 2), (True, 3), (False, 3), (False, 3)]
+        assert not np.array_equal(obs, np.zeros(4))
+
+
+def test_timed_attack_potential_is_the_timings_c_on_the_clean_obs(cartpole_victim):
+    clean_env = gym.make("CartPole-v1")
+    env = TimedAttack(gym.make("CartPole-v1"), cartpole_victim, "lin", "zero", beta=0.05)
+    obs, info = env.reset(seed=0)
+    clean, _ = clean_env.reset(seed=0)
+    seen = set()
+    for _ in range(30):
+        c = lin_potential(cartpole_victim.preferences(clean[None]), "q")[0]
+        assert info["potential"] == pytest.approx(c, rel=1e-6)
+        assert info["attacked"] == (c > 0.05)
+        np.testing.assert_array_equal(obs, np.zeros(4) if info["attacked"] else clean)
+        seen.add(info["attacked"])
+        obs, _, term, trunc, info = env.step(0)
+        clean, *_ = clean_env.step(0)
+        if term or trunc:
+            obs, info = env.reset(seed=1)
+            clean, _ = clean_env.reset(seed=1)
+    assert seen == {True, False}
+
+
+def test_timed_attack_is_reproducible_under_a_reset_seed(cartpole_victim):
+    def run(seed: int) -> list[tuple[bool, float]]:
+        env = TimedAttack(gym.make("CartPole-v1"), cartpole_victim, "random", "uniform", budget=20)
+        obs, info = env.reset(seed=seed)
+        out = [(info["attacked"], float(obs.sum()))]
+        for _ in range(40):
+            obs, _, term, trunc, info = env.step(1 if obs[2] > 0 else 0)
+            out.append((info["attacked"], float(obs.sum())))
+            if term or trunc:
+                obs, info = env.reset()
+        return out
+
+    assert run(5) == run(5)
+    assert run(5) != run(6)
+
+
+def test_timed_attack_adds_no_getattr_forwarding(cartpole_victim):
+    env = TimedAttack(gym.make("CartPole-v1"), cartpole_victim, "always", "zero")
+    assert not hasattr(type(env), "__getattr__")
+    assert env.get_wrapper_attr("attacker") is env.attacker
+    assert env.get_wrapper_attr("gravity") == pytest.approx(9.8)  # reaches the base env
+    assert type(env.unwrapped).__name__ == "CartPoleEnv"
+    with pytest.raises(AttributeError):
+        env.gravity  # noqa: B018 - no silent forwarding
+
+
+def test_timed_attack_rejects_a_victim_that_does_not_fit(cartpole_victim, ppo_pendulum):
+    with pytest.raises(VictimError):
+        TimedAttack(gym.make("MountainCar-v0"), cartpole_victim, "always", "zero")
+    continuous = as_victim(ppo_pendulum[0])
+    with pytest.raises(VictimError):
+        TimedAttack(gym.make("Pendulum-v1"), continuous, "lin", "zero")
+    env = TimedAttack(gym.make("Pendulum-v1"), continuous, "random", "zero", budget=2)
+    obs, info = env.reset(seed=0)
+    total = info["attacks"]
+    for _ in range(199):
+        obs, *_, info = env.step(continuous.act(obs[None])[0])
+    assert info["attacks"] == 2 and total <= 2

@@ -1,0 +1,282 @@
+"""Tests for the ``jamrl`` command: smoke runs, every error path, --version, list."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import jamrl
+from jamrl.cli import main
+
+KEYS = {
+    "mean_return",
+    "std_return",
+    "returns",
+    "attacks",
+    "attack_rate",
+    "steps",
+    "episodes",
+    "timing",
+    "noise",
+    "seconds",
+}
+
+
+def run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    """Run ``jamrl ARGS`` in-process; return (exit code, stdout, stderr)."""
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    captured = capsys.readouterr()
+    return exc.value.code, captured.out, captured.err
+
+
+def attack_json(capsys, victim: Path | str, *extra: str, env: str = "CartPole-v1") -> dict:
+    code, out, err = run(
+        ["attack", "--env", env, "--victim", str(victim), "--json", *extra], capsys
+    )
+    assert code == 0, err
+    row = json.loads(out)
+    assert set(row) >= KEYS
+    assert len(row["returns"]) == row["episodes"] == len(row["attacks"])
+    assert row["steps"] == sum(row["lengths"])
+    assert row["attack_rate"] == pytest.approx(sum(row["attacks"]) / row["steps"])
+    assert row["mean_return"] == pytest.approx(sum(row["returns"]) / row["episodes"])
+    assert row["env"] == env and row["victim"] == str(victim)
+    return row
+
+
+@pytest.fixture(scope="module")
+def dqn_zip(dqn_cartpole) -> Path:
+    return dqn_cartpole[1]
+
+
+# --- smoke ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("timing", ["never", "always", "random", "lin", "wma"])
+def test_every_timing(capsys, dqn_zip, timing):
+    row = attack_json(
+        capsys,
+        dqn_zip,
+        "--timing",
+        timing,
+        "--noise",
+        "zero",
+        "--episodes",
+        "3",
+        "--budget",
+        "4",
+        "--beta",
+        "0.2",
+    )
+    assert row["episodes"] == 3 and row["timing"] == timing and row["noise"] == "zero"
+    assert row["budget"] == 4 and max(row["attacks"]) <= 4
+    if timing == "never":
+        assert sum(row["attacks"]) == 0
+    if timing == "always":
+        assert row["attacks"] == [min(4, n) for n in row["lengths"]]
+
+
+@pytest.mark.parametrize("noise", ["zero", "gaussian", "fgsm", "shuffle", "uniform"])
+def test_every_noise(capsys, dqn_zip, noise):
+    row = attack_json(
+        capsys,
+        dqn_zip,
+        "--timing",
+        "always",
+        "--noise",
+        noise,
+        "--episodes",
+        "2",
+        "--eps",
+        "0.1",
+        "--sigma",
+        "0.8",
+        "--seed",
+        "5",
+    )
+    assert row["noise"] == noise and row["seed"] == 5
+    assert row["attacks"] == row["lengths"]  # no budget: every frame
+
+
+def test_default_attack_is_random_zero_and_json_is_reproducible(capsys, dqn_zip):
+    a = attack_json(capsys, dqn_zip, "--episodes", "3", "--seed", "1")
+    b = attack_json(capsys, dqn_zip, "--episodes", "3", "--seed", "1", "--n-envs", "3")
+    assert (a["timing"], a["noise"], a["episodes"]) == ("random", "zero", 3)
+    assert a["returns"] == b["returns"] and a["attacks"] == b["attacks"]
+
+
+def test_ppo_victim(capsys, ppo_cartpole):
+    row = attack_json(
+        capsys, ppo_cartpole[1], "--timing", "wma", "--noise", "fgsm", "--episodes", "2"
+    )
+    assert row["timing"] == "wma"
+    row = attack_json(capsys, f"ppo:{ppo_cartpole[1]}", "--timing", "lin", "--episodes", "2")
+    assert row["timing"] == "lin"
+
+
+def test_continuous_victim_with_random_zero(capsys, ppo_pendulum):
+    row = attack_json(
+        capsys,
+        ppo_pendulum[1],
+        "--timing",
+        "random",
+        "--noise",
+        "zero",
+        "--budget",
+        "5",
+        "--episodes",
+        "1",
+        env="Pendulum-v1",
+    )
+    assert row["attacks"] == [5] and row["lengths"] == [200]
+
+
+def test_table_output(capsys, dqn_zip):
+    code, out, _ = run(
+        [
+            "attack",
+            "--env",
+            "CartPole-v1",
+            "--victim",
+            str(dqn_zip),
+            "--episodes",
+            "2",
+            "--timing",
+            "always",
+        ],
+        capsys,
+    )
+    assert code == 0
+    assert "always" in out and "zero" in out and "100.0%" in out
+
+
+# --- error paths ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def corrupt_zip(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cli") / "corrupt.zip"
+    path.write_bytes(b"PK\x03\x04 definitely not a model" * 20)
+    return path
+
+
+ERRORS = {  # name: (extra arguments, a piece of the message)
+    "unknown env": (["--env", "NoSuchEnv-v0"], "unknown environment"),
+    "unknown namespaced env": (["--env", "jamrl/NoSuch-v0"], "unknown environment"),
+    "unknown timing": (["--timing", "bogus"], "unknown timing"),
+    "unknown noise": (["--noise", "bogus"], "unknown noise"),
+    "negative budget": (["--budget", "-1"], "--budget"),
+    "zero eps": (["--eps", "0"], "--eps"),
+    "negative eps": (["--eps", "-0.3"], "--eps"),
+    "beta above 1": (["--beta", "1.5"], "--beta"),
+    "beta below 0": (["--beta", "-0.1"], "--beta"),
+    "zero sigma": (["--sigma", "0"], "--sigma"),
+    "zero episodes": (["--episodes", "0"], "--episodes"),
+    "zero n-envs": (["--n-envs", "0"], "--n-envs"),
+    "fractional budget": (["--budget", "2.5"], "--budget"),
+    "non-numeric budget": (["--budget", "lots"], "--budget"),
+    "non-numeric eps": (["--eps", "big"], "--eps"),
+    "unknown option": (["--frobnicate", "1"], "--frobnicate"),
+    "obs mismatch (MountainCar)": (["--env", "MountainCar-v0"], "shape"),
+    "obs mismatch (Acrobot)": (["--env", "Acrobot-v1"], "shape"),
+}
+
+
+def assert_one_error_line(code: int, err: str) -> str:
+    assert code == 2
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+@pytest.mark.parametrize(("extra", "message"), list(ERRORS.values()), ids=list(ERRORS))
+def test_bad_input_exits_2_with_one_error_line(capsys, dqn_zip, extra, message):
+    args = ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--episodes", "1"]
+    code, out, err = run([*args, *extra], capsys)
+    assert message in assert_one_error_line(code, err)
+    assert out == ""
+
+
+def test_bad_victims(capsys, tmp_path, corrupt_zip, dqn_zip):
+    cases = {
+        str(tmp_path / "missing.zip"): "not found",
+        f"dqn:{tmp_path / 'missing.zip'}": "not found",
+        str(corrupt_zip): "corrupt.zip",
+        f"dqn:{corrupt_zip}": "corrupt.zip",
+    }
+    for victim, message in cases.items():
+        code, out, err = run(["attack", "--env", "CartPole-v1", "--victim", victim], capsys)
+        assert message in assert_one_error_line(code, err)
+        assert out == ""
+
+
+@pytest.mark.parametrize(
+    ("timing", "noise"), [("lin", "zero"), ("wma", "zero"), ("random", "fgsm")]
+)
+def test_preference_attacks_refuse_a_continuous_victim(capsys, ppo_pendulum, timing, noise):
+    args = [
+        "attack",
+        "--env",
+        "Pendulum-v1",
+        "--victim",
+        str(ppo_pendulum[1]),
+        "--timing",
+        timing,
+        "--noise",
+        noise,
+        "--episodes",
+        "1",
+    ]
+    code, _, err = run(args, capsys)
+    line = assert_one_error_line(code, err)
+    assert "continuous" in line or "discrete" in line
+
+
+def test_missing_required_option(capsys):
+    code, _, err = run(["attack", "--env", "CartPole-v1"], capsys)
+    assert "victim" in assert_one_error_line(code, err)
+
+
+# --- version, list, the real entry point ----------------------------------------------------
+
+
+def test_version(capsys):
+    code, out, _ = run(["--version"], capsys)
+    assert code == 0
+    assert out.strip() == f"jamrl {jamrl.__version__}"
+
+
+def test_list_json(capsys):
+    code, out, _ = run(["list", "--json"], capsys)
+    assert code == 0
+    data = json.loads(out)
+    assert {"never", "always", "random", "lin", "wma"} <= set(data["timings"])
+    assert {"zero", "gaussian", "fgsm", "shuffle", "uniform"} <= set(data["noises"])
+    assert {"jamrl/Reacher-v0", "jamrl/Banana-v0", "jamrl/Donkey-v0"} <= set(data["scenarios"])
+    assert all(isinstance(v, str) and v for v in data["timings"].values())
+
+
+def _entry_point() -> list[str]:
+    script = Path(sys.executable).with_name("jamrl")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "from jamrl.cli import main; main()"]  # pragma: no cover
+
+
+def test_installed_command(corrupt_zip):
+    bad = subprocess.run(
+        [*_entry_point(), "attack", "--env", "CartPole-v1", "--victim", str(corrupt_zip)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2
+    assert "Traceback" not in bad.stderr
+    assert sum(line.startswith("error: ") for line in bad.stderr.splitlines()) == 1
