@@ -152,7 +152,8 @@ def test_table_output(capsys, dqn_zip):
         capsys,
     )
     assert code == 0
-    assert "always" in out and "zero" in out and "100.0%" in out
+    assert "always" in out and "zero" in out and "timing" in out
+    assert not out.lstrip().startswith("{")  # a table, not JSON
 
 
 # --- error paths ----------------------------------------------------------------------------

@@ -204,6 +204,14 @@ def test_load_victim_corrupt_files(tmp_path, dqn_cartpole):
     with pytest.raises(VictimError):
         load_victim(str(not_sb3))
 
+    # Zips whose ``data`` entry is JSON, but not SB3's layout.
+    for i, payload in enumerate(["[1, 2]", '{"policy_class": "DQNPolicy"}', "\xff\xfe", "{"]):
+        odd = tmp_path / f"odd{i}.zip"
+        with zipfile.ZipFile(odd, "w") as z:
+            z.writestr("data", payload)
+        with pytest.raises(VictimError):
+            load_victim(str(odd))
+
     _, good = dqn_cartpole
     truncated = tmp_path / "truncated.zip"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from jamrl.noise import Noise, make_noise
-from jamrl.timing import Timing, make_timing
+from jamrl.timing import BlackBoxView, Timing, make_timing
 from jamrl.victims import Victim, VictimError, check_compatible
 
 
@@ -85,8 +85,12 @@ class Attacker:
         self.space: gym.spaces.Box = observation_space
         self.budget = budget
         self.counts = np.zeros(n_envs, int)
+        self.horizon = horizon
+        act_shape = () if d is not None else tuple(space.shape or ())
+        self.last_actions = np.full((n_envs, *act_shape), -1 if d is not None else 0.0)
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
         self._seen_key, self._seen_actions = b"", np.zeros(0, int)
+        self._obs = np.zeros((0, *observation_space.shape))
         self._one_pass = (
             timing.needs_preferences
             and victim.kind != "continuous"
@@ -98,12 +102,14 @@ class Attacker:
     def reset(self, row: int, seed: int) -> None:
         """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
         self.counts[row] = 0
+        self.last_actions[row] = -1 if self.last_actions.ndim == 1 else 0.0
         ss = np.random.SeedSequence(seed).spawn(2)
         self.timing.reset(row, int(ss[0].generate_state(1)[0]))
         self._rngs[row] = np.random.default_rng(ss[1])
 
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
         """Decide and apply the attack for a batch of rows at their episode steps."""
+        self._obs = obs
         prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
         attacked, potential = self._decide(rows, steps, prefs)
         out = obs
@@ -123,12 +129,26 @@ class Attacker:
         self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """The timing's decision, held to the budget; counts the attacked frames."""
-        attacked, potential = self.timing.decide(rows, steps, prefs)
+        view = self._view(rows, steps) if self.timing.needs_view else None
+        attacked, potential = self.timing.decide(rows, steps, prefs, view)
         attacked = np.asarray(attacked, bool)
         if self.budget is not None:
             attacked &= self.counts[rows] < self.budget
         self.counts[rows[attacked]] += 1
         return attacked, np.asarray(potential, float)
+
+    def _view(self, rows: np.ndarray, steps: np.ndarray) -> BlackBoxView:
+        left = self.horizon if self.budget is None else self.budget
+        return BlackBoxView(
+            obs=self._obs,
+            last_actions=self.last_actions[rows],
+            remaining=left - self.counts[rows],
+            elapsed=steps / self.horizon,
+        )
+
+    def record_actions(self, rows: np.ndarray, actions: np.ndarray) -> None:
+        """Remember what the victim did: a black-box timing sees it next step."""
+        self.last_actions[rows] = actions
 
     def act(
         self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
@@ -141,6 +161,13 @@ class Attacker:
         observation with a victim-independent, deterministic noise the clean and
         noisy batches go through the victim in one call.
         """
+        actions, d = self._act(obs, rows, steps)
+        self.record_actions(rows, actions)
+        return actions, d
+
+    def _act(
+        self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
+    ) -> tuple[np.ndarray, StepDecision]:
         victim = self.victim
         if victim.kind == "continuous" or not self.timing.needs_preferences:
             d = self(obs, rows, steps)
@@ -162,6 +189,7 @@ class Attacker:
         self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
     ) -> tuple[np.ndarray, StepDecision]:
         """Clean and noisy views through the victim together; the timing picks."""
+        self._obs = obs
         noisy = self.noise(obs, self.space, self._rngs[0], self.victim)
         both = self.victim.preferences(np.concatenate([obs, noisy]))
         prefs, noisy_prefs = both[: len(obs)], both[len(obs) :]
@@ -287,6 +315,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         return self._jam(obs, info)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        self.attacker.record_actions(self._rows, np.asarray(action)[None])
         obs, reward, terminated, truncated, info = self.env.step(action)
         obs, info = self._jam(obs, info)
         return obs, reward, terminated, truncated, info

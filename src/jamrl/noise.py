@@ -206,7 +206,7 @@ class FGSMNoise(Noise):
         with torch.enable_grad():
             prefs = victim.torch_preferences(x)
             target = prefs.detach().argmax(dim=-1)
-            loss = torch.nn.functional.cross_entropy(prefs, target)
+            loss = torch.nn.functional.cross_entropy(prefs, target, reduction="sum")
             (grad,) = torch.autograd.grad(loss, x)
         step = self.eps * _scale(space) * grad.sign().cpu().numpy()
         return to_space(obs.astype(np.float64) + step, space)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol, runtime_checkable
@@ -145,12 +146,6 @@ class ContinuousSB3Victim:
         raise VictimError("FGSM needs discrete-action preferences; this victim is continuous")
 
 
-def _needs_transpose(policy_space: gym.Space[Any], obs_shape: tuple[int, ...]) -> bool:
-    """SB3 trains image policies channel-first behind ``VecTransposeImage``."""
-    shape = policy_space.shape or ()
-    return len(obs_shape) == 3 and tuple(shape) == (obs_shape[2], obs_shape[0], obs_shape[1])
-
-
 def _sb3_layout(x: torch.Tensor, policy: Any) -> torch.Tensor:
     """Put a channel-last image batch into the channel-first layout SB3 trained on."""
     if x.dim() == 4 and tuple(policy.observation_space.shape) == (
@@ -260,14 +255,17 @@ def _sb3_algo_of(path: Path) -> str:
     try:
         with zipfile.ZipFile(path) as archive:
             data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError, zlib.error) as exc:
         raise VictimError(f"{path} is not a Stable-Baselines3 model file ({exc})") from exc
-    module = str(data.get("policy_class", {}).get("__module__", ""))
+    policy_class = data.get("policy_class", {}) if isinstance(data, dict) else None
+    if not isinstance(policy_class, dict):  # valid JSON, but not SB3's layout
+        raise VictimError(f"{path} is not a Stable-Baselines3 model file (bad 'data' entry)")
+    module = str(policy_class.get("__module__", ""))
     for algo in _SB3_ALGOS:
         if f".{algo}." in module:
             return algo
-    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy
-        return "ppo"
+    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy;
+        return "ppo" if "clip_range" in data else "a2c"  # only PPO saves a clip range
     raise VictimError(f"{path}: cannot tell which algorithm saved it; prefix it, e.g. dqn:{path}")
 
 
@@ -303,7 +301,9 @@ def load_victim(spec: str) -> Victim:
     return from_sb3(model)
 
 
-def check_compatible(victim: Victim, env_obs_space: gym.Space[Any], env_act_space: gym.Space[Any]) -> None:
+def check_compatible(
+    victim: Victim, env_obs_space: gym.Space[Any], env_act_space: gym.Space[Any]
+) -> None:
     """Raise ``VictimError`` unless the victim's spaces fit the environment's."""
     v_shape, e_shape = victim.observation_space.shape, env_obs_space.shape
     if v_shape != e_shape:

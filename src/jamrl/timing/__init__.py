@@ -10,7 +10,7 @@ from __future__ import annotations
 import inspect
 from typing import Any
 
-from jamrl.timing.base import Timing
+from jamrl.timing.base import BlackBoxView, Timing
 from jamrl.timing.bounds import Always, Never
 from jamrl.timing.lin import Lin, lin_potential
 from jamrl.timing.random_jamming import RandomJamming
@@ -38,6 +38,7 @@ def make_timing(name: str, **params: Any) -> Timing:
 
 __all__ = [
     "TIMINGS",
+    "BlackBoxView",
     "WMA",
     "Always",
     "Lin",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -32,6 +33,24 @@ def softmax(x: np.ndarray) -> np.ndarray:
     return np.asarray(z / z.sum(axis=-1, keepdims=True))
 
 
+@dataclass(frozen=True)
+class BlackBoxView:
+    """What a black-box attacker sees at a step, and nothing of the victim's insides.
+
+    Attributes:
+        obs: the clean observations, ``(n, *obs_shape)``.
+        last_actions: the victim's previous actions, ``(n,)`` for discrete
+            actions (-1 at an episode's first step) or ``(n, k)`` for continuous.
+        remaining: attacked frames left in each row's budget (the horizon if none).
+        elapsed: each row's step divided by the horizon T.
+    """
+
+    obs: np.ndarray
+    last_actions: np.ndarray
+    remaining: np.ndarray
+    elapsed: np.ndarray
+
+
 class Timing(ABC):
     """Decides, step by step, which environments to attack.
 
@@ -43,6 +62,7 @@ class Timing(ABC):
 
     name: ClassVar[str]
     needs_preferences: ClassVar[bool] = False
+    needs_view: ClassVar[bool] = False
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         """Allocate state for ``n_envs`` rows; ``horizon`` is the episode length T."""
@@ -53,7 +73,11 @@ class Timing(ABC):
 
     @abstractmethod
     def decide(
-        self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None
+        self,
+        rows: np.ndarray,
+        steps: np.ndarray,
+        prefs: np.ndarray | None,
+        view: BlackBoxView | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Attack mask and potential for ``rows`` at episode steps ``steps``.
 
@@ -62,6 +86,8 @@ class Timing(ABC):
             steps: each row's step within its episode, shape ``(n,)``.
             prefs: the victim's preferences on the clean observations
                 ``(n, n_actions)``, or None when ``needs_preferences`` is False.
+            view: what a black-box attacker observes, or None when
+                ``needs_view`` is False.
 
         Returns:
             ``(attack, c)``: a bool mask and a float potential, both ``(n,)``.

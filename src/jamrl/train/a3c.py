@@ -41,6 +41,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import pickle
 import queue as queue_module
 import time
 import traceback
@@ -89,14 +90,16 @@ class A3CConfig:
         env_kwargs: keyword arguments for ``gym.make``.
         total_steps: ``T_max``, environment steps summed over all workers.
         n_workers: actor-learner processes (default: ``os.cpu_count()``).
-        n_steps: ``t_max``, the longest rollout between two updates.
+        n_steps: ``t_max``, the longest rollout between two updates (the paper: 5;
+            on CartPole 5 learns several times faster per step than 20).
         gamma: discount factor.
         lr: initial learning rate, annealed linearly to 0 when ``anneal_lr``.
         anneal_lr: anneal the learning rate to 0 over ``total_steps``.
         optimizer: ``"adam"`` (:class:`SharedAdam`) or ``"rmsprop"``
             (:class:`SharedRMSprop`, the paper's shared-statistics RMSProp).
         rmsprop_alpha: RMSProp decay (the paper: 0.99).
-        optim_eps: the optimiser's epsilon (Adam: 1e-8 is usual; the paper's RMSProp: 0.1).
+        optim_eps: the optimiser's epsilon; ``None`` picks 1e-8 for Adam and 1e-5 for
+            RMSProp (the paper's 0.1 suits its summed, not averaged, Atari losses).
         entropy_coef: ``β``, weight of the entropy bonus (the paper: 0.01).
         value_coef: weight of the critic's squared-error loss.
         max_grad_norm: clip each worker's gradient to this global norm (the paper: 40).
@@ -112,13 +115,13 @@ class A3CConfig:
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     total_steps: int = 200_000
     n_workers: int = field(default_factory=_cpu_count)
-    n_steps: int = 20
+    n_steps: int = 5
     gamma: float = 0.99
     lr: float = 1e-3
     anneal_lr: bool = True
     optimizer: Literal["adam", "rmsprop"] = "adam"
     rmsprop_alpha: float = 0.99
-    optim_eps: float = 1e-8
+    optim_eps: float | None = None
     entropy_coef: float = 0.01
     value_coef: float = 0.5
     max_grad_norm: float = 40.0
@@ -356,11 +359,15 @@ class SharedRMSprop(torch.optim.RMSprop):
 
 
 def _make_optimizer(model: ActorCritic, config: A3CConfig) -> torch.optim.Optimizer:
+    eps = config.optim_eps
     if config.optimizer == "adam":
-        return SharedAdam(model.parameters(), lr=config.lr, eps=config.optim_eps)
+        return SharedAdam(model.parameters(), lr=config.lr, eps=1e-8 if eps is None else eps)
     if config.optimizer == "rmsprop":
         return SharedRMSprop(
-            model.parameters(), lr=config.lr, alpha=config.rmsprop_alpha, eps=config.optim_eps
+            model.parameters(),
+            lr=config.lr,
+            alpha=config.rmsprop_alpha,
+            eps=1e-5 if eps is None else eps,
         )
     raise ValueError(f"optimizer must be 'adam' or 'rmsprop', got {config.optimizer!r}")
 
@@ -430,6 +437,7 @@ def _worker(
     stats: Any,
     messages: Any,
     ready: Any,
+    env_spec: gym.envs.registration.EnvSpec | str,
 ) -> None:
     """One actor-learner (the loop of Algorithm S3); reports through ``messages``."""
     pid = os.getpid()
@@ -440,7 +448,7 @@ def _worker(
         seed = config.seed + rank
         torch.manual_seed(seed)
         rng = np.random.default_rng(seed)
-        env = gym.make(config.env_id, **config.env_kwargs)
+        env = gym.make(env_spec, **config.env_kwargs)
         env.action_space.seed(seed)
         local = ActorCritic.from_arch(shared.arch)
         shared_params = list(shared.parameters())
@@ -562,6 +570,13 @@ def train_a3c(
     model.share_memory()
     optimizer = _make_optimizer(model, config)
 
+    # Hand the workers the parent's registration, so that ids registered at run time
+    # (not on import) work in spawned workers too; fall back to the id if it won't pickle.
+    env_spec: gym.envs.registration.EnvSpec | str = gym.spec(config.env_id)
+    try:
+        pickle.dumps(env_spec)
+    except Exception:
+        env_spec = config.env_id
     ctx = mp.get_context(config.start_method)
     counter = ctx.Value("q", 0)
     stats = ctx.Array("q", 2 * config.n_workers, lock=False)
@@ -570,7 +585,7 @@ def train_a3c(
     procs = [
         ctx.Process(
             target=_worker,
-            args=(rank, config, model, optimizer, counter, stats, messages, ready),
+            args=(rank, config, model, optimizer, counter, stats, messages, ready, env_spec),
             name=f"a3c-worker-{rank}",
             daemon=True,
         )

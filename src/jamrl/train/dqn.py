@@ -33,18 +33,18 @@ class DQNRecipe:
 DQN_RECIPES: dict[str, DQNRecipe] = {
     "jamrl/Banana-v0": DQNRecipe(
         "jamrl/Banana-v0",
-        steps=250_000,
+        steps=500_000,
         hidden=(128, 128),
         sb3={
-            "learning_rate": 5e-4,
-            "buffer_size": 100_000,
-            "learning_starts": 5_000,
+            "learning_rate": 3e-4,
+            "buffer_size": 200_000,
+            "learning_starts": 10_000,
             "batch_size": 64,
             "gamma": 0.99,
             "train_freq": 4,
             "target_update_interval": 1_000,
-            "exploration_fraction": 0.4,
-            "exploration_final_eps": 0.02,
+            "exploration_fraction": 0.2,
+            "exploration_final_eps": 0.01,
         },
     ),
     "jamrl/ReacherDiscrete-v0": DQNRecipe(
