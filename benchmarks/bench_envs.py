@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import jamrl  # noqa: F401 - registers the scenarios
-from jamrl.envs import SCENARIOS, reference_policy
+from jamrl.envs import reference_policy
 
 TARGETS = {"jamrl/Banana-v0": 10_000, "jamrl/Reacher-v0": 5_000, "jamrl/Donkey-v0": 2_000}
 
@@ -66,7 +66,7 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     print(f"# {platform.machine()}, {args.steps} random steps, best of 3")
     print(f"{'scenario':<20}{'steps/s':>10}{'target':>9}  {'reference (mean ± std)':<24}")
-    for env_id in SCENARIOS:
+    for env_id in TARGETS:
         rate = steps_per_second(env_id, args.steps)
         mean, std = reference_score(env_id, args.episodes)
         ok = "ok" if rate >= TARGETS[env_id] else "MISSED"

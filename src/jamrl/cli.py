@@ -67,9 +67,15 @@ def progress_bar(
     )
     bar = Progress(*columns, console=err, transient=True)
     task: list[Any] = []
+    logged = [0.0]
 
     def update(done: int, total: int) -> None:
         elapsed = time.perf_counter() - start
+        if not err.is_terminal:  # a log file: one plain line every 30 s
+            if elapsed - logged[0] >= 30 or done == total:
+                logged[0] = elapsed
+                print(f"{label}: {done}/{total} after {elapsed:.0f} s", file=sys.stderr, flush=True)
+            return
         if not task and elapsed < delay:
             return
         if not task:

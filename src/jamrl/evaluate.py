@@ -247,8 +247,8 @@ def _rollout(
         if not done.any():
             continue
         seeds: list[int | None] = [None] * n
-        for row in np.flatnonzero(done):
-            ep = episode_of[row]
+        for row in (int(r) for r in np.flatnonzero(done)):
+            ep = int(episode_of[row])
             if ep < episodes:
                 returns[ep], lengths[ep] = ret_of[row], step_of[row]
                 attacks[ep] = attacker.counts[row] if attacker is not None else 0

@@ -92,7 +92,7 @@ class ZeroNoise(Noise):
 
     name: ClassVar[str] = "zero"
 
-    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+    def __call__(self, obs, space, rng, victim=None):
         return to_space(np.zeros_like(obs, dtype=np.float64), space)
 
 
@@ -118,7 +118,7 @@ class GaussianNoise(Noise):
         if not self.sigma > 0:
             raise ValueError(f"sigma must be > 0, got {self.sigma}")
 
-    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+    def __call__(self, obs, space, rng, victim=None):
         x = obs.astype(np.float64)
         if _is_image(space):  # (n, H, W, C): K_h @ X @ K_w^T per image and channel
             h, w = space.shape[0], space.shape[1]
@@ -141,7 +141,7 @@ class ShuffleNoise(Noise):
     name: ClassVar[str] = "shuffle"
     uses_rng: ClassVar[bool] = True
 
-    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+    def __call__(self, obs, space, rng, victim=None):
         n = len(obs)
         if _is_image(space):
             h, w, c = space.shape
@@ -166,7 +166,7 @@ class UniformNoise(Noise):
         if not self.eps > 0:
             raise ValueError(f"eps must be > 0, got {self.eps}")
 
-    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+    def __call__(self, obs, space, rng, victim=None):
         e = self.eps * _scale(space)
         return to_space(obs + rng.uniform(-e, e, size=obs.shape), space)
 
@@ -198,7 +198,7 @@ class FGSMNoise(Noise):
         if not self.eps > 0:
             raise ValueError(f"eps must be > 0, got {self.eps}")
 
-    def __call__(self, obs, space, rng, victim=None):  # type: ignore[no-untyped-def]
+    def __call__(self, obs, space, rng, victim=None):
         if victim is None or victim.kind == "continuous":
             raise VictimError("fgsm needs a victim with discrete-action preferences")
         device = getattr(victim, "device", torch.device("cpu"))

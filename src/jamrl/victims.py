@@ -90,8 +90,8 @@ class TorchVictim:
             raise VictimError("a TorchVictim needs a Discrete action space")
         self.module = module.eval()
         self.kind: PreferenceKind = kind
-        self.observation_space = observation_space
-        self.action_space = action_space
+        self.observation_space: gym.Space[Any] = observation_space
+        self.action_space: gym.Space[Any] = action_space
         self._transform = obs_transform
         self.device = next(iter(module.parameters()), torch.zeros(0)).device
 
@@ -175,7 +175,7 @@ class _SB3PolicyLogits(nn.Module):
         self.policy = policy
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.policy.get_distribution(x).distribution.logits  # type: ignore[no-any-return]
+        return self.policy.get_distribution(x).distribution.logits
 
 
 def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
@@ -186,7 +186,7 @@ def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
         low = np.moveaxis(policy_space.low, 0, -1)
         high = np.moveaxis(policy_space.high, 0, -1)
         if shape[0] < shape[1] and shape[0] < shape[2]:
-            return gym.spaces.Box(low, high, (h, w, c), policy_space.dtype)  # type: ignore[arg-type]
+            return gym.spaces.Box(low, high, (h, w, c), policy_space.dtype)
     return policy_space
 
 
@@ -293,7 +293,7 @@ def load_victim(spec: str) -> Victim:
     algo = algo or _sb3_algo_of(path)
     import stable_baselines3 as sb3
 
-    cls = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
+    cls: Any = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
     try:
         model = cls.load(str(path), device="cpu")
     except Exception as exc:  # SB3 raises many kinds on a corrupt file

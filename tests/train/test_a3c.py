@@ -6,6 +6,7 @@ import math
 import multiprocessing
 import os
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,8 +30,11 @@ from jamrl.victims import TorchVictim, VictimError
 SMOKE = A3CConfig("CartPole-v1", total_steps=3000, n_workers=2, n_steps=5, seed=7)
 
 
+Trained = tuple[ActorCritic, A3CCurve, list[tuple[int, int]]]
+
+
 @pytest.fixture(scope="module")
-def trained() -> tuple[ActorCritic, A3CCurve, list[tuple[int, int]]]:
+def trained() -> Trained:
     calls: list[tuple[int, int]] = []
     model, curve = train_a3c(SMOKE, progress=lambda done, total: calls.append((done, total)))
     return model, curve, calls
@@ -51,7 +55,7 @@ def test_config_defaults() -> None:
         A3CConfig(n_steps=0)
 
 
-def test_training_runs_in_several_worker_processes(trained) -> None:
+def test_training_runs_in_several_worker_processes(trained: Trained) -> None:
     _, curve, _ = trained
     pids = {w.pid for w in curve.workers}
     assert len(curve.workers) == 2 and len(pids) == 2
@@ -60,7 +64,7 @@ def test_training_runs_in_several_worker_processes(trained) -> None:
     assert {e.worker for e in curve} == {0, 1}
 
 
-def test_steps_and_updates_add_up(trained) -> None:
+def test_steps_and_updates_add_up(trained: Trained) -> None:
     _, curve, _ = trained
     steps = [w.steps for w in curve.workers]
     assert sum(steps) == SMOKE.total_steps  # the shared counter stops exactly at T_max
@@ -74,12 +78,12 @@ def test_steps_and_updates_add_up(trained) -> None:
     assert 0.95 * total_updates <= curve.optimizer_steps <= total_updates
 
 
-def test_the_curve_is_sorted_and_consistent(trained) -> None:
+def test_the_curve_is_sorted_and_consistent(trained: Trained) -> None:
     _, curve, _ = trained
     assert isinstance(curve, list) and len(curve) > 10
     global_steps = [row[0] for row in curve]
     assert global_steps == sorted(global_steps)
-    assert 0 < global_steps[0] and global_steps[-1] <= SMOKE.total_steps
+    assert global_steps[0] > 0 and global_steps[-1] <= SMOKE.total_steps
     assert sum(e.length for e in curve) <= SMOKE.total_steps
     for e in curve:  # CartPole pays +1 a step
         assert e.episode_return == pytest.approx(e.length)
@@ -87,16 +91,16 @@ def test_the_curve_is_sorted_and_consistent(trained) -> None:
     assert curve.wall_time > 0
 
 
-def test_workers_update_the_parents_model(trained) -> None:
+def test_workers_update_the_parents_model(trained: Trained) -> None:
     model, _, _ = trained
     before = initial_model(SMOKE)
     changed = [
-        not torch.equal(a, b) for a, b in zip(before.parameters(), model.parameters())
+        not torch.equal(a, b) for a, b in zip(before.parameters(), model.parameters(), strict=True)
     ]
     assert all(changed)
 
 
-def test_progress_is_reported_up_to_the_total(trained) -> None:
+def test_progress_is_reported_up_to_the_total(trained: Trained) -> None:
     _, _, calls = trained
     assert calls and calls[-1] == (SMOKE.total_steps, SMOKE.total_steps)
     done = [d for d, _ in calls]
@@ -112,14 +116,15 @@ def test_one_worker_with_shared_rmsprop_counts_every_update() -> None:
     assert worker.steps == 400
     assert curve.optimizer_steps == worker.updates  # no concurrent increments to lose
     assert not all(
-        torch.equal(a, b) for a, b in zip(initial_model(config).parameters(), model.parameters())
+        torch.equal(a, b)
+        for a, b in zip(initial_model(config).parameters(), model.parameters(), strict=True)
     )
 
 
 class CrashesInWorkers(CartPoleEnv):
     """CartPole that fails to reset anywhere but in the test process."""
 
-    def reset(self, **kwargs):  # type: ignore[no-untyped-def]
+    def reset(self, **kwargs: Any) -> Any:
         if multiprocessing.parent_process() is not None:
             raise RuntimeError("boom in a worker")
         return super().reset(**kwargs)
@@ -129,7 +134,11 @@ def test_ids_registered_at_run_time_reach_the_workers() -> None:
     # Registered in this process only, with a callable entry point: the workers get
     # the parent's EnvSpec rather than looking the id up in their own registry.
     if "test/ParentOnly-v0" not in gym.registry:
-        gym.register("test/ParentOnly-v0", entry_point=CartPoleEnv, max_episode_steps=50)
+        gym.register(
+            "test/ParentOnly-v0",
+            entry_point=CartPoleEnv,  # type: ignore[arg-type]
+            max_episode_steps=50,
+        )
     _, curve = train_a3c(A3CConfig("test/ParentOnly-v0", total_steps=200, n_workers=1))
     assert sum(w.steps for w in curve.workers) == 200
     assert max(e.length for e in curve) <= 50
@@ -137,9 +146,9 @@ def test_ids_registered_at_run_time_reach_the_workers() -> None:
 
 def test_a_failing_worker_raises_with_its_traceback() -> None:
     if "test/CrashesInWorkers-v0" not in gym.registry:
-        gym.register("test/CrashesInWorkers-v0", entry_point=CrashesInWorkers)
+        gym.register("test/CrashesInWorkers-v0", entry_point=CrashesInWorkers)  # type: ignore[arg-type]
     config = A3CConfig("test/CrashesInWorkers-v0", total_steps=100, n_workers=2)
-    with pytest.raises(RuntimeError, match="(?s)worker.*boom in a worker"):
+    with pytest.raises(RuntimeError, match=r"(?s)worker.*boom in a worker"):
         train_a3c(config)
 
 
@@ -224,7 +233,7 @@ def test_victim_acts_greedily_on_the_logits() -> None:
         a3c_victim(model, gym.spaces.Box(-1, 1, (5,)), gym.spaces.Discrete(3))
 
 
-def test_trained_model_as_victim_plays_cartpole(trained) -> None:
+def test_trained_model_as_victim_plays_cartpole(trained: Trained) -> None:
     model, _, _ = trained
     env = gym.make("CartPole-v1")
     victim = a3c_victim(model, env.observation_space, env.action_space)

@@ -67,7 +67,9 @@ def nearest_action(actions: NDArray[np.floating[Any]], action: ArrayLike) -> int
     return int(np.argmin(((actions.reshape(len(actions), -1) - a) ** 2).sum(axis=1)))
 
 
-class DiscreteActions(gym.ActionWrapper[Any, np.int64, Any], gym.utils.RecordConstructorArgs):
+class DiscreteActions(
+    gym.ActionWrapper[Any, int | np.integer[Any], Any], gym.utils.RecordConstructorArgs
+):
     """Replace a continuous action space by ``Discrete(len(actions))``.
 
     Action ``i`` of the wrapped environment sends ``actions[i]`` to the inner one.
@@ -113,7 +115,7 @@ class DiscreteActions(gym.ActionWrapper[Any, np.int64, Any], gym.utils.RecordCon
         self.actions = table
         self.action_space = gym.spaces.Discrete(len(table))
 
-    def action(self, action: np.int64 | int) -> Any:
+    def action(self, action: int | np.integer[Any]) -> Any:
         """The continuous action that discrete ``action`` stands for."""
         i = int(action)
         if not 0 <= i < len(self.actions):

@@ -14,7 +14,7 @@ class Never(Timing):
 
     name: ClassVar[str] = "never"
 
-    def decide(self, rows, steps, prefs, view=None):  # type: ignore[no-untyped-def]
+    def decide(self, rows, steps, prefs, view=None):
         return np.zeros(len(rows), bool), np.zeros(len(rows))
 
 
@@ -23,5 +23,5 @@ class Always(Timing):
 
     name: ClassVar[str] = "always"
 
-    def decide(self, rows, steps, prefs, view=None):  # type: ignore[no-untyped-def]
+    def decide(self, rows, steps, prefs, view=None):
         return np.ones(len(rows), bool), np.ones(len(rows))

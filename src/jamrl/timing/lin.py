@@ -39,6 +39,6 @@ class Lin(Timing):
             raise ValueError(f"temperature must be > 0, got {temperature}")
         self.beta, self.temperature = beta, temperature
 
-    def decide(self, rows, steps, prefs, view=None):  # type: ignore[no-untyped-def]
+    def decide(self, rows, steps, prefs, view=None):
         c = lin_potential(prefs, self.kind, self.temperature)
         return c > self.beta, c

@@ -43,6 +43,6 @@ class RandomJamming(Timing):
         picks = rng.choice(self.horizon, size=min(self.frames, self.horizon), replace=False)
         self._schedule[row, picks] = True
 
-    def decide(self, rows, steps, prefs, view=None):  # type: ignore[no-untyped-def]
+    def decide(self, rows, steps, prefs, view=None):
         attack = self._schedule[rows, np.minimum(steps, self.horizon)]
         return attack, attack.astype(float)

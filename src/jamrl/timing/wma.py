@@ -84,7 +84,7 @@ class WMA(Timing):
         if not self.carry_weights:
             self.log_w[row] = -math.log(self.log_w.shape[1])
 
-    def decide(self, rows, steps, prefs, view=None):  # type: ignore[no-untyped-def]
+    def decide(self, rows, steps, prefs, view=None):
         c = wma_potential(self.log_w[rows], prefs, self.kind)
         self.log_w[rows] = wma_update(self.log_w[rows], prefs, self.eta)
         return c > self.beta, c

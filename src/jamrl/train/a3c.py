@@ -27,19 +27,20 @@ and it is unavailable off Linux. Spawned workers re-import this module, so a
 script that calls :func:`train_a3c` must do so under ``if __name__ == "__main__":``.
 
 Training is asynchronous, hence not reproducible bit for bit even with fixed
-seeds: each worker ``i`` seeds torch, numpy, its environment and its action space
-with ``seed + i``, but the interleaving of updates is up to the OS.
+seeds: each worker ``i`` seeds torch, the numpy generator it samples actions with,
+its environment and its action space with ``seed + i``, but the interleaving of updates is up to the OS.
 
 Example:
-    >>> from jamrl.train.a3c import A3CConfig, train_a3c, a3c_victim
-    >>> model, curve = train_a3c(A3CConfig("CartPole-v1", total_steps=200, n_workers=2))
-    ... # doctest: +SKIP
+    >>> from jamrl.train.a3c import A3CConfig, train_a3c
+    >>> config = A3CConfig("CartPole-v1", total_steps=150_000, n_workers=2)
+    >>> model, curve = train_a3c(config)  # doctest: +SKIP
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import multiprocessing
 import os
 import pickle
 import queue as queue_module
@@ -53,7 +54,7 @@ from typing import Any, Literal, NamedTuple
 import gymnasium as gym
 import numpy as np
 import torch
-import torch.multiprocessing as mp
+import torch.multiprocessing  # registers torch's shared-memory pickling of tensors
 from torch import nn
 
 from jamrl.victims import TorchVictim, VictimError
@@ -205,7 +206,8 @@ class ActorCritic(nn.Module):
         for m in self.modules():
             if isinstance(m, (nn.Linear, nn.Conv2d)):
                 nn.init.orthogonal_(m.weight, gain=float(np.sqrt(2.0)))
-                nn.init.zeros_(m.bias)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
         nn.init.orthogonal_(self.policy_head.weight, gain=0.01)
         nn.init.orthogonal_(self.value_head.weight, gain=1.0)
 
@@ -213,12 +215,16 @@ class ActorCritic(nn.Module):
         x = obs.float()
         if self.torso_kind == "cnn":
             x = x.permute(0, 3, 1, 2) / 255.0
-        return self.torso(x)  # type: ignore[no-any-return]
+        return self.torso(x)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits ``(N, n_actions)`` and values ``(N,)`` of a batch of observations."""
         h = self._features(obs)
         return self.policy_head(h), self.value_head(h).squeeze(-1)
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy's logits alone (skips the value head)."""
+        return self.policy_head(self._features(obs))
 
     @property
     def policy(self) -> PolicyLogits:
@@ -252,7 +258,7 @@ class PolicyLogits(nn.Module):
         self.model = model
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model(obs)[0]  # type: ignore[no-any-return]
+        return self.model.logits(obs)
 
 
 def a3c_victim(
@@ -475,10 +481,10 @@ def _worker(
                     global_step = int(counter.value)
                 with torch.inference_mode():
                     x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
-                    probs = torch.softmax(local.policy_head(local._features(x))[0], -1).numpy()
+                    probs = torch.softmax(local.logits(x)[0], dim=-1).numpy()
                 action = min(int(np.searchsorted(np.cumsum(probs), rng.random())), len(probs) - 1)
                 next_obs, reward, terminated, truncated, _ = env.step(action)
-                batch_obs.append(np.asarray(obs))
+                batch_obs.append(np.array(obs))  # a copy: envs may reuse their buffers
                 batch_act.append(action)
                 batch_rew.append(float(reward))
                 steps += 1
@@ -518,7 +524,7 @@ def _worker(
             local.zero_grad(set_to_none=False)
             loss.backward()
             nn.utils.clip_grad_norm_(local_params, config.max_grad_norm)
-            for lp, sp in zip(local_params, shared_params):
+            for lp, sp in zip(local_params, shared_params, strict=True):
                 sp.grad = lp.grad  # dθ, applied to the shared θ below
             if config.anneal_lr:
                 frac = max(0.0, 1.0 - global_step / config.total_steps)
@@ -577,7 +583,7 @@ def train_a3c(
         pickle.dumps(env_spec)
     except Exception:
         env_spec = config.env_id
-    ctx = mp.get_context(config.start_method)
+    ctx: Any = multiprocessing.get_context(config.start_method)  # typeshed: no .Process
     counter = ctx.Value("q", 0)
     stats = ctx.Array("q", 2 * config.n_workers, lock=False)
     messages = ctx.Queue()
@@ -614,12 +620,16 @@ def train_a3c(
                     raise RuntimeError(f"A3C worker {rank} (pid {pid}) failed:\n{msg[3]}")
             now = time.perf_counter()
             for rank, p in enumerate(procs):
-                if rank not in pids and p.exitcode is not None:
-                    # Give its last messages a moment to arrive before calling it dead.
-                    if now - dead_since.setdefault(rank, now) > 2.0:
-                        raise RuntimeError(
-                            f"A3C worker {rank} died with exit code {p.exitcode} and no report"
-                        )
+                # A worker that exited without a report gets a moment for its last
+                # messages to arrive before it is called dead.
+                if (
+                    rank not in pids
+                    and p.exitcode is not None
+                    and now - dead_since.setdefault(rank, now) > 2.0
+                ):
+                    raise RuntimeError(
+                        f"A3C worker {rank} died with exit code {p.exitcode} and no report"
+                    )
             if progress is not None and now - last_report >= 0.2:
                 progress(min(int(counter.value), config.total_steps), config.total_steps)
                 last_report = now

@@ -46,7 +46,7 @@ def _victim(module: torch.nn.Module, kind: str, env_id: str) -> Victim:
     env = gym.make(env_id)
     try:
         space = env.observation_space
-        return TorchVictim(module, kind, space, env.action_space)  # type: ignore[arg-type,return-value]
+        return TorchVictim(module, kind, space, env.action_space)  # type: ignore[arg-type]
     finally:
         env.close()
 

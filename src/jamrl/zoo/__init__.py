@@ -42,7 +42,7 @@ def manifest(name: str) -> dict[str, Any]:
     if not path.is_file():
         known = ", ".join(names()) or "none yet"
         raise VictimError(f"no zoo entry {name!r}; the zoo has: {known}")
-    return json.loads(path.read_text())  # type: ignore[no-any-return]
+    return dict(json.loads(path.read_text()))
 
 
 def _weights(name: str, meta: dict[str, Any]) -> dict[str, torch.Tensor]:

@@ -43,7 +43,7 @@ class _NatureCNN(nn.Module):
         self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.linear(self.cnn(x))  # type: ignore[no-any-return]
+        return self.linear(self.cnn(x))
 
 
 class CnnQ(nn.Module):
@@ -60,7 +60,7 @@ class CnnQ(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x.permute(0, 3, 1, 2) / 255.0
-        return self.q_net(self.features_extractor(x))  # type: ignore[no-any-return]
+        return self.q_net(self.features_extractor(x))
 
 
 def build(arch: dict[str, Any]) -> nn.Module:
