@@ -23,7 +23,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    help="Measure how fragile a trained RL agent is when its sensors are jammed at the worst moments.",
+    help="How fragile is a trained RL agent when its sensors are jammed at the worst moments?",
 )
 console = Console()
 err = Console(stderr=True)

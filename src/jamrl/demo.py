@@ -66,7 +66,7 @@ def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
 
 def demo_cells() -> list[AttackSpec | None]:
     """The clean baseline, then every attacking timing x every noise."""
-    attacking = [t for t in TIMINGS if t != "never"]
+    attacking = [t for t in TIMINGS if t not in ("never", "pepg")]  # pepg needs an adversary
     return [None, *(AttackSpec(t, n) for t in attacking for n in NOISES)]
 
 

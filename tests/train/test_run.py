@@ -21,8 +21,14 @@ def test_tiny_training_writes_a_loadable_entry(tmp_path: Path, algo: str, monkey
         assert out.with_suffix(suffix).is_file(), suffix
     saved = json.loads(out.with_suffix(".json").read_text())
     assert saved["train"]["steps"] == 600
-    assert saved["train"]["command"].split()[:6] == ["jamrl", "train", "--env", "CartPole-v1",
-                                                     "--algo", algo]
+    assert saved["train"]["command"].split()[:6] == [
+        "jamrl",
+        "train",
+        "--env",
+        "CartPole-v1",
+        "--algo",
+        algo,
+    ]
     assert saved["clean"]["episodes"] == 3
     assert len(saved["probe"]["actions"]) == 5
     assert reload_check(meta, load_file(str(out.with_suffix(".safetensors"))))

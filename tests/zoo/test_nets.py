@@ -24,7 +24,9 @@ class _ImageEnv(gym.Env):
 
 
 def test_mlp_export_matches_sb3_q_values() -> None:
-    model = DQN("MlpPolicy", "CartPole-v1", policy_kwargs={"net_arch": [16, 8]}, seed=0, device="cpu")
+    model = DQN(
+        "MlpPolicy", "CartPole-v1", policy_kwargs={"net_arch": [16, 8]}, seed=0, device="cpu"
+    )
     module, arch = export_q_network(model)
     assert arch == {"kind": "mlp-q", "obs_shape": [4], "n_actions": 2, "hidden": [16, 8]}
     rebuilt = build(arch)
@@ -36,7 +38,9 @@ def test_mlp_export_matches_sb3_q_values() -> None:
 
 def test_cnn_export_matches_sb3_on_channel_last_images() -> None:
     kwargs = {"net_arch": [], "features_extractor_kwargs": {"features_dim": 32}}
-    model = DQN("CnnPolicy", _ImageEnv(), policy_kwargs=kwargs, buffer_size=100, seed=0, device="cpu")
+    model = DQN(
+        "CnnPolicy", _ImageEnv(), policy_kwargs=kwargs, buffer_size=100, seed=0, device="cpu"
+    )
     module, arch = export_q_network(model)
     assert arch["kind"] == "cnn-q" and arch["obs_shape"] == [40, 40, 3]
     assert isinstance(module, CnnQ)

@@ -13,11 +13,12 @@ from typing import Any
 from jamrl.timing.base import BlackBoxView, Timing
 from jamrl.timing.bounds import Always, Never
 from jamrl.timing.lin import Lin, lin_potential
+from jamrl.timing.pepg import PEPGTiming
 from jamrl.timing.random_jamming import RandomJamming
 from jamrl.timing.wma import WMA, wma_potential, wma_update
 
 TIMINGS: dict[str, type[Timing]] = {
-    cls.name: cls for cls in (Never, Always, RandomJamming, Lin, WMA)
+    cls.name: cls for cls in (Never, Always, RandomJamming, Lin, WMA, PEPGTiming)
 }
 
 
@@ -38,11 +39,12 @@ def make_timing(name: str, **params: Any) -> Timing:
 
 __all__ = [
     "TIMINGS",
-    "BlackBoxView",
     "WMA",
     "Always",
+    "BlackBoxView",
     "Lin",
     "Never",
+    "PEPGTiming",
     "RandomJamming",
     "Timing",
     "lin_potential",

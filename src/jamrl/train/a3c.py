@@ -28,7 +28,8 @@ script that calls :func:`train_a3c` must do so under ``if __name__ == "__main__"
 
 Training is asynchronous, hence not reproducible bit for bit even with fixed
 seeds: each worker ``i`` seeds torch, the numpy generator it samples actions with,
-its environment and its action space with ``seed + i``, but the interleaving of updates is up to the OS.
+its environment and its action space with ``seed + i``, but the interleaving of
+updates is up to the OS.
 
 Example:
     >>> from jamrl.train.a3c import A3CConfig, train_a3c

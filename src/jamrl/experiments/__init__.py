@@ -1,0 +1,18 @@
+"""Experiments: grids of cells, a resumable SQLite store, local and Ray backends, reports.
+
+* ``reproduce(out_dir, quick=...)`` runs the paper's Table 1 grid and writes
+  ``table1.md``, ``results.csv``, ``fig1.png``, ``fig3.png`` and ``report.md``.
+* ``sweep(grid_toml, out_dir, ...)`` runs any ``GRID.toml`` (see
+  ``jamrl.experiments.grid``), with ``budget_sweep.png`` for several budgets.
+
+Both resume: the store keys each episode by its cell's configuration hash and
+its seed. ``import jamrl`` does not import this package.
+"""
+
+from __future__ import annotations
+
+from jamrl.experiments.grid import GridError
+from jamrl.experiments.reproduce import reproduce
+from jamrl.experiments.sweep import sweep
+
+__all__ = ["GridError", "reproduce", "sweep"]

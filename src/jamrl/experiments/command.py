@@ -1,0 +1,103 @@
+"""The ``jamrl reproduce`` and ``jamrl sweep`` commands (registered in ``jamrl.cli``).
+
+Both are thin: they check their options, show one progress bar on stderr and
+print where the files went. Bad input raises ``jamrl.cli.CLIError``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+BACKEND_HELP = "local (a process pool, one worker per core) or ray."
+WORKERS_HELP = "Worker processes (default: one per core; for ray, the local Ray's CPUs)."
+ADDRESS_HELP = "Ray cluster address to connect to, e.g. ray://head:10001 (with --backend ray)."
+
+
+def _cli_error(message: str) -> Exception:
+    from jamrl.cli import CLIError
+
+    return CLIError(message)
+
+
+def _check(backend: str, workers: int | None, address: str | None) -> None:
+    from jamrl.experiments.runners import BACKENDS
+
+    if backend not in BACKENDS:
+        raise _cli_error(f"unknown --backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+    if workers is not None and workers < 1:
+        raise _cli_error(f"--workers must be >= 1, got {workers}")
+    if address is not None and backend != "ray":
+        raise _cli_error("--address is for the ray backend: add --backend ray")
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise _cli_error("--backend ray needs Ray: pip install 'jamrl[ray]'")
+
+
+def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) -> None:
+    from rich.console import Console
+
+    console = Console()
+    for name, path in files.items():
+        console.print(f"{name}: {path}")
+    console.print(f"done in {seconds:.1f} s")
+    if failures:
+        err = Console(stderr=True)
+        err.print(f"{len(failures)} task(s) failed (see report.md); first: {failures[0]}")
+
+
+def reproduce_cmd(
+    quick: Annotated[
+        bool, typer.Option("--quick", help="3 episodes per cell and noise instead of 10.")
+    ] = False,
+    out: Annotated[Path, typer.Option(help="Experiment folder; a rerun into it resumes.")] = Path(
+        "reproduce"
+    ),
+    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "local",
+    workers: Annotated[int | None, typer.Option(help=WORKERS_HELP)] = None,
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
+) -> None:
+    """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
+    from jamrl.experiments.progress import progress_bar
+    from jamrl.experiments.reproduce import reproduce
+
+    _check(backend, workers, address)
+    try:
+        with progress_bar("table1" + (" (quick)" if quick else "")) as update:
+            result = reproduce(out, quick, backend, workers, address, progress=update)
+    except (RuntimeError, ValueError) as exc:
+        raise _cli_error(str(exc)) from exc
+    _print_files(result.files, result.run.wall_seconds, result.run.failures)
+
+
+def sweep_cmd(
+    grid: Annotated[Path, typer.Argument(help="The GRID.toml describing the axes.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Experiment folder (default: GRID's name + '-results').")
+    ] = None,
+    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "local",
+    workers: Annotated[int | None, typer.Option(help=WORKERS_HELP)] = None,
+    address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
+) -> None:
+    """Run any grid of envs x victims x timings x noises x budgets x betas x seeds."""
+    from jamrl.experiments.grid import GridError
+    from jamrl.experiments.progress import progress_bar
+    from jamrl.experiments.sweep import sweep
+
+    _check(backend, workers, address)
+    if not grid.is_file():
+        raise _cli_error(f"grid file {str(grid)!r} not found")
+    folder = out if out is not None else Path(f"{grid.stem}-results")
+    result: Any
+    try:
+        with progress_bar(grid.stem) as update:
+            result = sweep(grid, folder, backend, workers, address, progress=update)
+    except GridError as exc:
+        raise _cli_error(f"{grid}: {exc}") from exc
+    except (RuntimeError, ValueError) as exc:
+        raise _cli_error(str(exc)) from exc
+    _print_files(result.files, result.run.wall_seconds, result.run.failures)

@@ -1,0 +1,466 @@
+"""Grids of experiment cells and the ``GRID.toml`` format that describes them.
+
+A **cell** is one configuration — environment, victim, timing, noise, budget,
+attack parameters — run for ``episodes`` episodes seeded ``seed, seed + 1, ...``.
+Its ``key`` hashes the configuration (and the victim's weights) but not the
+seeds, so one episode is identified everywhere by ``(key, episode seed)``: two
+grids that share a cell share its episodes, and a grown grid reuses them.
+
+A ``GRID.toml`` names the axes of a grid; the cells are their product::
+
+    name = "cartpole-tiny"
+    envs = ["CartPole-v1"]               # Gymnasium ids or banana / reacher / donkey
+    victims = ["models/dqn.zip"]          # victim specs; paths relative to the TOML
+    timings = ["none", "random", "lin"]   # "none": the clean baseline
+    noises = ["zero", "fgsm"]
+    budgets = ["none", 10, 40]            # attacked frames per episode; "none": no cap
+    betas = [0.3]                         # for the timings that take a threshold
+    seeds = [0]                           # base seeds; episode i uses seed + i
+    episodes = 5
+    n_envs = 5                            # environments stepped together in a cell
+
+    [params]                              # more attack parameters (eps, sigma, adversary...)
+    eps = 0.3
+
+``load_grid`` refuses a malformed file with a ``GridError`` naming the field,
+before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import inspect
+import itertools
+import json
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from jamrl.attack import AttackSpec
+
+if sys.version_info >= (3, 11):  # pragma: no cover - the branch depends on the interpreter
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+NO_ATTACK = "none"
+"""The timing name of a clean (baseline) cell: no attacker at all."""
+
+SCENARIO_ENVS: dict[str, str] = {
+    "banana": "jamrl/Banana-v0",
+    "reacher": "jamrl/ReacherDiscrete-v0",
+    "donkey": "jamrl/DonkeyDiscrete-v0",
+}
+"""Short scenario names and the (discrete-action) environments their victims act on."""
+
+DEFAULT_N_ENVS = 10
+KEYS = (
+    "name",
+    "envs",
+    "victims",
+    "timings",
+    "noises",
+    "budgets",
+    "betas",
+    "seeds",
+    "episodes",
+    "n_envs",
+    "params",
+)
+
+
+class GridError(ValueError):
+    """A grid cannot be run as written; the message names the field."""
+
+
+Params = tuple[tuple[str, Any], ...]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One configuration of the grid, run for ``episodes`` episodes from ``seed``.
+
+    Attributes:
+        env: a Gymnasium id.
+        victim: a victim spec (``zoo:NAME``, ``PATH.zip``, ``dqn:PATH``...).
+        timing: a timing name, or ``"none"`` for a clean run.
+        noise: a noise name (``"none"`` for a clean run).
+        budget: at most this many attacked frames per episode (None: no cap).
+        params: attack parameters, sorted by name (``beta``, ``adversary``...).
+        seed: the first episode's seed.
+        episodes: how many episodes.
+        fingerprint: hashes of the weights the specs point to (part of the key).
+        env_kwargs: keyword arguments for ``gym.make`` (part of the key).
+        missing: why the cell cannot run (e.g. ``"missing zoo:banana-dqn"``), or None.
+
+    Example:
+        >>> c = Cell("CartPole-v1", "dqn.zip", "random", "zero", 40, seed=0, episodes=3)
+        >>> c.seeds, len(c.key)
+        ([0, 1, 2], 16)
+    """
+
+    env: str
+    victim: str
+    timing: str = NO_ATTACK
+    noise: str = NO_ATTACK
+    budget: int | None = None
+    params: Params = ()
+    seed: int = 0
+    episodes: int = 10
+    fingerprint: tuple[tuple[str, str], ...] = ()
+    env_kwargs: Params = ()
+    missing: str | None = None
+
+    def config(self) -> dict[str, Any]:
+        """Everything that decides an episode's outcome, besides its seed."""
+        return {
+            "env": self.env,
+            "victim": self.victim,
+            "timing": self.timing,
+            "noise": self.noise,
+            "budget": self.budget,
+            "params": dict(self.params),
+            "env_kwargs": dict(self.env_kwargs),
+            "fingerprint": dict(self.fingerprint),
+        }
+
+    @property
+    def key(self) -> str:
+        """The configuration hash: 16 hex digits of a SHA-256 over ``config()``."""
+        text = json.dumps(self.config(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.episodes))
+
+    @property
+    def attacked(self) -> bool:
+        return self.timing != NO_ATTACK
+
+    def param(self, name: str, default: Any = None) -> Any:
+        return dict(self.params).get(name, default)
+
+    def attack_spec(self) -> AttackSpec | None:
+        """The ``AttackSpec`` of this cell, or None for a clean cell."""
+        if not self.attacked:
+            return None
+        return AttackSpec(self.timing, self.noise, self.budget, self.params)
+
+    @property
+    def label(self) -> str:
+        if not self.attacked:
+            return "none"
+        spec = self.attack_spec()
+        assert spec is not None
+        return spec.label
+
+
+@dataclass
+class Grid:
+    """An ordered list of cells (duplicates removed) and how to run them."""
+
+    cells: list[Cell]
+    name: str = "grid"
+    n_envs: int = DEFAULT_N_ENVS
+    budgets: list[int | None] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        seen: set[tuple[str, int, int, str | None]] = set()
+        unique = []
+        for c in self.cells:
+            ident = (c.key, c.seed, c.episodes, c.missing)
+            if ident not in seen:
+                seen.add(ident)
+                unique.append(c)
+        self.cells = unique
+
+    @property
+    def runnable(self) -> list[Cell]:
+        return [c for c in self.cells if c.missing is None]
+
+    @property
+    def missing(self) -> list[Cell]:
+        return [c for c in self.cells if c.missing is not None]
+
+
+# --- victims and their fingerprints -----------------------------------------------------
+
+
+def zoo_name(spec: str) -> str | None:
+    return spec[4:] if spec.startswith("zoo:") else None
+
+
+def spec_path(spec: str) -> Path | None:
+    """The file a non-zoo victim spec points to (``dqn:PATH`` or ``PATH``)."""
+    if spec.startswith("zoo:"):
+        return None
+    algo, _, rest = spec.partition(":")
+    if rest and algo.lower() in ("dqn", "ppo", "a2c"):
+        return Path(rest)
+    return Path(spec)
+
+
+def fingerprint(spec: str) -> str | None:
+    """SHA-256 of the weights behind a spec, or None if they are not there.
+
+    For ``zoo:NAME`` the manifest's recorded hash; for a file its contents' hash.
+    """
+    name = zoo_name(spec)
+    if name is not None:
+        from jamrl import zoo
+
+        manifest = zoo.ZOO_DIR / f"{name}.json"
+        if not manifest.is_file():
+            return None
+        meta = json.loads(manifest.read_text())
+        return str(meta.get("sha256", "")) or None
+    path = spec_path(spec)
+    if path is None or not path.is_file():
+        return None
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def zoo_env(spec: str) -> str | None:
+    """The environment a zoo victim's manifest names, if it is in the zoo."""
+    name = zoo_name(spec)
+    if name is None:
+        return None
+    from jamrl import zoo
+
+    path = zoo.ZOO_DIR / f"{name}.json"
+    if not path.is_file():
+        return None
+    env = json.loads(path.read_text()).get("env")
+    return str(env) if env else None
+
+
+def make_cell(
+    env: str,
+    victim: str,
+    timing: str = NO_ATTACK,
+    noise: str = NO_ATTACK,
+    budget: int | None = None,
+    params: Mapping[str, Any] | None = None,
+    seed: int = 0,
+    episodes: int = 10,
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> Cell:
+    """A cell with its fingerprints filled in and ``missing`` set when a spec is absent.
+
+    Only the parameters that the timing or noise takes are kept (so that a
+    ``beta`` never splits two random cells apart); a clean cell keeps none.
+    """
+    kept = accepted_params(timing, noise, params or {})
+    if timing == NO_ATTACK:
+        noise, budget = NO_ATTACK, None
+    specs = {"victim": victim}
+    if isinstance(kept.get("adversary"), str):
+        specs["adversary"] = kept["adversary"]
+    prints, missing = [], None
+    for role, spec in specs.items():
+        digest = fingerprint(spec)
+        if digest is None:
+            if zoo_name(spec) is not None:
+                missing = missing or f"missing {spec}"
+            else:
+                missing = missing or f"missing file {spec}"
+        else:
+            prints.append((role, digest))
+    return Cell(
+        env,
+        victim,
+        timing,
+        noise,
+        budget,
+        tuple(sorted(kept.items())),
+        seed,
+        episodes,
+        tuple(prints),
+        tuple(sorted((env_kwargs or {}).items())),
+        missing,
+    )
+
+
+def accepted_params(timing: str, noise: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """The subset of ``params`` that the timing's or the noise's constructor takes."""
+    if timing == NO_ATTACK:
+        return {}
+    names = _timing_params(timing) | _noise_params(noise)
+    return {k: v for k, v in params.items() if k in names and v is not None}
+
+
+def _timing_params(timing: str) -> set[str]:
+    from jamrl.timing import TIMINGS
+
+    cls = TIMINGS.get(timing)
+    if cls is None:  # not registered (yet): it cannot be filtered, keep what it is given
+        return {"adversary"} if timing == "pepg" else set()
+    return set(inspect.signature(cls.__init__).parameters) - {"self", "budget", "frames"}
+
+
+def _noise_params(noise: str) -> set[str]:
+    from jamrl.noise import NOISES
+
+    cls = NOISES.get(noise)
+    if cls is None:
+        return set()
+    return {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+
+
+# --- GRID.toml ----------------------------------------------------------------------------
+
+
+def load_grid(path: str | Path) -> Grid:
+    """Read and validate a ``GRID.toml``; raise ``GridError`` naming the bad field."""
+    path = Path(path)
+    if not path.is_file():
+        raise GridError(f"grid file {str(path)!r} not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise GridError(f"{path}: not valid TOML ({exc})") from exc
+    return parse_grid(data, base=path.parent, default_name=path.stem)
+
+
+def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str = "grid") -> Grid:
+    """Build a grid from parsed TOML; relative victim paths are taken from ``base``."""
+    import jamrl  # noqa: F401 - registers the scenarios, so their ids validate
+    from jamrl.noise import NOISES
+    from jamrl.timing import TIMINGS
+
+    unknown = sorted(set(data) - set(KEYS))
+    if unknown:
+        raise GridError(f"unknown key {unknown[0]!r}; a grid takes: {', '.join(KEYS)}")
+    name = _str(data.get("name", default_name), "name")
+    victims = [_victim(v, i, base) for i, v in enumerate(_list(data, "victims", None))]
+    envs = [_env(e, i) for i, e in enumerate(_list(data, "envs", []))] if "envs" in data else []
+    if "envs" in data and not envs:
+        raise GridError("envs: must not be empty (or leave it out to use zoo victims' envs)")
+    timings = [
+        _choice(t, f"timings[{i}]", [NO_ATTACK, *TIMINGS], "timing")
+        for i, t in enumerate(_list(data, "timings", None))
+    ]
+    noises = [
+        _choice(n, f"noises[{i}]", list(NOISES), "noise")
+        for i, n in enumerate(_list(data, "noises", ["zero"]))
+    ]
+    budgets = [_budget(b, i) for i, b in enumerate(_list(data, "budgets", ["none"]))]
+    betas = [_beta(b, i) for i, b in enumerate(_list(data, "betas", [0.3]))]
+    seeds = [_int(s, f"seeds[{i}]", 0) for i, s in enumerate(_list(data, "seeds", [0]))]
+    episodes = _int(data.get("episodes", 10), "episodes", 1)
+    n_envs = _int(data.get("n_envs", DEFAULT_N_ENVS), "n_envs", 1)
+    params = data.get("params", {})
+    if not isinstance(params, dict):
+        raise GridError(f"params: must be a table of name = value, got {type(params).__name__}")
+    params = dict(params)
+    for k, v in params.items():
+        if isinstance(v, (dict, list)):
+            raise GridError(f"params.{k}: must be a number or a string")
+        if k == "beta":
+            raise GridError("params.beta: use the betas axis")
+    if "adversary" in params:
+        params["adversary"] = _victim(params["adversary"], None, base, "params.adversary")
+    pairs = []
+    for i, victim in enumerate(victims):
+        if envs:
+            pairs += [(e, victim) for e in envs]
+            continue
+        env = zoo_env(victim)
+        if env is None and zoo_name(victim) is None:
+            raise GridError(f"victims[{i}]: {victim} is not a zoo victim; give envs = [...]")
+        pairs.append((env or "unknown", victim))
+    cells = [
+        make_cell(env, victim, timing, noise, budget, {**params, "beta": beta}, seed, episodes)
+        for (env, victim), seed, timing, noise, budget, beta in itertools.product(
+            pairs, seeds, timings, noises, budgets, betas
+        )
+    ]
+    return Grid(cells, name=name, n_envs=n_envs, budgets=budgets)
+
+
+def _list(data: Mapping[str, Any], key: str, default: list[Any] | None) -> list[Any]:
+    if key not in data:
+        if default is None:
+            raise GridError(f"{key}: missing; the grid needs a list of {key}")
+        return default
+    value = data[key]
+    if not isinstance(value, list):
+        raise GridError(f"{key}: must be a list, got {type(value).__name__} {value!r}")
+    if not value and key != "envs":
+        raise GridError(f"{key}: must not be empty")
+    return value
+
+
+def _str(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise GridError(f"{where}: must be a non-empty string, got {value!r}")
+    return value
+
+
+def _int(value: Any, where: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise GridError(f"{where}: must be an integer, got {value!r}")
+    if value < minimum:
+        raise GridError(f"{where}: must be >= {minimum}, got {value}")
+    return value
+
+
+def _choice(value: Any, where: str, allowed: Sequence[str], what: str) -> str:
+    value = _str(value, where)
+    if value not in allowed:
+        raise GridError(f"{where}: unknown {what} {value!r}; choose one of: {', '.join(allowed)}")
+    return value
+
+
+def _budget(value: Any, i: int) -> int | None:
+    if value == "none":
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise GridError(f'budgets[{i}]: must be an integer >= 0 or "none", got {value!r}')
+    return _int(value, f"budgets[{i}]", 0)
+
+
+def _beta(value: Any, i: int) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise GridError(f"betas[{i}]: must be a number in [0, 1], got {value!r}")
+    if not 0.0 <= float(value) <= 1.0:
+        raise GridError(f"betas[{i}]: must be in [0, 1] (the paper uses 0.3), got {value}")
+    return float(value)
+
+
+def _env(value: Any, i: int) -> str:
+    import gymnasium as gym
+
+    value = _str(value, f"envs[{i}]")
+    env_id = SCENARIO_ENVS.get(value, value)
+    if env_id not in gym.registry:
+        short = ", ".join(SCENARIO_ENVS)
+        raise GridError(f"envs[{i}]: unknown environment {value!r}; use a Gymnasium id or {short}")
+    return env_id
+
+
+def _victim(value: Any, i: int | None, base: Path, where: str | None = None) -> str:
+    where = where or f"victims[{i}]"
+    spec = _str(value, where)
+    if spec.startswith("zoo:"):
+        return spec
+    path = spec_path(spec)
+    assert path is not None
+    if not path.is_absolute():
+        path = (base / path).resolve()
+    if not path.is_file():
+        raise GridError(f"{where}: victim file {str(path)!r} not found")
+    algo, _, rest = spec.partition(":")
+    prefix = f"{algo}:" if rest and algo.lower() in ("dqn", "ppo", "a2c") else ""
+    return f"{prefix}{path}"
+
+
+def cells_by_key(cells: Iterable[Cell]) -> dict[str, list[Cell]]:
+    out: dict[str, list[Cell]] = {}
+    for c in cells:
+        out.setdefault(c.key, []).append(c)
+    return out

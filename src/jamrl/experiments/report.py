@@ -1,0 +1,309 @@
+"""Reports derived from the store: ``results.csv``, Markdown tables, ``report.md``.
+
+Nothing here runs an episode: every number is read back from the SQLite store,
+so a report can be rebuilt at any time from an experiment folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from jamrl.experiments.grid import Cell, Grid
+from jamrl.experiments.store import CellStats, Store
+
+CSV_COLUMNS = (
+    "cell",
+    "env",
+    "victim",
+    "timing",
+    "noise",
+    "budget",
+    "beta",
+    "adversary",
+    "params",
+    "seed",
+    "episode",
+    "return",
+    "attacks",
+    "steps",
+    "status",
+)
+"""``results.csv``: one row per episode; ``seed`` reruns it (``--seed SEED --episodes 1``)."""
+
+
+def _na(cell: Cell) -> str:
+    return f"n/a ({cell.missing})"
+
+
+def write_results_csv(store: Store, cells: Sequence[Cell], path: Path) -> Path:
+    """One row per stored episode of ``cells`` with every setting needed to rerun it.
+
+    A cell that cannot run gets one row with its reason in ``status`` and empty
+    numbers; episodes that failed get ``status = "failed: ..."``.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        writer.writeheader()
+        for cell in cells:
+            params = {k: v for k, v in cell.params if k not in ("beta", "adversary")}
+            if cell.env_kwargs:
+                params["env_kwargs"] = dict(cell.env_kwargs)
+            base = {
+                "cell": cell.key,
+                "env": cell.env,
+                "victim": cell.victim,
+                "timing": cell.timing,
+                "noise": cell.noise,
+                "budget": "" if cell.budget is None else cell.budget,
+                "beta": cell.param("beta", ""),
+                "adversary": cell.param("adversary", ""),
+                "params": json.dumps(params, sort_keys=True) if params else "",
+            }
+            if cell.missing is not None:
+                writer.writerow({**base, "status": _na(cell)})
+                continue
+            got = {e.seed: e for e in store.episodes(cell)}
+            failed = store.failures(cell.key)
+            for i, seed in enumerate(cell.seeds):
+                row = {**base, "seed": seed, "episode": i}
+                if seed in got:
+                    e = got[seed]
+                    row.update({"return": e.ret, "attacks": e.attacks, "steps": e.steps})
+                    row["status"] = "ok"
+                else:
+                    row["status"] = f"failed: {failed[0]}" if failed else "not run"
+                writer.writerow(row)
+    return path
+
+
+def fmt_stats(stats: CellStats, expected: int, digits: int = 2) -> str:
+    """``mean ± std``, with ``(k/n ep.)`` when episodes are missing."""
+    if stats.n == 0:
+        return "not run"
+    text = f"{stats.mean:.{digits}f} ± {stats.std:.{digits}f}"
+    if stats.n < expected:
+        text += f" ({stats.n}/{expected} ep.)"
+    return text
+
+
+def fmt_rate(stats: CellStats) -> str:
+    return f"{100 * stats.attack_rate:.1f}% attacked ({stats.attacks_per_episode:.0f}/ep)"
+
+
+@dataclass
+class Layout:
+    """A table of pooled cells: ``cells[(row, column)]`` lists the cells pooled there.
+
+    Attributes:
+        title: the table's heading.
+        rows: (row id, label) in order.
+        columns: (column id, heading) in order.
+        cells: per (row, column), the cells to pool, in ``noises`` order
+            (one clean cell for a baseline).
+        noises: the noise of each pooled cell, for the per-noise breakdown.
+        paper: the paper's (mean, std) per (row, column), when it reports them.
+    """
+
+    title: str
+    rows: list[tuple[str, str]]
+    columns: list[tuple[str, str]]
+    cells: dict[tuple[str, str], list[Cell]] = field(default_factory=dict)
+    paper: dict[tuple[str, str], tuple[float, float]] = field(default_factory=dict)
+
+    def all_cells(self) -> list[Cell]:
+        return [c for cs in self.cells.values() for c in cs]
+
+
+def pooled(store: Store, cells: Sequence[Cell]) -> tuple[str | None, CellStats, int]:
+    """(n/a or failure reason, pooled stats, expected episodes) of a table position."""
+    missing = next((c for c in cells if c.missing is not None), None)
+    if missing is not None:
+        return _na(missing), CellStats.of([]), 0
+    expected = sum(c.episodes for c in cells)
+    stats = store.stats(*cells)
+    if stats.n < expected:
+        for c in cells:
+            failed = store.failures(c.key)
+            if failed:
+                return f"failed: {failed[0]}", stats, expected
+    return None, stats, expected
+
+
+def layout_markdown(store: Store, layout: Layout, digits: int = 2) -> str:
+    """The layout as a Markdown table: ours (mean ± std, attack rate) and the paper's."""
+    head = ["Model", *[h for _, h in layout.columns]]
+    lines = [f"### {layout.title}", "", _row(head), _row(["---"] * len(head))]
+    for row, label in layout.rows:
+        out = [label]
+        for col, _ in layout.columns:
+            reason, stats, expected = pooled(store, layout.cells.get((row, col), []))
+            parts = [reason] if reason else [f"**{fmt_stats(stats, expected, digits)}**"]
+            if not reason and col != "baseline":
+                parts.append(fmt_rate(stats))
+            if (row, col) in layout.paper:
+                m, s = layout.paper[(row, col)]
+                parts.append(f"paper {m:.1f} ± {s:.1f}")
+            out.append("<br>".join(parts))
+        lines.append(_row(out))
+    return "\n".join(lines) + "\n"
+
+
+def per_noise_markdown(store: Store, layout: Layout, digits: int = 2) -> str:
+    """Each attacked position of the layout split by noise: one row per (row, noise)."""
+    attacked = [(c, h) for c, h in layout.columns if c != "baseline"]
+    head = ["Model", "Noise", *[h for _, h in attacked]]
+    lines = [f"### {layout.title}: by noise", "", _row(head), _row(["---"] * len(head))]
+    for row, label in layout.rows:
+        noises: list[str] = []
+        for col, _ in attacked:
+            for c in layout.cells.get((row, col), []):
+                if c.noise not in noises:
+                    noises.append(c.noise)
+        for noise in noises:
+            out = [label, noise]
+            for col, _ in attacked:
+                cells = [c for c in layout.cells.get((row, col), []) if c.noise == noise]
+                reason, stats, expected = pooled(store, cells)
+                if reason:
+                    out.append(reason)
+                else:
+                    out.append(f"{fmt_stats(stats, expected, digits)}<br>{fmt_rate(stats)}")
+            lines.append(_row(out))
+    return "\n".join(lines) + "\n"
+
+
+def cells_markdown(store: Store, cells: Sequence[Cell], digits: int = 2) -> str:
+    """One row per cell: its settings, mean ± std, attack rate, episodes."""
+    head = [
+        "env",
+        "victim",
+        "timing",
+        "noise",
+        "budget",
+        "params",
+        "seeds",
+        "return",
+        "attack rate",
+    ]
+    lines = [_row(head), _row(["---"] * len(head))]
+    for c in cells:
+        params = ", ".join(f"{k}={v}" for k, v in c.params) or "-"
+        settings = [
+            c.env,
+            _short(c.victim),
+            c.timing,
+            c.noise,
+            "-" if c.budget is None else str(c.budget),
+            params,
+            f"{c.seed}..{c.seed + c.episodes - 1}",
+        ]
+        reason, stats, expected = pooled(store, [c])
+        if reason:
+            lines.append(_row([*settings, reason, ""]))
+        else:
+            rate = fmt_rate(stats) if c.attacked else "-"
+            lines.append(_row([*settings, fmt_stats(stats, expected, digits), rate]))
+    return "\n".join(lines) + "\n"
+
+
+def run_markdown(store: Store, extra: Mapping[str, Any] | None = None) -> str:
+    """How the results were made: every run that wrote into this store."""
+    runs = store.runs()
+    lines = ["## How this was run", ""]
+    for key, value in (extra or {}).items():
+        lines.append(f"- {key}: {value}")
+    if not runs:
+        return "\n".join(lines) + "\n"
+    last = runs[-1]
+    v = last.get("versions", {})
+    lines += [
+        f"- machine: {last.get('machine', '?')}",
+        "- packages: " + ", ".join(f"{k} {val}" for k, val in v.items()),
+        "",
+        "| run | started | backend | workers | tasks | episodes | wall time |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        started = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(r["started"]))
+        wall = r.get("wall_seconds")
+        wall_text = f"{wall:.1f} s" if wall is not None else "interrupted"
+        backend = r.get("backend", r.get("requested_backend", "?"))
+        if r.get("ray"):
+            backend += f" (Ray {r['ray']}, {r.get('ray_address', 'local')})"
+        lines.append(
+            _row(
+                [
+                    str(r["id"]),
+                    started,
+                    backend,
+                    str(r.get("workers", "?")),
+                    str(r.get("tasks", "?")),
+                    str(r.get("episodes", "?")),
+                    wall_text,
+                ]
+            )
+        )
+    return "\n".join(lines) + "\n"
+
+
+def compute_markdown(store: Store, groups: Mapping[str, Sequence[Cell]]) -> str:
+    """Compute time spent per group of cells (summed worker seconds), largest first."""
+    rows = []
+    for name, cells in groups.items():
+        unique = {c.key: c for c in cells if c.missing is None}.values()
+        eps = [e for c in unique for e in store.episodes(c)]
+        rows.append((name, sum(e.seconds for e in eps), sum(e.steps for e in eps), len(eps)))
+    total = sum(r[1] for r in rows) or 1.0
+    lines = [
+        "| cells | worker time | share | episodes | steps | steps/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, secs, steps, n in sorted(rows, key=lambda r: -r[1]):
+        rate = f"{steps / secs:,.0f}" if secs > 0 else "-"
+        lines.append(
+            _row([name, f"{secs:.1f} s", f"{100 * secs / total:.0f}%", str(n), f"{steps:,}", rate])
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_sweep_report(
+    store: Store, grid: Grid, summary: Any, files: Mapping[str, Path], path: Path
+) -> Path:
+    """``report.md`` of a sweep: the cells' table, figures, n/a cells and the run."""
+    lines = [f"# Sweep `{grid.name}`", ""]
+    lines.append(
+        f"{len(grid.cells)} cells ({len(grid.missing)} n/a); episode i of a cell is seeded "
+        "with its base seed + i. Rows of every episode are in `results.csv`; the "
+        f"store is `{summary.store_path.name}`."
+    )
+    lines += ["", cells_markdown(store, grid.cells)]
+    if "budget_sweep" in files:
+        lines += [
+            "## Damage against attack rate",
+            "",
+            "Damage is the clean mean return minus the attacked mean return; each line is "
+            "one timing and noise across the grid's budgets.",
+            "",
+            f"![budget sweep]({files['budget_sweep'].name})",
+            "",
+        ]
+    if summary.failures:
+        lines += ["## Failures", "", *[f"- {f}" for f in summary.failures], ""]
+    lines.append(run_markdown(store))
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+
+def _short(spec: str) -> str:
+    return spec if spec.startswith("zoo:") or len(spec) < 40 else "…" + spec[-37:]

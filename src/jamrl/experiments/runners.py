@@ -1,0 +1,217 @@
+"""Backends that run a grid's tasks: in this process, a local process pool, or Ray.
+
+A ``Task`` is a cell's run of consecutive episode seeds; ``run_task`` is a
+plain top-level function of it, so every backend runs the same code on the
+same seeds and gives the same numbers. Results come back to the driver, which
+alone writes the store.
+
+* ``local`` — ``concurrent.futures.ProcessPoolExecutor`` with the spawn start
+  method, one worker process per core by default.
+* ``ray`` — ``ray.remote`` tasks collected with ``ray.wait``; ``ray.init``
+  starts a local Ray when no address is given, or connects to a cluster (whose
+  nodes need jamrl and the victims' files installed).
+* ``serial`` — in this process, one task after another (debugging, tests).
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import os
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Any
+
+from jamrl.experiments.grid import Cell
+
+BACKENDS = ("local", "ray", "serial")
+
+
+@dataclass(frozen=True)
+class Task:
+    """Episodes ``seed .. seed + episodes - 1`` of ``cell``, ``n_envs`` at a time."""
+
+    cell: Cell
+    seed: int
+    episodes: int
+    n_envs: int = 10
+
+    @property
+    def seeds(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.episodes))
+
+
+@dataclass
+class TaskResult:
+    """What a worker sends back: per-episode outcomes, or the error that stopped it."""
+
+    task: Task
+    returns: list[float] = field(default_factory=list)
+    attacks: list[int] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    seconds: float = 0.0
+    worker: str = ""
+    error: str | None = None
+
+
+_VICTIMS: dict[str, Any] = {}
+
+
+def _worker_init() -> None:
+    """Each worker uses one core: torch intra-op threads would fight each other."""
+    import torch
+
+    torch.set_num_threads(1)
+    import jamrl  # noqa: F401 - registers the scenarios
+
+
+def run_task(task: Task) -> TaskResult:
+    """Run one task; the victim is loaded once per worker process and kept."""
+    from jamrl.evaluate import evaluate
+    from jamrl.victims import load_victim
+
+    _worker_init()
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    cell = task.cell
+    start = time.perf_counter()
+    try:
+        victim = _VICTIMS.get(cell.victim)
+        if victim is None:
+            victim = _VICTIMS[cell.victim] = load_victim(cell.victim)
+        result = evaluate(
+            victim,
+            cell.env,
+            cell.attack_spec(),
+            episodes=task.episodes,
+            seed=task.seed,
+            n_envs=min(task.n_envs, task.episodes),
+            env_kwargs=dict(cell.env_kwargs),
+        )
+    except Exception as exc:  # reported per task; the rest of the grid goes on
+        return TaskResult(
+            task,
+            seconds=time.perf_counter() - start,
+            worker=worker,
+            error=f"{type(exc).__name__}: {exc}",
+        )
+    return TaskResult(
+        task,
+        [float(r) for r in result.returns],
+        [int(a) for a in result.attacks],
+        [int(n) for n in result.lengths],
+        time.perf_counter() - start,
+        worker,
+    )
+
+
+def default_workers() -> int:
+    """One worker per core this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def execute(
+    tasks: Sequence[Task],
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    info: dict[str, Any] | None = None,
+) -> Iterator[TaskResult]:
+    """Run ``tasks`` on ``backend`` and yield each result as it arrives.
+
+    Closing the iterator early (or an exception in the consumer) cancels what
+    has not started and stops the workers. ``info``, if given, is filled with
+    what the backend ran on (workers, Ray version and resources).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if address is not None and backend != "ray":
+        raise ValueError("an address is for the ray backend: pass backend='ray'")
+    info = info if info is not None else {}
+    info["backend"] = backend
+    if backend == "serial":
+        info["workers"] = 1
+        return (run_task(t) for t in tasks)
+    n = workers or default_workers()
+    if backend == "local":
+        info["workers"] = min(n, max(len(tasks), 1))
+        return _local(tasks, info["workers"])
+    return _ray(tasks, workers, address, info)
+
+
+def _local(tasks: Sequence[Task], workers: int) -> Iterator[TaskResult]:
+    if not tasks:
+        return
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_init,
+    )
+    pending: set[Future[TaskResult]] = {pool.submit(run_task, t) for t in tasks}
+    try:
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield fut.result()
+    finally:
+        if pending:  # stopped early: drop the queue, stop the busy workers now
+            for fut in pending:
+                fut.cancel()
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray(
+    tasks: Sequence[Task], workers: int | None, address: str | None, info: dict[str, Any]
+) -> Iterator[TaskResult]:
+    os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+    try:
+        ray = importlib.import_module("ray")
+    except ImportError as exc:
+        raise RuntimeError(
+            "the ray backend needs Ray: pip install 'jamrl[ray]' (or pip install ray)"
+        ) from exc
+    info["ray"] = ray.__version__
+    started, temp_dir = False, None
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {
+            "include_dashboard": False,
+            "logging_level": "ERROR",
+            "log_to_driver": False,
+        }
+        if address is None:
+            kwargs["num_cpus"] = workers or default_workers()
+            temp_dir = tempfile.mkdtemp(prefix="jamrl-ray-", dir="/tmp")
+            kwargs["_temp_dir"] = temp_dir
+        else:
+            kwargs["address"] = address
+        ray.init(**kwargs)
+        started = True
+    try:
+        info["workers"] = int(ray.cluster_resources().get("CPU", 0))
+        info["ray_address"] = address or "local"
+        remote = ray.remote(num_cpus=1)(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    yield ray.get(ref)
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+    finally:
+        if started:
+            ray.shutdown()
+        if temp_dir is not None:
+            shutil.rmtree(temp_dir, ignore_errors=True)

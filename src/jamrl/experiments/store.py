@@ -1,0 +1,235 @@
+"""The results store: one SQLite file, one row per episode, committed per cell.
+
+Rows are keyed by ``(cell key, episode seed)`` — the primary key — and written
+with ``INSERT OR IGNORE`` in one transaction per finished piece of work, so a
+run killed at any moment and started again loses nothing and counts nothing
+twice. Tables, reports and ``results.csv`` are all derived from this file.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jamrl.experiments.grid import Cell
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS cells (
+    key TEXT PRIMARY KEY,
+    config TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS episodes (
+    key TEXT NOT NULL REFERENCES cells(key),
+    seed INTEGER NOT NULL,
+    return REAL NOT NULL,
+    attacks INTEGER NOT NULL,
+    steps INTEGER NOT NULL,
+    seconds REAL NOT NULL,
+    worker TEXT NOT NULL,
+    PRIMARY KEY (key, seed)
+);
+CREATE TABLE IF NOT EXISTS failures (
+    key TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    message TEXT NOT NULL,
+    PRIMARY KEY (key, seed)
+);
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    started REAL NOT NULL,
+    finished REAL,
+    info TEXT NOT NULL
+);
+"""
+
+STORE_NAME = "results.sqlite"
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One stored episode."""
+
+    key: str
+    seed: int
+    ret: float
+    attacks: int
+    steps: int
+    seconds: float
+    worker: str
+
+
+@dataclass(frozen=True)
+class CellStats:
+    """Summary of a set of episodes: mean ± std (ddof = 1) of returns and attack rate."""
+
+    n: int
+    mean: float
+    std: float
+    attacks: int
+    steps: int
+    seconds: float
+
+    @property
+    def attack_rate(self) -> float:
+        return self.attacks / max(self.steps, 1)
+
+    @property
+    def attacks_per_episode(self) -> float:
+        return self.attacks / max(self.n, 1)
+
+    @classmethod
+    def of(cls, episodes: Iterable[Episode]) -> CellStats:
+        eps = list(episodes)
+        r = np.array([e.ret for e in eps], float)
+        return cls(
+            n=len(eps),
+            mean=float(r.mean()) if len(r) else float("nan"),
+            std=float(r.std(ddof=1)) if len(r) > 1 else 0.0,
+            attacks=sum(e.attacks for e in eps),
+            steps=sum(e.steps for e in eps),
+            seconds=sum(e.seconds for e in eps),
+        )
+
+
+class Store:
+    """The SQLite results file of an experiment folder.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> from jamrl.experiments.grid import Cell
+        >>> store = Store(pathlib.Path(tempfile.mkdtemp()) / "results.sqlite")
+        >>> cell = Cell("CartPole-v1", "dqn.zip", episodes=2)
+        >>> store.add(cell, [0, 1], [10.0, 12.0], [0, 0], [10, 12], 0.1, "pid1")
+        2
+        >>> store.add(cell, [1], [99.0], [0], [12], 0.1, "pid2")  # already there: ignored
+        0
+        >>> store.stats(cell).mean
+        11.0
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.db = sqlite3.connect(self.path, timeout=60)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        self.db.executescript(SCHEMA)
+        self.db.commit()
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        with self.db:  # commits on success, rolls back on an exception
+            yield self.db
+
+    def register(self, cells: Iterable[Cell]) -> None:
+        """Record the cells' configurations (idempotent)."""
+        with self._transaction() as db:
+            db.executemany(
+                "INSERT OR IGNORE INTO cells (key, config) VALUES (?, ?)",
+                [(c.key, json.dumps(c.config(), sort_keys=True, default=str)) for c in cells],
+            )
+
+    def add(
+        self,
+        cell: Cell | str,
+        seeds: list[int],
+        returns: list[float],
+        attacks: list[int],
+        steps: list[int],
+        seconds: float,
+        worker: str,
+    ) -> int:
+        """Store a finished piece of a cell in one transaction; return the rows added."""
+        key = cell if isinstance(cell, str) else cell.key
+        per = seconds / max(len(seeds), 1)
+        rows = [
+            (key, int(s), float(r), int(a), int(n), per, worker)
+            for s, r, a, n in zip(seeds, returns, attacks, steps, strict=True)
+        ]
+        with self._transaction() as db:
+            if not isinstance(cell, str):
+                db.execute(
+                    "INSERT OR IGNORE INTO cells (key, config) VALUES (?, ?)",
+                    (key, json.dumps(cell.config(), sort_keys=True, default=str)),
+                )
+            before = db.total_changes
+            db.executemany("INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
+            added = db.total_changes - before
+            db.executemany(
+                "DELETE FROM failures WHERE key = ? AND seed = ?", [(key, int(s)) for s in seeds]
+            )
+        return added
+
+    def fail(self, key: str, seeds: list[int], message: str) -> None:
+        """Record that these episodes could not be run (they are retried next time)."""
+        with self._transaction() as db:
+            db.executemany(
+                "INSERT OR REPLACE INTO failures VALUES (?, ?, ?)",
+                [(key, int(s), message) for s in seeds],
+            )
+
+    def failures(self, key: str) -> list[str]:
+        rows = self.db.execute("SELECT DISTINCT message FROM failures WHERE key = ?", (key,))
+        return [r[0] for r in rows]
+
+    def done_seeds(self, key: str) -> set[int]:
+        rows = self.db.execute("SELECT seed FROM episodes WHERE key = ?", (key,))
+        return {int(r[0]) for r in rows}
+
+    def episodes(self, cell: Cell) -> list[Episode]:
+        """The cell's stored episodes among its seeds, in seed order."""
+        rows = self.db.execute(
+            "SELECT key, seed, return, attacks, steps, seconds, worker FROM episodes "
+            "WHERE key = ? AND seed >= ? AND seed < ? ORDER BY seed",
+            (cell.key, cell.seed, cell.seed + cell.episodes),
+        )
+        return [Episode(*r) for r in rows]
+
+    def stats(self, *cells: Cell) -> CellStats:
+        """Pooled statistics over the episodes of ``cells``."""
+        return CellStats.of(e for c in cells for e in self.episodes(c))
+
+    def all_episodes(self) -> list[tuple[Any, ...]]:
+        """Every episode row (key, seed, return, attacks, steps), sorted: for comparisons."""
+        rows = self.db.execute(
+            "SELECT key, seed, return, attacks, steps FROM episodes ORDER BY key, seed"
+        )
+        return list(rows)
+
+    def start_run(self, info: dict[str, Any]) -> int:
+        with self._transaction() as db:
+            cur = db.execute(
+                "INSERT INTO runs (started, info) VALUES (?, ?)",
+                (time.time(), json.dumps(info, default=str)),
+            )
+        return int(cur.lastrowid or 0)
+
+    def finish_run(self, run_id: int, info: dict[str, Any]) -> None:
+        with self._transaction() as db:
+            db.execute(
+                "UPDATE runs SET finished = ?, info = ? WHERE id = ?",
+                (time.time(), json.dumps(info, default=str), run_id),
+            )
+
+    def runs(self) -> list[dict[str, Any]]:
+        rows = self.db.execute("SELECT id, started, finished, info FROM runs ORDER BY id")
+        return [
+            {"id": i, "started": s, "finished": f, **json.loads(info)} for i, s, f, info in rows
+        ]

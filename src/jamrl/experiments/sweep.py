@@ -1,0 +1,283 @@
+"""Run a grid into an experiment folder: check, plan, execute, store, report.
+
+``run_grid`` is the machinery under both ``reproduce`` and ``sweep``: it
+checks every cell can be built before any work starts, plans the episodes the
+store does not have yet as tasks (longest first), runs them on a backend and
+commits each result as it arrives. ``sweep`` adds a ``GRID.toml``, a report,
+``results.csv`` and, for a grid with several budgets, ``budget_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import os
+import platform
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from jamrl.experiments.grid import Cell, Grid, GridError, load_grid, make_cell
+from jamrl.experiments.progress import GridProgress, ProgressCallback
+from jamrl.experiments.runners import Task, execute
+from jamrl.experiments.store import STORE_NAME, Store
+
+PACKAGES = ("jamrl", "torch", "gymnasium", "stable-baselines3", "numpy", "mujoco", "ray")
+
+
+@dataclass
+class RunSummary:
+    """What one ``run_grid`` call did."""
+
+    out_dir: Path
+    wall_seconds: float
+    tasks: int
+    episodes: int
+    failures: list[str] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def store_path(self) -> Path:
+        return self.out_dir / STORE_NAME
+
+
+def versions(names: Iterable[str] = PACKAGES) -> dict[str, str]:
+    """Installed versions of the packages a run depends on (absent ones left out)."""
+    out = {"python": platform.python_version()}
+    for name in names:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            out[name] = importlib.metadata.version(name)
+    return out
+
+
+def machine() -> str:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{platform.node()} · {platform.platform()} · {platform.machine()} · {cores} cores"
+
+
+def check_cells(cells: Sequence[Cell]) -> dict[str, str]:
+    """Why each cell that cannot run cannot (by cell key); builds every attack once.
+
+    Loads each victim, makes each environment, checks they fit, and builds each
+    cell's attacker, so a grid that would fail half-way fails before it starts.
+    """
+    import gymnasium as gym
+
+    from jamrl.victims import check_compatible, load_victim
+
+    problems: dict[str, str] = {}
+    victims: dict[str, Any] = {}
+    envs: dict[tuple[str, tuple[tuple[str, Any], ...]], Any] = {}
+    try:
+        for cell in cells:
+            if cell.missing is not None or cell.key in problems:
+                continue
+            try:
+                if cell.victim not in victims:
+                    victims[cell.victim] = load_victim(cell.victim)
+                env_key = (cell.env, cell.env_kwargs)
+                if env_key not in envs:
+                    envs[env_key] = gym.make(cell.env, **dict(cell.env_kwargs))
+                victim, env = victims[cell.victim], envs[env_key]
+                check_compatible(victim, env.observation_space, env.action_space)
+                spec = cell.attack_spec()
+                if spec is not None:
+                    spec.build(victim, env)
+            except (ValueError, KeyError, TypeError, gym.error.Error) as exc:
+                problems[cell.key] = str(exc.args[0] if exc.args else exc)
+    finally:
+        for env in envs.values():
+            env.close()
+    return problems
+
+
+def plan(cells: Sequence[Cell], store: Store, n_envs: int) -> list[Task]:
+    """Tasks for the episodes the store lacks, one per run of consecutive seeds.
+
+    A seed wanted by several cells with the same key is run once. Tasks are
+    sorted longest first, so the pool's last minutes are not one long cell.
+    """
+    wanted: dict[str, tuple[Cell, set[int]]] = {}
+    for cell in cells:
+        if cell.missing is not None:
+            continue
+        entry = wanted.setdefault(cell.key, (cell, set()))
+        entry[1].update(cell.seeds)
+    tasks = []
+    for key, (cell, seeds) in wanted.items():
+        todo = sorted(seeds - store.done_seeds(key))
+        for start, count in _runs(todo):
+            tasks.append(Task(cell, start, count, n_envs))
+    return sorted(tasks, key=cost, reverse=True)
+
+
+def _runs(seeds: list[int]) -> list[tuple[int, int]]:
+    runs: list[tuple[int, int]] = []
+    for s in seeds:
+        if runs and runs[-1][0] + runs[-1][1] == s:
+            runs[-1] = (runs[-1][0], runs[-1][1] + 1)
+        else:
+            runs.append((s, 1))
+    return runs
+
+
+def cost(task: Task) -> float:
+    """Estimated work: episodes x step limit, images and gradients weighing more."""
+    import gymnasium as gym
+
+    try:
+        spec = gym.spec(task.cell.env)
+        horizon = spec.max_episode_steps or 1000
+    except gym.error.Error:
+        horizon = 1000
+    weight = 4.0 if "Donkey" in task.cell.env else 1.0
+    if task.cell.noise == "fgsm":
+        weight *= 1.5
+    return float(task.episodes * horizon * weight)
+
+
+def run_grid(
+    grid: Grid,
+    out_dir: str | Path,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: ProgressCallback | None = None,
+) -> RunSummary:
+    """Run the grid's missing episodes into ``out_dir/results.sqlite``.
+
+    Results are committed as each task finishes; a run stopped at any point
+    and started again picks up where it was. Cells whose ``missing`` is set are
+    not run (the reports list them as n/a).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with Store(out / STORE_NAME) as store:
+        runnable = grid.runnable
+        store.register(runnable)
+        tasks = plan(runnable, store, grid.n_envs)
+        keys = {c.key for c in runnable}
+        open_tasks: dict[str, int] = {}
+        for t in tasks:
+            open_tasks[t.cell.key] = open_tasks.get(t.cell.key, 0) + 1
+        work_total = sum(cost(t) for t in tasks)
+        episodes_total = sum(t.episodes for t in tasks)
+        info: dict[str, Any] = {
+            "grid": grid.name,
+            "requested_backend": backend,
+            "address": address,
+            "versions": versions(),
+            "machine": machine(),
+            "cells": len(grid.cells),
+            "missing_cells": len(grid.missing),
+            "tasks": len(tasks),
+            "episodes": episodes_total,
+        }
+        results = execute(tasks, backend, workers, address, info)
+        run_id = store.start_run(info)
+        state = {"cells": len(keys) - len(open_tasks), "episodes": 0, "work": 0.0}
+        failures: list[str] = []
+
+        def report() -> None:
+            if progress is not None:
+                progress(
+                    GridProgress(
+                        state["cells"],  # type: ignore[arg-type]
+                        len(keys),
+                        state["episodes"],  # type: ignore[arg-type]
+                        episodes_total,
+                        state["work"],
+                        work_total,
+                        time.perf_counter() - start,
+                    )
+                )
+
+        report()
+        try:
+            for r in results:
+                key = r.task.cell.key
+                if r.error is None:
+                    store.add(
+                        key, r.task.seeds, r.returns, r.attacks, r.lengths, r.seconds, r.worker
+                    )
+                else:
+                    store.fail(key, r.task.seeds, r.error)
+                    failures.append(f"{r.task.cell.label} on {r.task.cell.env}: {r.error}")
+                open_tasks[key] -= 1
+                if open_tasks[key] == 0:
+                    state["cells"] += 1
+                state["episodes"] += r.task.episodes
+                state["work"] += cost(r.task)
+                report()
+        finally:
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()
+        wall = time.perf_counter() - start
+        info.update(wall_seconds=wall, failures=failures)
+        store.finish_run(run_id, info)
+    return RunSummary(out, wall, len(tasks), episodes_total, failures, info)
+
+
+def with_baselines(grid: Grid) -> Grid:
+    """The grid plus a clean cell for every (env, victim, seeds) that lacks one."""
+    extra = [
+        make_cell(c.env, c.victim, seed=c.seed, episodes=c.episodes, env_kwargs=dict(c.env_kwargs))
+        for c in grid.cells
+        if c.attacked
+    ]
+    return Grid([*grid.cells, *extra], grid.name, grid.n_envs, grid.budgets)
+
+
+@dataclass
+class SweepResult:
+    """Where a sweep wrote its files, and the run behind them."""
+
+    grid: Grid
+    run: RunSummary
+    files: dict[str, Path]
+
+
+def sweep(
+    grid_toml: str | Path,
+    out_dir: str | Path,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: ProgressCallback | None = None,
+) -> SweepResult:
+    """Run any ``GRID.toml`` into ``out_dir``: store, ``results.csv``, ``report.md``.
+
+    A grid with more than one budget also gets a clean baseline per victim and
+    ``budget_sweep.png``: damage (clean mean minus attacked mean) against the
+    attack rate, one line per timing and noise across the budgets.
+
+    Raises:
+        GridError: the file is malformed, or a cell cannot be built (before any work).
+    """
+    from jamrl.experiments import figures, report
+
+    grid = load_grid(grid_toml)
+    budget_sweep = len(set(grid.budgets)) > 1
+    if budget_sweep:
+        grid = with_baselines(grid)
+    problems = check_cells(grid.runnable)
+    if problems:
+        first = next(c for c in grid.runnable if c.key in problems)
+        raise GridError(
+            f"cell {first.label} on {first.env} with {first.victim}: {problems[first.key]}"
+        )
+    summary = run_grid(grid, out_dir, backend, workers, address, progress)
+    out = Path(out_dir)
+    files = {"store": summary.store_path}
+    with Store(summary.store_path) as store:
+        files["csv"] = report.write_results_csv(store, grid.cells, out / "results.csv")
+        if budget_sweep:
+            files["budget_sweep"] = figures.budget_sweep(
+                store, grid.cells, out / "budget_sweep.png"
+            )
+        files["report"] = report.write_sweep_report(store, grid, summary, files, out / "report.md")
+    return SweepResult(grid, summary, files)

@@ -1,0 +1,104 @@
+"""Tests for jamrl.adversary.command: ``jamrl train-adversary`` end to end, and its errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from jamrl.adversary.command import curve_summary, train_adversary_cmd
+from jamrl.adversary.train import CurvePoint
+from jamrl.cli import CLIError
+from jamrl.timing import PEPGTiming
+from jamrl.zoo import sha256
+
+
+def app() -> typer.Typer:
+    """The command as ``jamrl`` registers it (with a sibling, so typer keeps its name)."""
+    a = typer.Typer()
+    a.command("train-adversary")(train_adversary_cmd)
+    a.command("other")(lambda: None)
+    return a
+
+
+@pytest.fixture(scope="module")
+def dqn_zip(dqn_cartpole) -> Path:
+    return dqn_cartpole[1]
+
+
+def test_smoke_run_writes_a_zoo_style_entry(tmp_path, dqn_zip):
+    out = tmp_path / "runs" / "adv"
+    args = [
+        "train-adversary", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--noise", "zero",
+        "--budget", "5", "--generations", "2", "--population", "2", "--seed", "3",
+        "--out", str(out), "--workers", "1",
+    ]  # fmt: skip
+    result = CliRunner().invoke(app(), args)
+    assert result.exit_code == 0, result.output
+    assert "adv: victim return" in result.output
+    for suffix in (".json", ".safetensors", ".curve.csv", ".curve.png"):
+        assert (out.parent / f"adv{suffix}").is_file(), suffix
+    meta = json.loads((out.parent / "adv.json").read_text())
+    assert meta["kind"] == "adversary" and meta["timing"] == "pepg"
+    assert (meta["env"], meta["victim"], meta["noise"], meta["budget"]) == (
+        "CartPole-v1", str(dqn_zip), "zero", 5,
+    )  # fmt: skip
+    assert meta["reward"]["name"] == "neg-abs" and "|R_env|" in meta["reward"]["definition"]
+    t = meta["train"]
+    assert (t["generations"], t["population"], t["seed"]) == (2, 2, 3) and t["seconds"] >= 0
+    assert shlex.split(t["command"])[:2] == ["jamrl", "train-adversary"]
+    assert "--population 2" in t["command"] and f"--out {out}" in t["command"]
+    assert meta["curve"]["last"]["generation"] == 2
+    assert meta["sha256"] == sha256(out.parent / "adv.safetensors")
+    assert set(meta["eval"]) >= {"clean", "random", "pepg"}
+    assert meta["eval"]["pepg"]["episodes"] == 10
+    rows = list(csv.DictReader((out.parent / "adv.curve.csv").open()))
+    assert len(rows) == 2
+    timing = PEPGTiming(str(out.parent / "adv.json"))
+    assert timing.policy.arch.budget == 5
+
+
+def call(**overrides: Any) -> None:
+    kwargs: dict[str, Any] = {
+        "env": "CartPole-v1", "victim": "dqn.zip", "noise": "zero", "budget": 40,
+        "generations": 1, "population": 1, "reward": "neg-abs", "seed": 0,
+        "out": Path("unused"), "workers": 1,
+    }  # fmt: skip
+    train_adversary_cmd(**{**kwargs, **overrides})
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"noise": "loud"}, "unknown noise 'loud'; choose one of: zero"),
+        ({"budget": -1}, "--budget must be >= 1"),
+        ({"budget": 0}, "--budget must be >= 1"),
+        ({"population": 0}, "--population must be >= 1"),
+        ({"generations": 0}, "--generations must be >= 1"),
+        ({"reward": "abs"}, "unknown --reward 'abs'; choose one of: neg-abs, neg"),
+        ({"workers": 0}, "--workers must be >= 1"),
+        ({"env": "NoSuchEnv-v9"}, "unknown environment 'NoSuchEnv-v9'"),
+        ({"victim": "missing.zip"}, "victim file 'missing.zip' not found"),
+    ],
+)
+def test_bad_input_is_a_cli_error(overrides, match, tmp_path):
+    with pytest.raises(CLIError, match=match.replace("(", r"\(")):
+        call(out=tmp_path / "adv", **overrides)
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_a_victim_that_does_not_fit_is_a_cli_error(tmp_path, dqn_zip):
+    with pytest.raises(CLIError, match="shape"):
+        call(env="Acrobot-v1", victim=str(dqn_zip), out=tmp_path / "adv")
+
+
+def test_curve_summary_picks_the_most_damaging_generation():
+    points = [CurvePoint(g, -r, r, 0.1, -r, 0.5, 4, g) for g, r in ((1, 50.0), (2, 9.0), (3, 20.0))]
+    s = curve_summary(points)
+    assert (s["first"]["generation"], s["last"]["generation"], s["best"]["generation"]) == (1, 3, 2)

@@ -1,0 +1,169 @@
+"""Tests for GRID.toml parsing, validation and cell keys."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from jamrl.experiments.grid import (
+    NO_ATTACK,
+    Cell,
+    Grid,
+    GridError,
+    load_grid,
+    make_cell,
+    parse_grid,
+)
+
+EXAMPLES = Path(__file__).parents[2] / "examples"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture()
+def victim_zip(tmp_path: Path) -> Path:
+    path = tmp_path / "victim.zip"
+    path.write_bytes(b"not really a model, but it has a hash")
+    return path
+
+
+GOOD = """
+envs = ["CartPole-v1"]
+victims = ["victim.zip"]
+timings = ["none", "random", "lin"]
+noises = ["zero", "fgsm"]
+budgets = ["none", 5]
+betas = [0.3, 0.5]
+seeds = [0, 100]
+episodes = 3
+"""
+
+
+def test_a_good_grid_is_the_product_of_its_axes(tmp_path: Path, victim_zip: Path) -> None:
+    grid = load_grid(write(tmp_path, GOOD))
+    assert grid.name == "grid"
+    # per seed: 1 baseline + random 2 noises x 2 budgets (beta dropped) + lin 2 x 2 x 2 betas
+    assert len(grid.cells) == 2 * (1 + 4 + 8)
+    assert all(c.victim == str(victim_zip.resolve()) for c in grid.cells)
+    random_cells = [c for c in grid.cells if c.timing == "random"]
+    assert all(c.param("beta") is None for c in random_cells)
+    lin_betas = {c.param("beta") for c in grid.cells if c.timing == "lin"}
+    assert lin_betas == {0.3, 0.5}
+    baseline = [c for c in grid.cells if c.timing == NO_ATTACK]
+    assert {c.noise for c in baseline} == {NO_ATTACK} and {c.seed for c in baseline} == {0, 100}
+
+
+def test_the_key_ignores_seeds_and_follows_the_weights(tmp_path: Path, victim_zip: Path) -> None:
+    a = make_cell("CartPole-v1", str(victim_zip), "random", "zero", 5, seed=0, episodes=3)
+    b = make_cell("CartPole-v1", str(victim_zip), "random", "zero", 5, seed=7, episodes=10)
+    assert a.key == b.key and a.seeds == [0, 1, 2]
+    victim_zip.write_bytes(b"retrained")
+    c = make_cell("CartPole-v1", str(victim_zip), "random", "zero", 5, seed=0, episodes=3)
+    assert c.key != a.key
+    d = make_cell("CartPole-v1", str(victim_zip), "random", "zero", 6)
+    assert d.key != c.key
+
+
+def test_missing_zoo_victims_make_na_cells() -> None:
+    cell = make_cell("jamrl/Banana-v0", "zoo:no-such-victim-xyz", "wma", "zero")
+    assert cell.missing == "missing zoo:no-such-victim-xyz"
+    grid = Grid([cell, cell])
+    assert grid.missing == [cell] and grid.runnable == []
+
+
+def test_missing_adversary_makes_na_cells(victim_zip: Path) -> None:
+    cell = make_cell(
+        "CartPole-v1", str(victim_zip), "pepg", "zero", params={"adversary": "zoo:no-pepg-xyz"}
+    )
+    assert cell.missing == "missing zoo:no-pepg-xyz"
+    assert cell.param("adversary") == "zoo:no-pepg-xyz"
+
+
+def test_zoo_victims_without_envs_are_na(tmp_path: Path) -> None:
+    grid = load_grid(write(tmp_path, 'victims = ["zoo:no-such-xyz"]\ntimings = ["random"]\n'))
+    assert [c.missing for c in grid.cells] == ["missing zoo:no-such-xyz"]
+
+
+def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> None:
+    text = 'envs = ["banana", "reacher"]\nvictims = ["victim.zip"]\ntimings = ["none"]\n'
+    grid = load_grid(write(tmp_path, text))
+    assert [c.env for c in grid.cells] == ["jamrl/Banana-v0", "jamrl/ReacherDiscrete-v0"]
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"timings": '["none", "sometimes"]'}, "timings[1]"),
+        ({"noises": '["zero", "loud"]'}, "noises[1]"),
+        ({"noises": '"zero"'}, "noises"),
+        ({"budgets": "[5, -1]"}, "budgets[1]"),
+        ({"budgets": '["lots"]'}, "budgets[0]"),
+        ({"budgets": "[1.5]"}, "budgets[0]"),
+        ({"betas": "[2.0]"}, "betas[0]"),
+        ({"betas": '["high"]'}, "betas[0]"),
+        ({"seeds": "[true]"}, "seeds[0]"),
+        ({"episodes": "0"}, "episodes"),
+        ({"episodes": '"ten"'}, "episodes"),
+        ({"n_envs": "0"}, "n_envs"),
+        ({"timings": "[]"}, "timings"),
+        ({"victims": "[]"}, "victims"),
+        ({"envs": "[]"}, "envs"),
+        ({"envs": '["NoSuchEnv-v9"]'}, "envs[0]"),
+        ({"victims": '["nowhere.zip"]'}, "victims[0]"),
+        ({"episode": "3"}, "'episode'"),
+        ({"params": "3"}, "params"),
+        ({"params": "{ beta = 0.2 }"}, "params.beta"),
+        ({"params": "{ eps = [1] }"}, "params.eps"),
+    ],
+)
+def test_malformed_grids_are_refused_naming_the_field(
+    tmp_path: Path, victim_zip: Path, change: dict[str, str], field: str
+) -> None:
+    keys = {
+        "envs": '["CartPole-v1"]',
+        "victims": '["victim.zip"]',
+        "timings": '["none", "random"]',
+        "noises": '["zero"]',
+    }
+    keys.update(change)
+    text = "\n".join(f"{k} = {v}" for k, v in keys.items())
+    with pytest.raises(GridError) as exc:
+        load_grid(write(tmp_path, text))
+    message = str(exc.value)
+    assert field in message and "\n" not in message
+    assert isinstance(exc.value, ValueError)
+
+
+def test_missing_axis_bad_toml_and_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(GridError, match="victims: missing"):
+        parse_grid({"timings": ["none"]})
+    with pytest.raises(GridError, match="not valid TOML"):
+        load_grid(write(tmp_path, "envs = [unclosed"))
+    with pytest.raises(GridError, match="not found"):
+        load_grid(tmp_path / "absent.toml")
+
+
+def test_attack_spec_and_label() -> None:
+    cell = Cell("CartPole-v1", "v.zip", "lin", "zero", 5, (("beta", 0.3),))
+    spec = cell.attack_spec()
+    assert spec is not None and spec.label == "lin/zero/H=5/beta=0.3" == cell.label
+    clean = Cell("CartPole-v1", "v.zip")
+    assert clean.attack_spec() is None and clean.label == "none" and not clean.attacked
+
+
+def test_the_shipped_examples_parse(tmp_path: Path, victim_zip: Path) -> None:
+    (tmp_path / "examples").mkdir()
+    (tmp_path / ".jamrl-cache").mkdir()
+    shutil.copy(victim_zip, tmp_path / ".jamrl-cache" / "cartpole-dqn.zip")
+    for name in ("cartpole.toml", "banana_budget_sweep.toml"):
+        shutil.copy(EXAMPLES / name, tmp_path / "examples" / name)
+    cartpole = load_grid(tmp_path / "examples" / "cartpole.toml")
+    assert len(cartpole.cells) == 1 + 3 * 2 * 2 and not cartpole.missing
+    banana = load_grid(tmp_path / "examples" / "banana_budget_sweep.toml")
+    assert len(banana.cells) == 3 * 2 * 8 and len(set(banana.budgets)) == 8

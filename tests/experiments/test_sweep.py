@@ -1,0 +1,185 @@
+"""End-to-end tests of the grid machinery: backends agree, runs resume, reports appear."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from jamrl.experiments.grid import Grid, GridError, load_grid, make_cell
+from jamrl.experiments.progress import GridProgress
+from jamrl.experiments.report import CSV_COLUMNS
+from jamrl.experiments.runners import Task
+from jamrl.experiments.store import STORE_NAME, Store
+from jamrl.experiments.sweep import check_cells, plan, run_grid, sweep, with_baselines
+
+
+def tiny_toml(folder: Path, victim: Path, budgets: str = '["none", 3]', extra: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "tiny.toml"
+    path.write_text(
+        f"""
+name = "tiny"
+envs = ["CartPole-v1"]
+victims = ["{victim}"]
+timings = ["none", "random", "lin", "wma"]
+noises = ["zero", "fgsm"]
+budgets = {budgets}
+episodes = 3
+n_envs = 2
+{extra}
+"""
+    )
+    return path
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory: pytest.TempPathFactory, dqn_cartpole: tuple[Any, Path]) -> Path:
+    """The tiny grid run once in-process: the reference for the other runs."""
+    folder = tmp_path_factory.mktemp("serial")
+    sweep(tiny_toml(folder, dqn_cartpole[1]), folder / "out", backend="serial")
+    return folder / "out"
+
+
+def rows(out: Path) -> list[tuple[Any, ...]]:
+    with Store(out / STORE_NAME) as store:
+        return store.all_episodes()
+
+
+def test_a_sweep_writes_its_report_files(serial_run: Path) -> None:
+    for name in ("results.sqlite", "results.csv", "report.md", "budget_sweep.png"):
+        assert (serial_run / name).is_file(), name
+    report = (serial_run / "report.md").read_text()
+    assert "# Sweep `tiny`" in report and "budget_sweep.png" in report
+    assert "## How this was run" in report and "torch" in report
+    for timing in ("random", "lin", "wma"):
+        assert f"| {timing} |" in report
+
+
+def test_results_csv_has_every_episode_and_setting(serial_run: Path) -> None:
+    with (serial_run / "results.csv").open() as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames or ()) == CSV_COLUMNS
+        table = list(reader)
+    assert {"env", "victim", "timing", "noise", "budget", "seed", "episode", "return"} <= set(
+        CSV_COLUMNS
+    )
+    assert len(table) == (1 + 3 * 2 * 2) * 3  # baseline + timings x noises x budgets, 3 episodes
+    assert all(r["status"] == "ok" for r in table)
+    clean = [r for r in table if r["timing"] == "none"]
+    assert len(clean) == 3 and {r["noise"] for r in clean} == {"none"}
+    assert {r["beta"] for r in table if r["timing"] == "lin"} == {"0.3"}
+    assert {r["budget"] for r in table if r["timing"] == "wma"} == {"", "3"}
+    assert [r["seed"] for r in clean] == ["0", "1", "2"] == [r["episode"] for r in clean]
+    capped = [r for r in table if r["budget"] == "3"]
+    assert all(int(r["attacks"]) <= 3 for r in capped)
+
+
+def test_local_and_ray_backends_give_identical_results(
+    tmp_path: Path, serial_run: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    grid = tiny_toml(tmp_path, dqn_cartpole[1])
+    local = sweep(grid, tmp_path / "local", backend="local", workers=2)
+    assert local.run.info["backend"] == "local" and local.run.info["workers"] == 2
+    assert rows(tmp_path / "local") == rows(serial_run)
+    if importlib.util.find_spec("ray") is None:  # not importing it: RAY_AUTH_MODE is read then
+        pytest.skip("ray is not installed")
+    ray_run = sweep(grid, tmp_path / "ray", backend="ray", workers=2)
+    assert ray_run.run.info["ray"] and ray_run.run.info["workers"] == 2
+    assert rows(tmp_path / "ray") == rows(serial_run)
+    assert not local.run.failures and not ray_run.run.failures
+
+
+class Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("backend", ["serial", "local"])
+def test_a_run_killed_part_way_resumes_to_the_same_store(
+    tmp_path: Path, serial_run: Path, dqn_cartpole: tuple[Any, Path], backend: str
+) -> None:
+    grid = with_baselines(load_grid(tiny_toml(tmp_path, dqn_cartpole[1])))
+    seen: list[GridProgress] = []
+
+    def stop_after_4(p: GridProgress) -> None:
+        seen.append(p)
+        if p.cells_done >= 4:
+            raise Stop
+
+    out = tmp_path / "out"
+    with pytest.raises(Stop):
+        run_grid(grid, out, backend=backend, workers=2, progress=stop_after_4)
+    partial = rows(out)
+    assert 4 * 3 <= len(partial) < len(rows(serial_run))
+    resumed = run_grid(grid, out, backend=backend, workers=2)
+    assert resumed.tasks == len(grid.cells) - len(partial) // 3  # only what was missing
+    assert rows(out) == rows(serial_run)
+    again = run_grid(grid, out, backend="serial")
+    assert again.tasks == 0 and again.episodes == 0
+    assert rows(out) == rows(serial_run)
+    with Store(out / STORE_NAME) as store:
+        runs = store.runs()
+    assert len(runs) == 3 and "wall_seconds" not in runs[0] and "wall_seconds" in runs[1]
+
+
+def test_progress_reports_cells_and_episodes(tmp_path: Path, dqn_cartpole: tuple[Any, Path]) -> None:
+    grid = load_grid(tiny_toml(tmp_path, dqn_cartpole[1], budgets='["none"]'))
+    seen: list[GridProgress] = []
+    run_grid(grid, tmp_path / "out", backend="serial", progress=seen.append)
+    assert seen[0].cells_done == 0 and seen[-1].cells_done == seen[-1].cells_total == 7
+    assert seen[-1].episodes_done == seen[-1].episodes_total == 21
+    assert seen[-1].work_done == pytest.approx(seen[-1].work_total)
+
+
+def test_a_grown_grid_reuses_stored_episodes(tmp_path: Path, dqn_cartpole: tuple[Any, Path]) -> None:
+    victim = str(dqn_cartpole[1])
+    small = Grid([make_cell("CartPole-v1", victim, "random", "zero", 2, seed=0, episodes=2)])
+    run_grid(small, tmp_path, backend="serial")
+    big = Grid([make_cell("CartPole-v1", victim, "random", "zero", 2, seed=0, episodes=5)])
+    with Store(tmp_path / STORE_NAME) as store:
+        tasks = plan(big.cells, store, n_envs=4)
+    assert [(t.seed, t.episodes) for t in tasks] == [(2, 3)]
+    assert run_grid(big, tmp_path, backend="serial").episodes == 3
+
+
+def test_malformed_grids_are_refused_before_any_work(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('envs = ["CartPole-v1"]\nvictims = ["zoo:x"]\ntimings = ["sometimes"]\n')
+    with pytest.raises(GridError, match=r"timings\[0\]"):
+        sweep(path, tmp_path / "out", backend="serial")
+    assert not (tmp_path / "out").exists()
+
+
+def test_cells_that_cannot_be_built_are_refused_before_any_work(
+    tmp_path: Path, ppo_pendulum: tuple[Any, Path]
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        f'envs = ["Pendulum-v1"]\nvictims = ["{ppo_pendulum[1]}"]\n'
+        'timings = ["random"]\nnoises = ["fgsm"]\n'
+    )
+    with pytest.raises(GridError, match="fgsm"):
+        sweep(path, tmp_path / "out", backend="serial")
+    assert not (tmp_path / "out").exists()
+    wrong_env = make_cell("Acrobot-v1", str(ppo_pendulum[1]), "random", "zero")
+    assert "shape" in check_cells([wrong_env])[wrong_env.key]
+
+
+def test_a_failing_task_is_recorded_and_the_rest_goes_on(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    victim = str(dqn_cartpole[1])
+    good = make_cell("CartPole-v1", victim, "random", "zero", 2, seed=0, episodes=2)
+    bad = make_cell("Acrobot-v1", victim, "random", "zero", 2, seed=0, episodes=2)
+    summary = run_grid(Grid([good, bad]), tmp_path, backend="serial")
+    assert len(summary.failures) == 1 and "Acrobot-v1" in summary.failures[0]
+    with Store(tmp_path / STORE_NAME) as store:
+        assert store.done_seeds(good.key) == {0, 1} and store.failures(bad.key)
+
+
+def test_task_seeds() -> None:
+    cell = make_cell("CartPole-v1", "zoo:x", "random", "zero")
+    assert Task(cell, 5, 3).seeds == [5, 6, 7]
