@@ -176,6 +176,9 @@ def attack(
     episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
     seed: Annotated[int, typer.Option(help="Base seed; episode i uses seed + i.")] = 0,
     n_envs: Annotated[int, typer.Option("--n-envs", help="Environments stepped together.")] = 1,
+    adversary: Annotated[
+        str | None, typer.Option(help="pepg's trained adversary: PATH or zoo:NAME.")
+    ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -189,9 +192,10 @@ def attack(
     _check_ranges(budget, beta, eps, sigma, episodes, n_envs)
     probe = _make_env(env)
     agent = load_victim(victim)
-    params = tuple(
-        (k, v) for k, v in (("beta", beta), ("eps", eps), ("sigma", sigma)) if v is not None
-    )
+    if timing == "pepg" and adversary is None:
+        raise CLIError("--timing pepg needs --adversary PATH or zoo:NAME (see `jamrl zoo`)")
+    options = (("beta", beta), ("eps", eps), ("sigma", sigma), ("adversary", adversary))
+    params = tuple((k, v) for k, v in options if v is not None)
     spec = AttackSpec(timing, noise, budget, params)
     spec.build(agent, probe)  # validates fit before any episode runs
     probe.close()
@@ -355,6 +359,16 @@ def demo(
         sys.stdout.write(json.dumps(rows) + "\n")
     else:
         console.print(_result_table(rows, f"CartPole-v1 · SB3 DQN · {episodes} episodes per cell"))
+
+
+def _register_plugins() -> None:
+    """Commands that live beside the code they drive."""
+    from jamrl.adversary.command import train_adversary_cmd
+
+    app.command("train-adversary")(train_adversary_cmd)
+
+
+_register_plugins()
 
 
 def main(argv: list[str] | None = None) -> None:

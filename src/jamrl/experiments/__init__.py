@@ -1,8 +1,8 @@
 """Experiments: grids of cells, a resumable SQLite store, local and Ray backends, reports.
 
-* ``reproduce(out_dir, quick=...)`` runs the paper's Table 1 grid and writes
+* ``reproduce(out_dir, quick=...)`` (in ``table1``) runs the paper's Table 1 grid and writes
   ``table1.md``, ``results.csv``, ``fig1.png``, ``fig3.png`` and ``report.md``.
-* ``sweep(grid_toml, out_dir, ...)`` runs any ``GRID.toml`` (see
+* ``sweep(grid_toml, out_dir, ...)`` (in ``engine``) runs any ``GRID.toml`` (see
   ``jamrl.experiments.grid``), with ``budget_sweep.png`` for several budgets.
 
 Both resume: the store keys each episode by its cell's configuration hash and
@@ -12,7 +12,7 @@ its seed. ``import jamrl`` does not import this package.
 from __future__ import annotations
 
 from jamrl.experiments.grid import GridError
-from jamrl.experiments.reproduce import reproduce
-from jamrl.experiments.sweep import sweep
+from jamrl.experiments.table1 import reproduce
+from jamrl.experiments.engine import sweep
 
 __all__ = ["GridError", "reproduce", "sweep"]

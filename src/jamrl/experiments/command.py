@@ -63,7 +63,7 @@ def reproduce_cmd(
 ) -> None:
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
     from jamrl.experiments.progress import progress_bar
-    from jamrl.experiments.reproduce import reproduce
+    from jamrl.experiments.table1 import reproduce
 
     _check(backend, workers, address)
     try:
@@ -86,7 +86,7 @@ def sweep_cmd(
     """Run any grid of envs x victims x timings x noises x budgets x betas x seeds."""
     from jamrl.experiments.grid import GridError
     from jamrl.experiments.progress import progress_bar
-    from jamrl.experiments.sweep import sweep
+    from jamrl.experiments.engine import sweep
 
     _check(backend, workers, address)
     if not grid.is_file():

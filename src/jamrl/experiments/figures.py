@@ -121,16 +121,8 @@ def fig1(panels: Sequence[ObservationPanel], path: Path, seed: int = 0) -> Path:
             if view != "clean":
                 ax.plot(idx, x.ravel(), "o", ms=3.5, color="C3", label="noisy")
                 delta = float(np.abs(x.astype(float) - clean).max())
-                ax.text(
-                    0.99,
-                    0.97,
-                    f"max |Δ| = {delta:.2f}",
-                    ha="right",
-                    va="top",
-                    transform=ax.transAxes,
-                    fontsize=8,
-                )
-                ax.legend(fontsize=7, loc="lower right")
+                ax.set_title(f"{panel.label}: {title} (max |Δ| = {delta:.2f})", fontsize=9)
+                ax.legend(fontsize=7, loc="best")
             ax.set_xlabel("observation index", fontsize=8)
             ax.tick_params(labelsize=7)
     fig.suptitle("Noisy observations under a timing attack (the paper's Fig. 1 (4)-(6))")
@@ -193,6 +185,9 @@ def fig3(
     for b in bounds:
         ax.axvline(b + 0.5, color="0.6", ls=":", lw=1)
     if drawn:
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel("episode (zero-out | Gaussian | FGSM)")
         ax.set_ylabel("episode return")
         ax.legend(fontsize=8)

@@ -166,6 +166,10 @@ def per_noise_markdown(store: Store, layout: Layout, digits: int = 2) -> str:
             for c in layout.cells.get((row, col), []):
                 if c.noise not in noises:
                     noises.append(c.noise)
+        reasons = {pooled(store, layout.cells.get((row, col), []))[0] or "" for col, _ in attacked}
+        if len(reasons) == 1 and (only := reasons.pop()).startswith("n/a"):
+            lines.append(_row([label, "all", *[only] * len(attacked)]))  # a missing victim
+            continue
         for noise in noises:
             out = [label, noise]
             for col, _ in attacked:

@@ -183,21 +183,21 @@ def _ray(
         ) from exc
     info["ray"] = ray.__version__
     started, temp_dir = False, None
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {
-            "include_dashboard": False,
-            "logging_level": "ERROR",
-            "log_to_driver": False,
-        }
-        if address is None:
-            kwargs["num_cpus"] = workers or default_workers()
-            temp_dir = tempfile.mkdtemp(prefix="jamrl-ray-", dir="/tmp")
-            kwargs["_temp_dir"] = temp_dir
-        else:
-            kwargs["address"] = address
-        ray.init(**kwargs)
-        started = True
     try:
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {
+                "include_dashboard": False,
+                "logging_level": "ERROR",
+                "log_to_driver": False,
+            }
+            if address is None:
+                kwargs["num_cpus"] = workers or default_workers()
+                temp_dir = tempfile.mkdtemp(prefix="jamrl-ray-", dir="/tmp")
+                kwargs["_temp_dir"] = temp_dir
+            else:
+                kwargs["address"] = address
+            ray.init(**kwargs)
+            started = True
         info["workers"] = int(ray.cluster_resources().get("CPU", 0))
         info["ray_address"] = address or "local"
         remote = ray.remote(num_cpus=1)(run_task)

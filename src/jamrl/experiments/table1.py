@@ -22,7 +22,7 @@ from jamrl.experiments.grid import SCENARIO_ENVS, Cell, Grid, fingerprint, make_
 from jamrl.experiments.progress import ProgressCallback
 from jamrl.experiments.report import Layout
 from jamrl.experiments.store import Store
-from jamrl.experiments.sweep import RunSummary, check_cells, run_grid
+from jamrl.experiments.engine import RunSummary, check_cells, run_grid
 
 if TYPE_CHECKING:
     from jamrl.experiments.figures import ObservationPanel

@@ -14,7 +14,7 @@ from jamrl.experiments.progress import GridProgress
 from jamrl.experiments.report import CSV_COLUMNS
 from jamrl.experiments.runners import Task
 from jamrl.experiments.store import STORE_NAME, Store
-from jamrl.experiments.sweep import check_cells, plan, run_grid, sweep, with_baselines
+from jamrl.experiments.engine import check_cells, plan, run_grid, sweep, with_baselines
 
 
 def tiny_toml(folder: Path, victim: Path, budgets: str = '["none", 3]', extra: str = "") -> Path:

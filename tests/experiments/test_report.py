@@ -1,0 +1,125 @@
+"""Tests for the reports derived from the store: tables, results.csv, run notes."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from jamrl.experiments.grid import Cell
+from jamrl.experiments.report import (
+    CSV_COLUMNS,
+    Layout,
+    cells_markdown,
+    compute_markdown,
+    fmt_stats,
+    layout_markdown,
+    per_noise_markdown,
+    run_markdown,
+    write_results_csv,
+)
+from jamrl.experiments.store import CellStats, Store
+
+CLEAN = Cell("CartPole-v1", "v.zip", seed=0, episodes=4)
+ZERO = Cell("CartPole-v1", "v.zip", "lin", "zero", None, (("beta", 0.3),), seed=0, episodes=2)
+FGSM = Cell("CartPole-v1", "v.zip", "lin", "fgsm", None, (("beta", 0.3),), seed=0, episodes=2)
+GONE = Cell("CartPole-v1", "zoo:gone", "wma", "zero", missing="missing zoo:gone")
+PEPG = Cell(
+    "CartPole-v1",
+    "v.zip",
+    "pepg",
+    "zero",
+    40,
+    (("adversary", "zoo:adv"), ("eps", 0.1)),
+    seed=0,
+    episodes=2,
+)
+
+
+@pytest.fixture()
+def store(tmp_path: Path) -> Store:
+    s = Store(tmp_path / "results.sqlite")
+    s.add(CLEAN, [0, 1, 2, 3], [10.0, 12.0, 14.0, 16.0], [0] * 4, [10] * 4, 2.0, "w")
+    s.add(ZERO, [0, 1], [4.0, 6.0], [5, 5], [10, 10], 1.0, "w")
+    s.add(FGSM, [0], [2.0], [10], [10], 1.0, "w")  # one of two episodes
+    s.fail(FGSM.key, [1], "RuntimeError: boom")
+    return s
+
+
+def layout() -> Layout:
+    rows = [("cart/dqn", "CartPole · DQN"), ("gone/dqn", "Gone · DQN")]
+    cols = [("baseline", "Baseline"), ("lin", "Lin et al.")]
+    lay = Layout("Test table", rows, cols)
+    lay.cells = {
+        ("cart/dqn", "baseline"): [CLEAN],
+        ("cart/dqn", "lin"): [ZERO],
+        ("gone/dqn", "baseline"): [GONE],
+        ("gone/dqn", "lin"): [GONE],
+    }
+    lay.paper = {("cart/dqn", "lin"): (5.2, 1.2)}
+    return lay
+
+
+def test_layout_table_has_every_row_and_column(store: Store) -> None:
+    text = layout_markdown(store, layout())
+    lines = text.splitlines()
+    assert lines[0] == "### Test table"
+    assert lines[2] == "| Model | Baseline | Lin et al. |"
+    cart = next(line for line in lines if line.startswith("| CartPole · DQN |"))
+    assert "**13.00 ± 2.58**" in cart  # 4 clean episodes, ddof = 1
+    assert "**5.00 ± 1.41**<br>50.0% attacked (5/ep)<br>paper 5.2 ± 1.2" in cart
+    gone = next(line for line in lines if line.startswith("| Gone · DQN |"))
+    assert gone.count("n/a (missing zoo:gone)") == 2
+
+
+def test_per_noise_breakdown_and_partial_cells(store: Store) -> None:
+    lay = layout()
+    lay.cells[("cart/dqn", "lin")] = [ZERO, FGSM]
+    text = layout_markdown(store, lay)
+    assert "failed: RuntimeError: boom" in text
+    by_noise = per_noise_markdown(store, lay)
+    assert "| CartPole · DQN | zero | 5.00 ± 1.41<br>50.0% attacked (5/ep) |" in by_noise
+    assert "| CartPole · DQN | fgsm | failed: RuntimeError: boom |" in by_noise
+    assert "| Gone · DQN | all | n/a (missing zoo:gone) |" in by_noise
+
+
+def test_results_csv_rows(store: Store, tmp_path: Path) -> None:
+    path = write_results_csv(store, [CLEAN, ZERO, FGSM, GONE, PEPG], tmp_path / "results.csv")
+    with path.open() as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames or ()) == CSV_COLUMNS
+        rows = list(reader)
+    assert len(rows) == 4 + 2 + 2 + 1 + 2
+    clean = rows[0]
+    assert clean["timing"] == "none" and clean["budget"] == "" and clean["return"] == "10.0"
+    assert rows[4]["beta"] == "0.3" and rows[4]["attacks"] == "5" and rows[4]["steps"] == "10"
+    assert rows[7]["status"] == "failed: RuntimeError: boom" and rows[7]["return"] == ""
+    assert rows[8]["status"] == "n/a (missing zoo:gone)" and rows[8]["seed"] == ""
+    pepg = rows[9]
+    assert pepg["adversary"] == "zoo:adv" and pepg["params"] == '{"eps": 0.1}'
+    assert pepg["status"] == "not run" and pepg["budget"] == "40"
+
+
+def test_cells_markdown_and_compute_time(store: Store) -> None:
+    text = cells_markdown(store, [CLEAN, ZERO, GONE])
+    assert "| CartPole-v1 | v.zip | lin | zero | - | beta=0.3 | 0..1 | 5.00 ± 1.41 |" in text
+    assert "n/a (missing zoo:gone)" in text
+    compute = compute_markdown(store, {"clean": [CLEAN], "lin": [ZERO, FGSM], "gone": [GONE]})
+    assert compute.splitlines()[2].startswith("| clean | 2.0 s | 50% | 4 | 40 |")
+
+
+def test_run_notes(store: Store) -> None:
+    assert "How this was run" in run_markdown(store, {"command": "x"})
+    run = store.start_run({"backend": "ray", "ray": "2.0", "workers": 2, "versions": {"a": "1"}})
+    text = run_markdown(store)
+    assert "interrupted" in text and "ray (Ray 2.0, local)" in text and "a 1" in text
+    store.finish_run(run, {"backend": "local", "wall_seconds": 3.25, "workers": 2})
+    assert "3.2 s" in run_markdown(store)
+
+
+def test_fmt_stats() -> None:
+    stats = CellStats(n=2, mean=1.0, std=0.5, attacks=1, steps=10, seconds=0.0)
+    assert fmt_stats(stats, 2) == "1.00 ± 0.50"
+    assert fmt_stats(stats, 3) == "1.00 ± 0.50 (2/3 ep.)"
+    assert fmt_stats(CellStats.of([]), 3) == "not run"

@@ -1,0 +1,115 @@
+"""Tests for ``reproduce``: Table 1's grid, n/a cells, and a small end-to-end run."""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import warnings
+from pathlib import Path
+
+import pytest
+
+from jamrl.experiments import paper, reproduce
+from jamrl.experiments.grid import NO_ATTACK
+from jamrl.experiments.table1 import SEED, table1_layouts
+
+table1 = importlib.import_module("jamrl.experiments.table1")
+
+MISSING = "zoo:no-such-victim-for-tests"
+
+
+def test_table1_layout_has_the_papers_grid() -> None:
+    paper_layout, budget_layout = table1_layouts(episodes=10)
+    assert len(paper_layout.rows) == 6 and [c for c, _ in paper_layout.columns] == [
+        "baseline",
+        "random",
+        "wma",
+        "pepg",
+        "lin",
+    ]
+    for row, _ in paper_layout.rows:
+        (baseline,) = paper_layout.cells[(row, "baseline")]
+        assert baseline.timing == NO_ATTACK and baseline.episodes == 30 and baseline.seed == SEED
+        for col in ("random", "wma", "pepg", "lin"):
+            cells = paper_layout.cells[(row, col)]
+            assert [c.noise for c in cells] == ["zero", "gaussian", "fgsm"]
+            assert all(c.episodes == 10 and c.seed == SEED for c in cells)
+            capped = budget_layout.cells[(row, col)]
+            assert all(c.budget == paper.H for c in capped)
+        assert {c.budget for c in paper_layout.cells[(row, "random")]} == {40}
+        assert {c.budget for c in paper_layout.cells[(row, "wma")]} == {None}
+        assert {c.param("beta") for c in paper_layout.cells[(row, "lin")]} == {0.3}
+        assert paper_layout.cells[(row, "random")] == budget_layout.cells[(row, "random")]
+    assert paper_layout.paper[("banana/dqn", "wma")] == (3.2, 2.3)
+    assert not budget_layout.paper
+
+
+def test_missing_zoo_victims_become_na_cells() -> None:
+    """The one test that looks at the real zoo: absent victims are n/a, not dropped."""
+    from jamrl import zoo
+
+    present = set(zoo.names())
+    paper_layout, _ = table1_layouts(episodes=1)
+    for (row, col), cells in paper_layout.cells.items():
+        name = f"{row.replace('/', '-')}"
+        for c in cells:
+            if name not in present:
+                assert c.missing == f"missing zoo:{name}"
+            elif col == "pepg" and f"{name}-pepg" not in present:
+                assert c.missing is not None and "pepg" in c.missing
+
+
+@pytest.fixture(scope="module")
+def banana_victims(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], str]:
+    """Untrained SB3 stand-ins for Banana's DQN and A3C; the other rows missing."""
+    import gymnasium as gym
+    from stable_baselines3 import A2C, DQN
+
+    import jamrl  # noqa: F401
+
+    folder = tmp_path_factory.mktemp("standins")
+    env = gym.make("jamrl/Banana-v0")
+    kwargs = {"seed": 0, "device": "cpu", "policy_kwargs": {"net_arch": [16]}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        DQN("MlpPolicy", env, buffer_size=10, **kwargs).save(folder / "dqn.zip")
+        A2C("MlpPolicy", env, **kwargs).save(folder / "a2c.zip")
+    victims = {(s, a): MISSING for s, a, _ in paper.ROWS}
+    victims[("banana", "dqn")] = str(folder / "dqn.zip")
+    victims[("banana", "a3c")] = str(folder / "a2c.zip")
+    return victims
+
+
+def test_reproduce_writes_every_file_with_every_row_and_column(
+    tmp_path: Path, banana_victims: dict[tuple[str, str], str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(table1, "QUICK_EPISODES", 1)
+    adversaries = {(s, a, n): "zoo:no-pepg-for-tests" for s, a, _ in paper.ROWS for n in paper.NOISES}
+    result = reproduce(
+        tmp_path, quick=True, backend="serial", victims=banana_victims, adversaries=adversaries
+    )
+    for name in ("table1.md", "results.csv", "fig1.png", "fig3.png", "report.md"):
+        assert (tmp_path / name).is_file(), name
+    text = (tmp_path / "table1.md").read_text()
+    for _, heading in paper.COLUMNS:
+        assert heading in text
+    for label in ("Reacher · DQN", "Reacher · A3C", "Banana · DQN", "Banana · A3C", "Donkey · A3C"):
+        assert text.count(f"| {label} |") >= 2  # both tables (and the per-noise breakdowns)
+    assert "paper 12.1 ± 2.1" in text and "paper 0.3 ± 0.2" in text
+    assert f"n/a (missing {MISSING})" in text and "n/a (missing zoo:no-pepg-for-tests)" in text
+    assert "% attacked" in text and "| Banana · DQN | fgsm |" in text
+    banana = next(line for line in text.splitlines() if line.startswith("| Banana · DQN |"))
+    assert banana.count("n/a") == 1  # only PEPG-ASA
+    report = (tmp_path / "report.md").read_text()
+    assert "![fig1](fig1.png)" in report and "Where the time went" in report
+    assert "jamrl reproduce --quick" in report and "stable-baselines3" in report
+    with (tmp_path / "results.csv").open() as f:
+        table = list(csv.DictReader(f))
+    ok = [r for r in table if r["status"] == "ok"]
+    # Banana rows: 3 clean + (4 columns x 3 noises + 3 capped columns x 3 noises) - PEPG's 6
+    assert len(ok) == 2 * (3 + 12 + 9 - 6)
+    assert {r["timing"] for r in ok} == {"none", "random", "wma", "lin"}
+    assert any(r["status"].startswith("n/a") for r in table)
+    assert result.run.episodes == len(ok) and not result.run.failures
+    again = reproduce(tmp_path, quick=True, backend="serial", victims=banana_victims)
+    assert again.run.episodes == 0  # resumed: nothing left to run
