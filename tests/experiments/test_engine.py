@@ -9,12 +9,12 @@ from typing import Any
 
 import pytest
 
+from jamrl.experiments.engine import check_cells, plan, run_grid, sweep, with_baselines
 from jamrl.experiments.grid import Grid, GridError, load_grid, make_cell
 from jamrl.experiments.progress import GridProgress
 from jamrl.experiments.report import CSV_COLUMNS
 from jamrl.experiments.runners import Task
 from jamrl.experiments.store import STORE_NAME, Store
-from jamrl.experiments.engine import check_cells, plan, run_grid, sweep, with_baselines
 
 
 def tiny_toml(folder: Path, victim: Path, budgets: str = '["none", 3]', extra: str = "") -> Path:
@@ -125,7 +125,9 @@ def test_a_run_killed_part_way_resumes_to_the_same_store(
     assert len(runs) == 3 and "wall_seconds" not in runs[0] and "wall_seconds" in runs[1]
 
 
-def test_progress_reports_cells_and_episodes(tmp_path: Path, dqn_cartpole: tuple[Any, Path]) -> None:
+def test_progress_reports_cells_and_episodes(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
     grid = load_grid(tiny_toml(tmp_path, dqn_cartpole[1], budgets='["none"]'))
     seen: list[GridProgress] = []
     run_grid(grid, tmp_path / "out", backend="serial", progress=seen.append)
@@ -134,7 +136,9 @@ def test_progress_reports_cells_and_episodes(tmp_path: Path, dqn_cartpole: tuple
     assert seen[-1].work_done == pytest.approx(seen[-1].work_total)
 
 
-def test_a_grown_grid_reuses_stored_episodes(tmp_path: Path, dqn_cartpole: tuple[Any, Path]) -> None:
+def test_a_grown_grid_reuses_stored_episodes(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
     victim = str(dqn_cartpole[1])
     small = Grid([make_cell("CartPole-v1", victim, "random", "zero", 2, seed=0, episodes=2)])
     run_grid(small, tmp_path, backend="serial")

@@ -68,7 +68,9 @@ def test_fig3_with_and_without_a_training_curve(tmp_path: Path) -> None:
         lay.cells = {("r", "baseline"): [clean], ("r", "lin"): [zero, gauss], ("r", "pepg"): [gone]}
         assert is_png(fig3(store, lay, "r", tmp_path / "a.png"))
         curve = tmp_path / "adv.curve.csv"
-        curve.write_text("generation,adversarial_return\n" + "".join(f"{i},{-i}\n" for i in range(30)))
+        curve.write_text(
+            "generation,adversarial_return\n" + "".join(f"{i},{-i}\n" for i in range(30))
+        )
         assert is_png(fig3(store, lay, "r", tmp_path / "b.png", curve))
         missing = Layout("t", [("r", "R")], [("pepg", "P")], {("r", "pepg"): [gone]})
         assert is_png(fig3(store, missing, "r", tmp_path / "c.png"))

@@ -40,7 +40,7 @@ PEPG = Cell(
 @pytest.fixture()
 def store(tmp_path: Path) -> Store:
     s = Store(tmp_path / "results.sqlite")
-    s.add(CLEAN, [0, 1, 2, 3], [10.0, 12.0, 14.0, 16.0], [0] * 4, [10] * 4, 2.0, "w")
+    s.add(CLEAN, [0, 1, 2, 3], [10.0, 12.0, 14.0, 16.0], [0] * 4, [10] * 4, 2.0, "w", 1.0)
     s.add(ZERO, [0, 1], [4.0, 6.0], [5, 5], [10, 10], 1.0, "w")
     s.add(FGSM, [0], [2.0], [10], [10], 1.0, "w")  # one of two episodes
     s.fail(FGSM.key, [1], "RuntimeError: boom")
@@ -106,7 +106,7 @@ def test_cells_markdown_and_compute_time(store: Store) -> None:
     assert "| CartPole-v1 | v.zip | lin | zero | - | beta=0.3 | 0..1 | 5.00 ± 1.41 |" in text
     assert "n/a (missing zoo:gone)" in text
     compute = compute_markdown(store, {"clean": [CLEAN], "lin": [ZERO, FGSM], "gone": [GONE]})
-    assert compute.splitlines()[2].startswith("| clean | 2.0 s | 50% | 4 | 40 |")
+    assert compute.splitlines()[2] == "| clean | 2.0 s | 1.0 s | 100% | 4 | 40 | 40 |"
 
 
 def test_run_notes(store: Store) -> None:

@@ -66,5 +66,5 @@ def test_a_failed_transaction_adds_nothing(tmp_path: Path) -> None:
 def test_cell_stats_of_nothing_and_of_one() -> None:
     empty = CellStats.of([])
     assert empty.n == 0 and empty.attack_rate == 0.0
-    one = CellStats.of([Episode("k", 0, 4.0, 1, 10, 0.1, "w")])
+    one = CellStats.of([Episode("k", 0, 4.0, 1, 10, 0.1, 0.1, "w")])
     assert one.mean == 4.0 and one.std == 0.0

@@ -55,8 +55,8 @@ def test_missing_zoo_victims_become_na_cells() -> None:
         for c in cells:
             if name not in present:
                 assert c.missing == f"missing zoo:{name}"
-            elif col == "pepg" and f"{name}-pepg" not in present:
-                assert c.missing is not None and "pepg" in c.missing
+            elif col == "pepg" and str(c.param("adversary"))[4:] not in present:
+                assert c.missing == f"missing {c.param('adversary')}"
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,9 @@ def test_reproduce_writes_every_file_with_every_row_and_column(
     tmp_path: Path, banana_victims: dict[tuple[str, str], str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(table1, "QUICK_EPISODES", 1)
-    adversaries = {(s, a, n): "zoo:no-pepg-for-tests" for s, a, _ in paper.ROWS for n in paper.NOISES}
+    adversaries = {
+        (s, a, n): "zoo:no-pepg-for-tests" for s, a, _ in paper.ROWS for n in paper.NOISES
+    }
     result = reproduce(
         tmp_path, quick=True, backend="serial", victims=banana_victims, adversaries=adversaries
     )

@@ -11,8 +11,8 @@ its seed. ``import jamrl`` does not import this package.
 
 from __future__ import annotations
 
+from jamrl.experiments.engine import sweep
 from jamrl.experiments.grid import GridError
 from jamrl.experiments.table1 import reproduce
-from jamrl.experiments.engine import sweep
 
 __all__ = ["GridError", "reproduce", "sweep"]

@@ -84,9 +84,9 @@ def sweep_cmd(
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
 ) -> None:
     """Run any grid of envs x victims x timings x noises x budgets x betas x seeds."""
+    from jamrl.experiments.engine import sweep
     from jamrl.experiments.grid import GridError
     from jamrl.experiments.progress import progress_bar
-    from jamrl.experiments.engine import sweep
 
     _check(backend, workers, address)
     if not grid.is_file():

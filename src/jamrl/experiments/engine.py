@@ -1,7 +1,7 @@
 """Run a grid into an experiment folder: check, plan, execute, store, report.
 
-``run_grid`` is the machinery under both ``reproduce`` and ``sweep``: it
-checks every cell can be built before any work starts, plans the episodes the
+The machinery under both ``reproduce`` and ``sweep``: ``check_cells`` builds
+every cell's attack before any work starts; ``run_grid`` plans the episodes the
 store does not have yet as tasks (longest first), runs them on a backend and
 commits each result as it arrives. ``sweep`` adds a ``GRID.toml``, a report,
 ``results.csv`` and, for a grid with several budgets, ``budget_sweep.png``.
@@ -201,7 +201,14 @@ def run_grid(
                 key = r.task.cell.key
                 if r.error is None:
                     store.add(
-                        key, r.task.seeds, r.returns, r.attacks, r.lengths, r.seconds, r.worker
+                        key,
+                        r.task.seeds,
+                        r.returns,
+                        r.attacks,
+                        r.lengths,
+                        r.seconds,
+                        r.worker,
+                        r.cpu_seconds,
                     )
                 else:
                     store.fail(key, r.task.seeds, r.error)
@@ -254,6 +261,9 @@ def sweep(
     A grid with more than one budget also gets a clean baseline per victim and
     ``budget_sweep.png``: damage (clean mean minus attacked mean) against the
     attack rate, one line per timing and noise across the budgets.
+
+    The local backend spawns worker processes: from a script, call this under
+    ``if __name__ == "__main__":``.
 
     Raises:
         GridError: the file is malformed, or a cell cannot be built (before any work).

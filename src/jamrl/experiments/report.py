@@ -258,22 +258,40 @@ def run_markdown(store: Store, extra: Mapping[str, Any] | None = None) -> str:
 
 
 def compute_markdown(store: Store, groups: Mapping[str, Sequence[Cell]]) -> str:
-    """Compute time spent per group of cells (summed worker seconds), largest first."""
+    """Time spent per group of cells, largest first: workers' wall and CPU seconds.
+
+    On a machine shared with other jobs the wall time grows and the CPU time
+    does not: CPU seconds over the worker count is what an idle machine needs.
+    """
     rows = []
     for name, cells in groups.items():
         unique = {c.key: c for c in cells if c.missing is None}.values()
         eps = [e for c in unique for e in store.episodes(c)]
-        rows.append((name, sum(e.seconds for e in eps), sum(e.steps for e in eps), len(eps)))
-    total = sum(r[1] for r in rows) or 1.0
+        wall, cpu = sum(e.seconds for e in eps), sum(e.cpu_seconds for e in eps)
+        rows.append((name, wall, cpu, sum(e.steps for e in eps), len(eps)))
+    total = sum(r[2] for r in rows) or 1.0
     lines = [
-        "| cells | worker time | share | episodes | steps | steps/s |",
-        "|---|---|---|---|---|---|",
+        "| cells | worker wall time | worker CPU time | CPU share | episodes | steps "
+        "| steps per CPU s |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for name, secs, steps, n in sorted(rows, key=lambda r: -r[1]):
-        rate = f"{steps / secs:,.0f}" if secs > 0 else "-"
+    for name, wall, cpu, steps, n in sorted(rows, key=lambda r: -r[2]):
+        rate = f"{steps / cpu:,.0f}" if cpu > 0 else "-"
         lines.append(
-            _row([name, f"{secs:.1f} s", f"{100 * secs / total:.0f}%", str(n), f"{steps:,}", rate])
+            _row(
+                [
+                    name,
+                    f"{wall:.1f} s",
+                    f"{cpu:.1f} s",
+                    f"{100 * cpu / total:.0f}%",
+                    str(n),
+                    f"{steps:,}",
+                    rate,
+                ]
+            )
         )
+    cpu_total = sum(r[2] for r in rows)
+    lines += ["", f"Total: {cpu_total:.0f} CPU seconds of episodes."]
     return "\n".join(lines) + "\n"
 
 

@@ -57,6 +57,7 @@ class TaskResult:
     seconds: float = 0.0
     worker: str = ""
     error: str | None = None
+    cpu_seconds: float = 0.0
 
 
 _VICTIMS: dict[str, Any] = {}
@@ -78,7 +79,7 @@ def run_task(task: Task) -> TaskResult:
     _worker_init()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     cell = task.cell
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         victim = _VICTIMS.get(cell.victim)
         if victim is None:
@@ -98,6 +99,7 @@ def run_task(task: Task) -> TaskResult:
             seconds=time.perf_counter() - start,
             worker=worker,
             error=f"{type(exc).__name__}: {exc}",
+            cpu_seconds=time.process_time() - cpu,
         )
     return TaskResult(
         task,
@@ -106,6 +108,7 @@ def run_task(task: Task) -> TaskResult:
         [int(n) for n in result.lengths],
         time.perf_counter() - start,
         worker,
+        cpu_seconds=time.process_time() - cpu,
     )
 
 

@@ -33,6 +33,7 @@ CREATE TABLE IF NOT EXISTS episodes (
     attacks INTEGER NOT NULL,
     steps INTEGER NOT NULL,
     seconds REAL NOT NULL,
+    cpu_seconds REAL NOT NULL,
     worker TEXT NOT NULL,
     PRIMARY KEY (key, seed)
 );
@@ -63,6 +64,7 @@ class Episode:
     attacks: int
     steps: int
     seconds: float
+    cpu_seconds: float
     worker: str
 
 
@@ -155,12 +157,17 @@ class Store:
         steps: list[int],
         seconds: float,
         worker: str,
+        cpu_seconds: float = 0.0,
     ) -> int:
-        """Store a finished piece of a cell in one transaction; return the rows added."""
+        """Store a finished piece of a cell in one transaction; return the rows added.
+
+        ``seconds`` and ``cpu_seconds`` (the worker's wall and CPU time for the
+        piece) are shared out evenly over its episodes.
+        """
         key = cell if isinstance(cell, str) else cell.key
-        per = seconds / max(len(seeds), 1)
+        per, cpu = seconds / max(len(seeds), 1), cpu_seconds / max(len(seeds), 1)
         rows = [
-            (key, int(s), float(r), int(a), int(n), per, worker)
+            (key, int(s), float(r), int(a), int(n), per, cpu, worker)
             for s, r, a, n in zip(seeds, returns, attacks, steps, strict=True)
         ]
         with self._transaction() as db:
@@ -170,7 +177,7 @@ class Store:
                     (key, json.dumps(cell.config(), sort_keys=True, default=str)),
                 )
             before = db.total_changes
-            db.executemany("INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
+            db.executemany("INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?)", rows)
             added = db.total_changes - before
             db.executemany(
                 "DELETE FROM failures WHERE key = ? AND seed = ?", [(key, int(s)) for s in seeds]
@@ -196,7 +203,7 @@ class Store:
     def episodes(self, cell: Cell) -> list[Episode]:
         """The cell's stored episodes among its seeds, in seed order."""
         rows = self.db.execute(
-            "SELECT key, seed, return, attacks, steps, seconds, worker FROM episodes "
+            "SELECT key, seed, return, attacks, steps, seconds, cpu_seconds, worker FROM episodes "
             "WHERE key = ? AND seed >= ? AND seed < ? ORDER BY seed",
             (cell.key, cell.seed, cell.seed + cell.episodes),
         )

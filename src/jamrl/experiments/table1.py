@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from jamrl.experiments import paper
+from jamrl.experiments.engine import RunSummary, check_cells, run_grid
 from jamrl.experiments.grid import SCENARIO_ENVS, Cell, Grid, fingerprint, make_cell, zoo_env
 from jamrl.experiments.progress import ProgressCallback
 from jamrl.experiments.report import Layout
 from jamrl.experiments.store import Store
-from jamrl.experiments.engine import RunSummary, check_cells, run_grid
 
 if TYPE_CHECKING:
     from jamrl.experiments.figures import ObservationPanel
@@ -153,6 +153,9 @@ def reproduce(
     ``table1.md``, ``fig1.png``, ``fig3.png`` and ``report.md``. Cells whose
     victim or adversary is not in the zoo (or cannot be built) are reported as
     n/a with the reason. ``quick`` runs 3 episodes per noise instead of 10.
+
+    The local backend spawns worker processes: from a script, call this under
+    ``if __name__ == "__main__":``.
     """
     from jamrl.experiments import figures, report
 

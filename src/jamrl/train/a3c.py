@@ -464,9 +464,12 @@ def _worker(
         importlib.import_module("torch._dynamo")  # optimizer.step imports it (~1 s): now
 
         ready.wait(timeout=300.0)  # start together, or the first worker eats T_max alone
+        parent = os.getppid()
         ep_return, ep_len, steps, updates = 0.0, 0, 0, 0
         out_of_steps = False
         while not out_of_steps:
+            if os.getppid() != parent:  # the trainer died: stop rather than run orphaned
+                return
             local.load_state_dict(shared.state_dict())  # θ' = θ
             batch_obs: list[np.ndarray] = []
             batch_act: list[int] = []

@@ -33,21 +33,21 @@ ACTION_SETS = {
 # A3C's per-scenario knobs (fields of jamrl.train.a3c.A3CConfig).
 A3C_RECIPES: dict[str, dict[str, Any]] = {
     "jamrl/Banana-v0": {
-        "total_steps": 1_000_000,
+        "total_steps": 500_000,
         "hidden": (128, 128),
         "lr": 7e-4,
         "entropy_coef": 0.01,
         "gamma": 0.99,
     },
     "jamrl/ReacherDiscrete-v0": {
-        "total_steps": 1_500_000,
+        "total_steps": 600_000,
         "hidden": (256, 256),
         "lr": 5e-4,
         "entropy_coef": 0.01,
         "gamma": 0.95,
     },
     "jamrl/DonkeyDiscrete-v0": {
-        "total_steps": 400_000,
+        "total_steps": 150_000,
         "hidden": (256,),
         "lr": 3e-4,
         "entropy_coef": 0.01,
