@@ -314,27 +314,26 @@ def zoo(
         sys.stdout.write(json.dumps(entries) + "\n")
         return
     table = Table(title="jamrl zoo")
-    for col in (
-        "name",
-        "env",
-        "algo",
-        "clean return (mean ± std)",
-        "episodes",
-        "train steps",
-        "train time",
-    ):
+    table.add_column("name", no_wrap=True, style="bold")
+    for col in ("kind", "env", "score (mean ± std, n)", "trained"):
         table.add_column(col)
     for name, m in entries.items():
-        c, t = m.get("clean", {}), m.get("train", {})
-        table.add_row(
-            name,
-            m.get("env", ""),
-            m.get("algo", ""),
-            f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}",
-            str(c.get("episodes", "")),
-            str(t.get("steps", "")),
-            f"{t.get('seconds', 0) / 60:.1f} min",
+        env = str(m.get("env", "")).removeprefix("jamrl/")
+        if m.get("kind") == "adversary":
+            ev = m.get("eval", {}).get("pepg", {})
+            score = f"victim {ev.get('mean', float('nan')):.2f} ± {ev.get('std', float('nan')):.2f}"
+            score += f" at {100 * ev.get('attack_rate', float('nan')):.0f}% attacked"
+            kind = f"pepg vs {m.get('victim', '?')}"
+        else:
+            c = m.get("clean", {})
+            score = f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}, "
+            score += str(c.get("episodes", "?"))
+            kind = str(m.get("algo", ""))
+        t = m.get("train", {})
+        trained = (
+            f"{t.get('steps', t.get('generations', '?'))} / {t.get('seconds', 0) / 60:.0f} min"
         )
+        table.add_row(name, kind, env, score, trained)
     console.print(table)
 
 
@@ -364,8 +363,11 @@ def demo(
 def _register_plugins() -> None:
     """Commands that live beside the code they drive."""
     from jamrl.adversary.command import train_adversary_cmd
+    from jamrl.experiments.command import reproduce_cmd, sweep_cmd
 
     app.command("train-adversary")(train_adversary_cmd)
+    app.command("reproduce")(reproduce_cmd)
+    app.command("sweep")(sweep_cmd)
 
 
 _register_plugins()

@@ -164,6 +164,6 @@ def test_the_shipped_examples_parse(tmp_path: Path, victim_zip: Path) -> None:
     for name in ("cartpole.toml", "banana_budget_sweep.toml"):
         shutil.copy(EXAMPLES / name, tmp_path / "examples" / name)
     cartpole = load_grid(tmp_path / "examples" / "cartpole.toml")
-    assert len(cartpole.cells) == 1 + 3 * 2 * 2 and not cartpole.missing
+    assert len(cartpole.cells) == 1 + 3 * 2 * 4 and not cartpole.missing
     banana = load_grid(tmp_path / "examples" / "banana_budget_sweep.toml")
     assert len(banana.cells) == 3 * 2 * 8 and len(set(banana.budgets)) == 8

@@ -217,4 +217,14 @@ def _ray(
         if started:
             ray.shutdown()
         if temp_dir is not None:
-            shutil.rmtree(temp_dir, ignore_errors=True)
+            _remove(temp_dir)
+
+
+def _remove(folder: str, patience: float = 5.0) -> None:
+    """Delete Ray's temp dir; its processes may still write there just after shutdown."""
+    deadline = time.monotonic() + patience
+    while True:
+        shutil.rmtree(folder, ignore_errors=True)
+        if not os.path.exists(folder) or time.monotonic() > deadline:
+            return
+        time.sleep(0.25)
