@@ -131,14 +131,23 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     bob_amplitude_range: ClassVar[tuple[float, float]] = (0.28, 0.32)
     bob_frequency_range: ClassVar[tuple[float, float]] = (3.6, 4.2)
 
-    def __init__(self, render_mode: str | None = None, width: int = 128, height: int = 128) -> None:
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        width: int = 128,
+        height: int = 128,
+        distance_shaping: float = 0.0,
+    ) -> None:
         """Build the simulator.
 
         Args:
             render_mode: ``"rgb_array"`` to let :meth:`render` return images, or None.
             width: rendered image width in pixels.
             height: rendered image height in pixels.
+            distance_shaping: for training only: subtract this times the hand-goal
+                distance (m) from every reward. 0 (the default) is Unity's reward.
         """
+        self.distance_shaping = float(distance_shaping)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode={render_mode!r} is not supported; pass one of "
@@ -235,7 +244,11 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     def _reward(self) -> float:
         s, g = self._sensordata, self._goal
         dx, dy, dz = s[26] - g[0], s[27] - g[1], s[28] - g[2]
-        return 0.1 if dx * dx + dy * dy + dz * dz <= self._r2 else 0.0
+        d2 = dx * dx + dy * dy + dz * dz
+        reward = 0.1 if d2 <= self._r2 else 0.0
+        if self.distance_shaping:
+            reward -= self.distance_shaping * math.sqrt(d2)
+        return reward
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

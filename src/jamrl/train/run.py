@@ -45,6 +45,7 @@ A3C_RECIPES: dict[str, dict[str, Any]] = {
         "lr": 5e-4,
         "entropy_coef": 0.01,
         "gamma": 0.95,
+        "env_kwargs": {"distance_shaping": 0.05},
     },
     "jamrl/DonkeyDiscrete-v0": {
         "total_steps": 150_000,
