@@ -321,18 +321,18 @@ def zoo(
         env = str(m.get("env", "")).removeprefix("jamrl/")
         if m.get("kind") == "adversary":
             ev = m.get("eval", {}).get("pepg", {})
-            score = f"victim {ev.get('mean', float('nan')):.2f} ± {ev.get('std', float('nan')):.2f}"
-            score += f" at {100 * ev.get('attack_rate', float('nan')):.0f}% attacked"
-            kind = f"pepg vs {m.get('victim', '?')}"
+            mean, std = ev.get("mean_return", float("nan")), ev.get("std_return", float("nan"))
+            score = f"victim {mean:.2f} ± {std:.2f}, {ev.get('episodes', '?')}"
+            score += f" ({100 * ev.get('attack_rate', float('nan')):.0f}% attacked)"
+            kind = f"pepg/{m.get('noise', '?')} vs {str(m.get('victim', '?')).removeprefix('zoo:')}"
         else:
             c = m.get("clean", {})
             score = f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}, "
             score += str(c.get("episodes", "?"))
             kind = str(m.get("algo", ""))
         t = m.get("train", {})
-        trained = (
-            f"{t.get('steps', t.get('generations', '?'))} / {t.get('seconds', 0) / 60:.0f} min"
-        )
+        amount = f"{t['steps']} steps" if "steps" in t else f"{t.get('generations', '?')} gens"
+        trained = f"{amount}, {t.get('seconds', 0) / 60:.0f} min"
         table.add_row(name, kind, env, score, trained)
     console.print(table)
 
