@@ -23,7 +23,7 @@ def test_shipped_victim_matches_hash_and_probe(name: str) -> None:
     meta = zoo.manifest(name)
     weights = zoo.ZOO_DIR / f"{name}.safetensors"
     assert zoo.sha256(weights) == meta["sha256"]
-    limit = 8_000_000 if meta["arch"]["kind"].startswith("cnn") else 1_000_000
+    limit = 8_000_000 if len(meta["arch"]["obs_shape"]) == 3 else 1_000_000  # CNN: a few MB
     assert weights.stat().st_size < limit
     victim = load_victim(f"zoo:{name}")
     env = gym.make(meta["env"])
@@ -84,3 +84,16 @@ def test_manifest_lists_written_fields(tmp_path: Path) -> None:
     meta = json.loads((tmp_path / "tiny.json").read_text())
     assert meta["name"] == "tiny"
     assert len(meta["sha256"]) == 64
+
+
+@pytest.mark.parametrize("name", zoo.names("adversary"))
+def test_shipped_adversary_loads_and_names_a_shipped_victim(name: str) -> None:
+    from jamrl.timing import make_timing
+
+    meta = zoo.manifest(name)
+    assert meta["victim"].removeprefix("zoo:") in VICTIMS
+    assert zoo.sha256(zoo.ZOO_DIR / meta["weights"]) == meta["sha256"]
+    timing = make_timing("pepg", adversary=f"zoo:{name}")
+    assert timing.name == "pepg"
+    assert meta["train"]["command"].startswith("jamrl train-adversary ")
+    assert meta["reward"]["name"] in ("neg-abs", "neg")
