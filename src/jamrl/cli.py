@@ -302,9 +302,31 @@ def train(
     )
 
 
+def _zoo_row(name: str, m: dict[str, Any]) -> tuple[str, str, str, str, str]:
+    """One zoo entry as table cells: name, kind, env, score, training."""
+    env = str(m.get("env", "")).removeprefix("jamrl/")
+    t = m.get("train", {})
+    if m.get("kind") == "adversary":
+        ev = m.get("eval", {}).get("pepg", {})
+        mean, std = ev.get("mean_return", float("nan")), ev.get("std_return", float("nan"))
+        score = f"victim {mean:.2f} ± {std:.2f}, {ev.get('episodes', '?')}"
+        score += f" ({100 * ev.get('attack_rate', float('nan')):.1f}% attacked)"
+        victim = str(m.get("victim", "?")).removeprefix("zoo:")
+        kind = f"pepg/{m.get('noise', '?')}/{m.get('reward', {}).get('name', '?')} vs {victim}"
+        amount = f"{t.get('generations', '?')} gens x {t.get('population', '?')} pairs"
+    else:
+        c = m.get("clean", {})
+        score = f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}, "
+        score += str(c.get("episodes", "?"))
+        kind = str(m.get("algo", ""))
+        amount = f"{t.get('steps', '?')} steps"
+    return name, kind, env, score, f"{amount}, {t.get('seconds', 0) / 60:.0f} min"
+
+
 @app.command()
 def zoo(
     as_json: Annotated[bool, typer.Option("--json", help="Print the manifests as JSON.")] = False,
+    markdown: Annotated[bool, typer.Option("--markdown", help="Print a Markdown table.")] = False,
 ) -> None:
     """List the shipped victims and adversaries (use them as --victim zoo:NAME)."""
     from jamrl import zoo as z
@@ -313,27 +335,19 @@ def zoo(
     if as_json:
         sys.stdout.write(json.dumps(entries) + "\n")
         return
+    rows = [_zoo_row(name, m) for name, m in entries.items()]
+    header = ("name", "kind", "env", "score (mean ± std, episodes)", "trained")
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        sys.stdout.write("\n".join(lines) + "\n")
+        return
     table = Table(title="jamrl zoo")
     table.add_column("name", no_wrap=True, style="bold")
-    for col in ("kind", "env", "score (mean ± std, n)", "trained"):
+    for col in header[1:]:
         table.add_column(col)
-    for name, m in entries.items():
-        env = str(m.get("env", "")).removeprefix("jamrl/")
-        if m.get("kind") == "adversary":
-            ev = m.get("eval", {}).get("pepg", {})
-            mean, std = ev.get("mean_return", float("nan")), ev.get("std_return", float("nan"))
-            score = f"victim {mean:.2f} ± {std:.2f}, {ev.get('episodes', '?')}"
-            score += f" ({100 * ev.get('attack_rate', float('nan')):.0f}% attacked)"
-            kind = f"pepg/{m.get('noise', '?')} vs {str(m.get('victim', '?')).removeprefix('zoo:')}"
-        else:
-            c = m.get("clean", {})
-            score = f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f}, "
-            score += str(c.get("episodes", "?"))
-            kind = str(m.get("algo", ""))
-        t = m.get("train", {})
-        amount = f"{t['steps']} steps" if "steps" in t else f"{t.get('generations', '?')} gens"
-        trained = f"{amount}, {t.get('seconds', 0) / 60:.0f} min"
-        table.add_row(name, kind, env, score, trained)
+    for r in rows:
+        table.add_row(*r)
     console.print(table)
 
 
