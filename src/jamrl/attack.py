@@ -91,13 +91,6 @@ class Attacker:
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
         self._seen_key, self._seen_actions = b"", np.zeros(0, int)
         self._obs = np.zeros((0, *observation_space.shape))
-        self._one_pass = (
-            timing.needs_preferences
-            and victim.kind != "continuous"
-            and not noise.needs_gradient
-            and not noise.uses_rng
-            and len(observation_space.shape) == 1
-        )
 
     def reset(self, row: int, seed: int) -> None:
         """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
@@ -157,9 +150,7 @@ class Attacker:
 
         Same actions as ``victim.act(self(obs, rows, steps).obs)``, with fewer
         forward passes: un-attacked rows reuse the preferences the timing read,
-        a repeated noisy input (zero-out) is answered once, and for a vector
-        observation with a victim-independent, deterministic noise the clean and
-        noisy batches go through the victim in one call.
+        and a repeated noisy input (zero-out) is answered once.
         """
         actions, d = self._act(obs, rows, steps)
         self.record_actions(rows, actions)
@@ -172,8 +163,6 @@ class Attacker:
         if victim.kind == "continuous" or not self.timing.needs_preferences:
             d = self(obs, rows, steps)
             return victim.act(d.obs), d
-        if self._one_pass:
-            return self._act_one_pass(obs, rows, steps)
         d = self(obs, rows, steps)
         assert d.prefs is not None
         actions = d.prefs.argmax(axis=-1)
@@ -184,19 +173,6 @@ class Attacker:
                 self._seen_key, self._seen_actions = key, victim.act(noisy)
             actions[d.attacked] = self._seen_actions
         return actions, d
-
-    def _act_one_pass(
-        self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
-    ) -> tuple[np.ndarray, StepDecision]:
-        """Clean and noisy views through the victim together; the timing picks."""
-        self._obs = obs
-        noisy = self.noise(obs, self.space, self._rngs[0], self.victim)
-        both = self.victim.preferences(np.concatenate([obs, noisy]))
-        prefs, noisy_prefs = both[: len(obs)], both[len(obs) :]
-        attacked, potential = self._decide(rows, steps, prefs)
-        actions = np.where(attacked, noisy_prefs.argmax(axis=-1), prefs.argmax(axis=-1))
-        out = np.where(attacked[:, None], noisy, obs) if attacked.any() else obs
-        return actions, StepDecision(out, attacked, potential, prefs)
 
 
 @dataclass(frozen=True)
