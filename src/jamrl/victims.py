@@ -272,7 +272,8 @@ def _sb3_algo_of(path: Path) -> str:
 def load_victim(spec: str) -> Victim:
     """Load a victim from a spec string.
 
-    ``zoo:NAME`` loads a shipped victim (safetensors, no pickle); ``PATH.zip``
+    ``zoo:NAME`` loads a shipped victim (safetensors, no pickle), ``PREFIX.json``
+    one that ``jamrl train --out PREFIX`` wrote; ``PATH.zip``
     a Stable-Baselines3 model (its algorithm read from the file); ``dqn:PATH``,
     ``ppo:PATH`` or ``a2c:PATH`` names the algorithm.
 
@@ -283,6 +284,13 @@ def load_victim(spec: str) -> Victim:
         from jamrl.zoo import load_zoo_victim
 
         return load_zoo_victim(spec[4:])
+    if spec.endswith(".json"):  # an entry written by `jamrl train --out PREFIX`
+        from jamrl.zoo import load_zoo_victim
+
+        entry = Path(spec)
+        if not entry.is_file():
+            raise VictimError(f"victim manifest {spec!r} not found")
+        return load_zoo_victim(entry.stem, entry.parent)
     algo, _, rest = spec.partition(":")
     if rest and algo.lower() in _SB3_ALGOS:
         path, algo = Path(rest), algo.lower()

@@ -97,3 +97,13 @@ def test_shipped_adversary_loads_and_names_a_shipped_victim(name: str) -> None:
     assert timing.name == "pepg"
     assert meta["train"]["command"].startswith("jamrl train-adversary ")
     assert meta["reward"]["name"] in ("neg-abs", "neg")
+
+
+def test_an_entry_outside_the_zoo_loads_from_its_manifest_path(tmp_path: Path) -> None:
+    module, _ = _entry(tmp_path)
+    victim = load_victim(str(tmp_path / "tiny.json"))
+    x = np.zeros((2, 4), np.float32)
+    with torch.no_grad():
+        np.testing.assert_allclose(victim.preferences(x), module(torch.as_tensor(x)).numpy())
+    with pytest.raises(VictimError, match="not found"):
+        load_victim(str(tmp_path / "missing.json"))

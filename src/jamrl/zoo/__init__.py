@@ -36,19 +36,21 @@ def names(kind: str | None = None) -> list[str]:
     return out
 
 
-def manifest(name: str) -> dict[str, Any]:
+def manifest(name: str, folder: Path | None = None) -> dict[str, Any]:
     """The manifest of entry ``name``; ``VictimError`` if there is none."""
-    path = ZOO_DIR / f"{name}.json"
+    path = (folder or ZOO_DIR) / f"{name}.json"
     if not path.is_file():
         known = ", ".join(names()) or "none yet"
         raise VictimError(f"no zoo entry {name!r}; the zoo has: {known}")
     return dict(json.loads(path.read_text()))
 
 
-def _weights(name: str, meta: dict[str, Any]) -> dict[str, torch.Tensor]:
+def _weights(
+    name: str, meta: dict[str, Any], folder: Path | None = None
+) -> dict[str, torch.Tensor]:
     from safetensors.torch import load_file
 
-    path = ZOO_DIR / f"{name}.safetensors"
+    path = (folder or ZOO_DIR) / f"{name}.safetensors"
     if not path.is_file():
         raise VictimError(f"zoo entry {name!r} has no weights file {path.name}")
     if sha256(path) != meta["sha256"]:
@@ -80,11 +82,14 @@ def module_from_arch(
     return module.eval(), "q"
 
 
-def load_zoo_victim(name: str) -> Victim:
-    """Load victim ``name`` from the zoo (weights checked against their hash)."""
-    meta = manifest(name)
+def load_zoo_victim(name: str, folder: Path | None = None) -> Victim:
+    """Load victim ``name`` from the zoo, or from ``folder`` (weights checked against their hash).
+
+    ``folder`` holds entries written by ``jamrl train --out FOLDER/NAME``.
+    """
+    meta = manifest(name, folder)
     arch = meta["arch"]
-    module, kind = module_from_arch(arch, _weights(name, meta))
+    module, kind = module_from_arch(arch, _weights(name, meta, folder))
     action_space = gym.spaces.Discrete(int(arch["n_actions"]))
     return TorchVictim(module, kind, _observation_space(arch), action_space)  # type: ignore[arg-type]
 
