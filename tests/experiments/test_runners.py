@@ -37,7 +37,7 @@ def test_serial_backend_and_argument_checks(dqn_cartpole: tuple[Any, Path]) -> N
     results = list(execute([Task(cell, 0, 2), Task(cell, 2, 1)], "serial", info=info))
     assert [r.task.seed for r in results] == [0, 2] and info == {"backend": "serial", "workers": 1}
     assert list(execute([], "local")) == []
-    with pytest.raises(ValueError, match="unknown backend"):
+    with pytest.raises(ValueError, match="unknown --backend"):
         execute([], "slurm")
     with pytest.raises(ValueError, match="workers"):
         execute([], "local", workers=0)

@@ -23,19 +23,12 @@ def _cli_error(message: str) -> Exception:
 
 
 def _check(backend: str, workers: int | None, address: str | None) -> None:
-    from jamrl.experiments.runners import BACKENDS
+    from jamrl.experiments.runners import check_backend
 
-    if backend not in BACKENDS:
-        raise _cli_error(f"unknown --backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
-    if workers is not None and workers < 1:
-        raise _cli_error(f"--workers must be >= 1, got {workers}")
-    if address is not None and backend != "ray":
-        raise _cli_error("--address is for the ray backend: add --backend ray")
-    if backend == "ray":
-        import importlib.util
-
-        if importlib.util.find_spec("ray") is None:
-            raise _cli_error("--backend ray needs Ray: pip install 'jamrl[ray]'")
+    try:
+        check_backend(backend, workers, address)
+    except ValueError as exc:
+        raise _cli_error(str(exc)) from exc
 
 
 def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) -> None:

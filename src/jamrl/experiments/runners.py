@@ -120,6 +120,21 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+def check_backend(backend: str, workers: int | None, address: str | None) -> None:
+    """Refuse an unknown backend, a worker count < 1, an address without Ray, a missing Ray."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown --backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address is for the ray backend: add --backend ray")
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("--backend ray needs Ray: pip install 'jamrl[ray]'")
+
+
 def execute(
     tasks: Sequence[Task],
     backend: str = "local",
@@ -133,12 +148,7 @@ def execute(
     has not started and stops the workers. ``info``, if given, is filled with
     what the backend ran on (workers, Ray version and resources).
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; choose one of: {', '.join(BACKENDS)}")
-    if workers is not None and workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    if address is not None and backend != "ray":
-        raise ValueError("an address is for the ray backend: pass backend='ray'")
+    check_backend(backend, workers, address)
     info = info if info is not None else {}
     info["backend"] = backend
     if backend == "serial":
