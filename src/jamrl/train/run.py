@@ -40,12 +40,12 @@ A3C_RECIPES: dict[str, dict[str, Any]] = {
         "gamma": 0.99,
     },
     "jamrl/ReacherDiscrete-v0": {
-        "total_steps": 600_000,
+        "total_steps": 2_000_000,
         "hidden": (256, 256),
         "lr": 5e-4,
         "entropy_coef": 0.01,
         "gamma": 0.95,
-        "env_kwargs": {"distance_shaping": 0.05},
+        "env_kwargs": {"distance_shaping": 0.3},
     },
     "jamrl/DonkeyDiscrete-v0": {
         "total_steps": 150_000,
