@@ -53,7 +53,7 @@ DQN_RECIPES: dict[str, DQNRecipe] = {
         hidden=(256, 256),
         # The in-goal reward alone is too sparse to learn from (random play: 0.00 per
         # episode); training adds a distance penalty, scoring uses Unity's reward.
-        env_kwargs={"distance_shaping": 0.05},
+        env_kwargs={"distance_shaping": 0.3},
         sb3={
             "learning_rate": 5e-4,
             "buffer_size": 300_000,

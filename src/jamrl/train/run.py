@@ -93,6 +93,19 @@ def _train(
     return model, model.policy, "policy", arch, curve, config.total_steps
 
 
+def _recipe(env_id: str, algo: str) -> dict[str, Any]:
+    """The per-scenario knobs the run used, so its command can be read in full."""
+    if algo == "dqn":
+        from dataclasses import asdict
+
+        from jamrl.train.dqn import recipe_for
+
+        return asdict(recipe_for(env_id))
+    return {
+        k: list(v) if isinstance(v, tuple) else v for k, v in A3C_RECIPES.get(env_id, {}).items()
+    }
+
+
 def write_curve(curve: list[tuple[int, float]], out: Path, title: str) -> tuple[Path, Path]:
     """The learning curve as CSV (step, return) and PNG (with a 20-episode mean)."""
     csv_path, png_path = out.with_suffix(".curve.csv"), out.with_suffix(".curve.png")
@@ -176,6 +189,7 @@ def train_victim(
             "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
             "episodes": len(curve),
             "last_100_mean": float(np.mean([r for _, r in curve[-100:]])) if curve else None,
+            "recipe": _recipe(env_id, algo),
         },
         "clean": {
             "episodes": clean.episodes,
