@@ -37,7 +37,7 @@ def test_smoke_run_writes_a_zoo_style_entry(tmp_path, dqn_zip):
     args = [
         "train-adversary", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--noise", "zero",
         "--budget", "5", "--generations", "2", "--population", "2", "--seed", "3",
-        "--out", str(out), "--workers", "1",
+        "--episodes-per-eval", "3", "--out", str(out), "--workers", "1",
     ]  # fmt: skip
     result = CliRunner().invoke(app(), args)
     assert result.exit_code == 0, result.output
@@ -52,6 +52,7 @@ def test_smoke_run_writes_a_zoo_style_entry(tmp_path, dqn_zip):
     assert meta["reward"]["name"] == "neg-abs" and "|R_env|" in meta["reward"]["definition"]
     t = meta["train"]
     assert (t["generations"], t["population"], t["seed"]) == (2, 2, 3) and t["seconds"] >= 0
+    assert t["episodes_per_eval"] == 3 and "--episodes-per-eval 3" in t["command"]
     assert shlex.split(t["command"])[:2] == ["jamrl", "train-adversary"]
     assert "--population 2" in t["command"] and f"--out {out}" in t["command"]
     assert meta["curve"]["last"]["generation"] == 2
@@ -60,6 +61,7 @@ def test_smoke_run_writes_a_zoo_style_entry(tmp_path, dqn_zip):
     assert meta["eval"]["pepg"]["episodes"] == 10
     rows = list(csv.DictReader((out.parent / "adv.curve.csv").open()))
     assert len(rows) == 2
+    assert int(rows[0]["episodes"]) == 2 * 2 * 3  # 2 pairs x 2 signs x 3 episodes
     timing = PEPGTiming(str(out.parent / "adv.json"))
     assert timing.policy.arch.budget == 5
 
@@ -67,8 +69,8 @@ def test_smoke_run_writes_a_zoo_style_entry(tmp_path, dqn_zip):
 def call(**overrides: Any) -> None:
     kwargs: dict[str, Any] = {
         "env": "CartPole-v1", "victim": "dqn.zip", "noise": "zero", "budget": 40,
-        "generations": 1, "population": 1, "reward": "neg-abs", "seed": 0,
-        "out": Path("unused"), "workers": 1,
+        "generations": 1, "population": 1, "episodes_per_eval": 2, "reward": "neg-abs",
+        "seed": 0, "out": Path("unused"), "workers": 1,
     }  # fmt: skip
     train_adversary_cmd(**{**kwargs, **overrides})
 
@@ -81,6 +83,7 @@ def call(**overrides: Any) -> None:
         ({"budget": 0}, "--budget must be >= 1"),
         ({"population": 0}, "--population must be >= 1"),
         ({"generations": 0}, "--generations must be >= 1"),
+        ({"episodes_per_eval": 0}, "--episodes-per-eval must be >= 1"),
         ({"reward": "abs"}, "unknown --reward 'abs'; choose one of: neg-abs, neg"),
         ({"workers": 0}, "--workers must be >= 1"),
         ({"env": "NoSuchEnv-v9"}, "unknown environment 'NoSuchEnv-v9'"),

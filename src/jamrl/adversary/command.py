@@ -81,6 +81,10 @@ def train_adversary_cmd(
     population: Annotated[
         int, typer.Option(help="Symmetric pairs per generation (2x that many adversaries).")
     ] = 16,
+    episodes_per_eval: Annotated[
+        int,
+        typer.Option(help="Episodes each adversary plays per generation (more: less noisy)."),
+    ] = 2,
     reward: Annotated[
         str, typer.Option(help="neg-abs: R_adv = -|R_env| (the paper); neg: R_adv = -R_env.")
     ] = "neg-abs",
@@ -105,6 +109,7 @@ def train_adversary_cmd(
         (budget >= 1, f"--budget must be >= 1 attacked frame per episode, got {budget}"),
         (generations >= 1, f"--generations must be >= 1, got {generations}"),
         (population >= 1, f"--population must be >= 1 symmetric pair, got {population}"),
+        (episodes_per_eval >= 1, f"--episodes-per-eval must be >= 1, got {episodes_per_eval}"),
         (reward in REWARDS, f"unknown --reward {reward!r}; choose one of: {', '.join(REWARDS)}"),
         (workers >= 1, f"--workers must be >= 1, got {workers}"),
     )
@@ -118,7 +123,8 @@ def train_adversary_cmd(
     command = [
         "jamrl", "train-adversary", "--env", env, "--victim", victim, "--noise", noise,
         "--budget", str(budget), "--generations", str(generations),
-        "--population", str(population), "--reward", reward, "--seed", str(seed),
+        "--population", str(population), "--episodes-per-eval", str(episodes_per_eval),
+        "--reward", reward, "--seed", str(seed),
         "--out", str(out), "--workers", str(workers),
     ]  # fmt: skip
     err = Console(stderr=True)
@@ -127,7 +133,7 @@ def train_adversary_cmd(
         with _generation_bar(err, generations) as update:
             policy, curve = train_adversary(
                 env, victim, noise, budget, generations, population, reward, seed,
-                workers=workers, progress=update,
+                episodes_per_eval=episodes_per_eval, workers=workers, progress=update,
             )  # fmt: skip
     except (VictimError, AdversaryError, ValueError) as exc:
         raise CLIError(str(exc)) from exc
@@ -146,7 +152,7 @@ def train_adversary_cmd(
             "algorithm": "PEPG, symmetric sampling (Sehnke et al. 2010)",
             "generations": generations,
             "population": population,
-            "episodes_per_eval": 2,
+            "episodes_per_eval": episodes_per_eval,
             "seed": seed,
             "workers": workers,
             "seconds": round(seconds, 1),
