@@ -106,7 +106,7 @@ class Attacker:
         prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
         attacked, potential = self._decide(rows, steps, prefs)
         out = obs
-        if attacked.any():
+        if attacked[0] if len(attacked) == 1 else attacked.any():
             out = obs.copy()
             idx = np.flatnonzero(attacked)
             if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
@@ -124,6 +124,11 @@ class Attacker:
         """The timing's decision, held to the budget; counts the attacked frames."""
         view = self._view(rows, steps) if self.timing.needs_view else None
         attacked, potential = self.timing.decide(rows, steps, prefs, view)
+        if len(rows) == 1:  # one env: Python scalars cost a fraction of 1-element numpy ops
+            row = int(rows[0])
+            hit = bool(attacked[0]) and (self.budget is None or self.counts[row] < self.budget)
+            self.counts[row] += hit
+            return np.array([hit]), np.asarray(potential, float)
         attacked = np.asarray(attacked, bool)
         if self.budget is not None:
             attacked &= self.counts[rows] < self.budget
@@ -166,7 +171,7 @@ class Attacker:
         d = self(obs, rows, steps)
         assert d.prefs is not None
         actions = d.prefs.argmax(axis=-1)
-        if d.attacked.any():
+        if d.attacked[0] if len(d.attacked) == 1 else d.attacked.any():
             noisy = d.obs[d.attacked]
             key = noisy.tobytes()
             if key != self._seen_key:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import csv
 import multiprocessing as mp
+import textwrap
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -371,7 +372,7 @@ def write_curve(curve: list[CurvePoint], prefix: Path, title: str) -> tuple[Path
     top.plot(g, [p.best_adv_reward for p in curve], ":", label="best adversarial reward")
     top.set_ylabel("per episode")
     top.legend(fontsize="small")
-    top.set_title(title)
+    top.set_title(textwrap.fill(title, 60), fontsize=10)
     bottom.plot(g, [100 * p.attack_rate for p in curve], color="C3")
     bottom.set_ylabel("attack rate (%)")
     bottom.set_xlabel("generation")
