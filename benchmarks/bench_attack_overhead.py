@@ -3,18 +3,26 @@
 Run by hand (not part of the test suite):
 
     .venv/bin/python benchmarks/bench_attack_overhead.py [--episodes 5] [--repeats 3]
+        [--env jamrl/Banana-v0 --victim zoo:banana-dqn]
 
-Victim: the demo's SB3 DQN on CartPole-v1 (an MLP, 256x256; trained once and
-cached in .jamrl-cache/). Each configuration runs the same seeds as the clean
-baseline; clean and attacked runs alternate and each keeps its fastest repeat,
-so a noisy neighbour on the machine inflates neither side. Time is compared
-per environment step, because an attack shortens episodes.
+Overheads are measured on a scenario with fixed-length episodes (by default
+jamrl/Banana-v0, 300 steps, and the zoo's MLP DQN), so the attacked and clean
+runs step the same number of frames with the same number of resets. On
+CartPole an effective attack ends episodes after about 10 steps, and the
+per-episode costs (environment and attacker resets) would then be charged to
+the attack. Each configuration runs the same seeds as the clean baseline;
+clean and attacked runs alternate and each keeps its fastest repeat, so a
+noisy neighbour on the machine inflates neither side.
+
+The vector-env speed-up is measured on CartPole-v1 (a cheap env) with the
+demo's SB3 DQN (an MLP, 256x256; trained once and cached in .jamrl-cache/).
 
 Targets (issue 2): <= 1.15x for zero/gaussian under random/lin/wma, <= 2x for
 fgsm; n_envs=8 >= 3x the steps/s of n_envs=1. Each timing runs twice: held
 to the paper's budget H = 40 frames an episode, and unbudgeted. An attacked
-frame costs one more forward pass of the victim (it must see the noise), so
-the ratio cannot fall below about 1 + rate x (forward / clean step).
+frame costs one more forward pass of the victim (it must see the noise; FGSM
+also a backward), so the ratio cannot fall below about
+1 + rate x (forward / clean step).
 """
 
 from __future__ import annotations
@@ -32,16 +40,21 @@ from jamrl.victims import Victim, load_victim
 
 
 def per_step(
-    victim: Victim, attack: AttackSpec | None, episodes: int, n_envs: int = 1
+    victim: Victim, env: str, attack: AttackSpec | None, episodes: int, n_envs: int = 1
 ) -> tuple[float, EvalResult]:
-    r = evaluate(victim, ENV_ID, attack, episodes=episodes, seed=0, n_envs=n_envs)
+    r = evaluate(victim, env, attack, episodes=episodes, seed=0, n_envs=n_envs)
     return r.seconds / r.steps, r
 
 
 def best_of(
-    victim: Victim, attack: AttackSpec | None, episodes: int, repeats: int, n_envs: int = 1
+    victim: Victim,
+    env: str,
+    attack: AttackSpec | None,
+    episodes: int,
+    repeats: int,
+    n_envs: int = 1,
 ) -> tuple[float, EvalResult]:
-    runs = [per_step(victim, attack, episodes, n_envs) for _ in range(repeats)]
+    runs = [per_step(victim, env, attack, episodes, n_envs) for _ in range(repeats)]
     return min(runs, key=lambda x: x[0])
 
 
@@ -50,17 +63,21 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--n-envs", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--env", default="jamrl/Banana-v0", help="scenario for the overheads")
+    ap.add_argument("--victim", default="zoo:banana-dqn", help="victim for the overheads")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    victim = load_victim(str(cartpole_dqn(Path(".jamrl-cache"))))
-    print(f"# {platform.processor() or platform.machine()}, torch threads = 1, {ENV_ID}, SB3 DQN")
-    per_step(victim, None, 1)  # warm-up
+    victim = load_victim(args.victim)
+    cpu = platform.processor() or platform.machine()
+    print(f"# {cpu}, torch threads = 1, overheads: {args.env}, {args.victim}")
+    per_step(victim, args.env, None, 1)  # warm-up
     for n_envs in args.n_envs:
-        overheads(victim, args.episodes * n_envs, args.repeats, n_envs)
-    print()
+        overheads(victim, args.env, args.episodes * n_envs, args.repeats, n_envs)
+    print(f"\n# vector speed-up: {ENV_ID}, the demo's SB3 DQN")
+    cartpole = load_victim(str(cartpole_dqn(Path(".jamrl-cache"))))
     for spec in (None, AttackSpec("random", "zero")):
-        one, _ = best_of(victim, spec, 16, args.repeats, n_envs=1)
-        eight, _ = best_of(victim, spec, 16, args.repeats, n_envs=8)
+        one, _ = best_of(cartpole, ENV_ID, spec, 16, args.repeats, n_envs=1)
+        eight, _ = best_of(cartpole, ENV_ID, spec, 16, args.repeats, n_envs=8)
         label = spec.label if spec else "clean"
         ok = "ok" if one / eight >= 3 else "MISSED"
         print(
@@ -69,7 +86,7 @@ def main() -> None:
         )
 
 
-def overheads(victim: Victim, episodes: int, repeats: int, n_envs: int) -> None:
+def overheads(victim: Victim, env: str, episodes: int, repeats: int, n_envs: int) -> None:
     """Print attacked / clean time per step for every timing x noise."""
     print(f"\n## n_envs = {n_envs}, {episodes} episodes per run, best of {repeats}")
     print(f"{'attack':<26}{'us/step':>9}{'clean':>9}{'ratio':>8}{'rate':>8}  target")
@@ -86,8 +103,8 @@ def overheads(victim: Victim, episodes: int, repeats: int, n_envs: int) -> None:
             continue  # random is H = 40 either way
         clean_t, attacked_t, res = [], [], None
         for _ in range(repeats):
-            clean_t.append(per_step(victim, None, episodes, n_envs)[0])
-            t, res = per_step(victim, spec, episodes, n_envs)
+            clean_t.append(per_step(victim, env, None, episodes, n_envs)[0])
+            t, res = per_step(victim, env, spec, episodes, n_envs)
             attacked_t.append(t)
         c, a = min(clean_t), min(attacked_t)
         target = 2.0 if spec.noise == "fgsm" else 1.15
