@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -10,9 +11,22 @@ import numpy as np
 
 from jamrl.victims import PreferenceKind
 
+# One row of at most this many actions goes through Python floats: numpy's
+# per-call overhead (about 1 us) dwarfs the arithmetic on a handful of numbers.
+SCALAR_ROW_MAX = 16
+
+
+def _one_small_row(x: np.ndarray) -> bool:
+    return x.ndim == 2 and x.shape[0] == 1 and x.shape[1] <= SCALAR_ROW_MAX
+
 
 def log_softmax(x: np.ndarray) -> np.ndarray:
     """Row-wise log-softmax; plain numpy, several times faster than scipy's on tiny rows."""
+    if _one_small_row(x):
+        row = x[0].tolist()
+        m = max(row)
+        lse = m + math.log(sum(math.exp(v - m) for v in row))
+        return np.array([[v - lse for v in row]])
     z = x - x.max(axis=-1, keepdims=True)
     return np.asarray(z - np.log(np.exp(z).sum(axis=-1, keepdims=True)))
 
@@ -23,6 +37,10 @@ def softmax_spread(z: np.ndarray) -> np.ndarray:
     With ``m = max z``: ``(1 - exp(min z - m)) / sum_a exp(z_a - m)``; stable for
     any scale of z and a few numpy calls cheaper than the softmax itself.
     """
+    if _one_small_row(z):
+        row = z[0].tolist()
+        m = max(row)
+        return np.array([(1.0 - math.exp(min(row) - m)) / sum(math.exp(v - m) for v in row)])
     m = z.max(axis=-1)
     return np.asarray((1.0 - np.exp(z.min(axis=-1) - m)) / np.exp(z - m[..., None]).sum(axis=-1))
 

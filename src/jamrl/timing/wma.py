@@ -85,6 +85,7 @@ class WMA(Timing):
             self.log_w[row] = -math.log(self.log_w.shape[1])
 
     def decide(self, rows, steps, prefs, view=None):
-        c = wma_potential(self.log_w[rows], prefs, self.kind)
-        self.log_w[rows] = wma_update(self.log_w[rows], prefs, self.eta)
+        log_w = self.log_w[rows]
+        c = wma_potential(log_w, prefs, self.kind)
+        self.log_w[rows] = wma_update(log_w, prefs, self.eta)
         return c > self.beta, c
