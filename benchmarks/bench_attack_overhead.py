@@ -11,8 +11,10 @@ runs step the same number of frames with the same number of resets. On
 CartPole an effective attack ends episodes after about 10 steps, and the
 per-episode costs (environment and attacker resets) would then be charged to
 the attack. Each configuration runs the same seeds as the clean baseline;
-clean and attacked runs alternate and each keeps its fastest repeat, so a
-noisy neighbour on the machine inflates neither side.
+clean and attacked runs alternate; ``ratio`` compares each side's fastest
+repeat and ``paired`` is the median of the per-repeat ratios, so a noisy
+neighbour on the machine inflates neither side. The target is judged on
+``ratio``.
 
 The vector-env speed-up is measured on CartPole-v1 (a cheap env) with the
 demo's SB3 DQN (an MLP, 256x256; trained once and cached in .jamrl-cache/).
@@ -29,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import statistics
 from pathlib import Path
 
 import torch
@@ -89,7 +92,7 @@ def main() -> None:
 def overheads(victim: Victim, env: str, episodes: int, repeats: int, n_envs: int) -> None:
     """Print attacked / clean time per step for every timing x noise."""
     print(f"\n## n_envs = {n_envs}, {episodes} episodes per run, best of {repeats}")
-    print(f"{'attack':<26}{'us/step':>9}{'clean':>9}{'ratio':>8}{'rate':>8}  target")
+    print(f"{'attack':<26}{'us/step':>9}{'clean':>9}{'ratio':>8}{'paired':>9}{'rate':>8}  target")
     specs = [
         AttackSpec(t, n, budget)
         for budget in (40, None)
@@ -107,11 +110,12 @@ def overheads(victim: Victim, env: str, episodes: int, repeats: int, n_envs: int
             t, res = per_step(victim, env, spec, episodes, n_envs)
             attacked_t.append(t)
         c, a = min(clean_t), min(attacked_t)
+        paired = statistics.median(x / y for x, y in zip(attacked_t, clean_t, strict=True))
         target = 2.0 if spec.noise == "fgsm" else 1.15
         ok = "ok" if a / c <= target else "MISSED"
         assert res is not None
         print(
-            f"{spec.label:<26}{a * 1e6:>9.1f}{c * 1e6:>9.1f}{a / c:>7.2f}x"
+            f"{spec.label:<26}{a * 1e6:>9.1f}{c * 1e6:>9.1f}{a / c:>7.2f}x{paired:>8.2f}x"
             f"{100 * res.attack_rate:>7.1f}%  <= {target}x {ok}"
         )
 
