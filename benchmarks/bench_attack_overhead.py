@@ -41,6 +41,10 @@ from jamrl.demo import ENV_ID, cartpole_dqn
 from jamrl.evaluate import EvalResult, evaluate
 from jamrl.victims import Victim, load_victim
 
+# Enough episodes that the batch's tail (rows that finished their last episode
+# keep stepping until the slowest row ends, uncounted) stays a small share.
+VECTOR_EPISODES = 64
+
 
 def per_step(
     victim: Victim, env: str, attack: AttackSpec | None, episodes: int, n_envs: int = 1
@@ -79,8 +83,8 @@ def main() -> None:
     print(f"\n# vector speed-up: {ENV_ID}, the demo's SB3 DQN")
     cartpole = load_victim(str(cartpole_dqn(Path(".jamrl-cache"))))
     for spec in (None, AttackSpec("random", "zero")):
-        one, _ = best_of(cartpole, ENV_ID, spec, 16, args.repeats, n_envs=1)
-        eight, _ = best_of(cartpole, ENV_ID, spec, 16, args.repeats, n_envs=8)
+        one, _ = best_of(cartpole, ENV_ID, spec, VECTOR_EPISODES, args.repeats, n_envs=1)
+        eight, _ = best_of(cartpole, ENV_ID, spec, VECTOR_EPISODES, args.repeats, n_envs=8)
         label = spec.label if spec else "clean"
         ok = "ok" if one / eight >= 3 else "MISSED"
         print(

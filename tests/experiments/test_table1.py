@@ -33,7 +33,9 @@ def test_table1_layout_has_the_papers_grid() -> None:
         for col in ("random", "wma", "pepg", "lin"):
             cells = paper_layout.cells[(row, col)]
             assert [c.noise for c in cells] == ["zero", "gaussian", "fgsm"]
-            assert all(c.episodes == 10 and c.seed == SEED for c in cells)
+            assert all(c.episodes == 10 for c in cells)
+            # the three noises replay the baseline's 30 seeds, 10 each
+            assert [c.seed for c in cells] == [SEED, SEED + 10, SEED + 20]
             capped = budget_layout.cells[(row, col)]
             assert all(c.budget == paper.H for c in capped)
         assert {c.budget for c in paper_layout.cells[(row, "random")]} == {40}

@@ -154,8 +154,8 @@ def fig3(
 
     Episodes are numbered as pooled in Table 1: the attacked columns run their
     zero, gaussian and fgsm episodes in turn (dotted lines split them); the
-    baseline its clean ones. With ``curve`` (the PEPG adversary's training CSV)
-    a second panel shows PEPG-ASA's training.
+    baseline its clean ones, on the same seeds (dashed). With ``curve`` (the
+    PEPG adversary's training CSV) a second panel shows PEPG-ASA's training.
     """
     plt = _plt()
     ncols = 2 if curve is not None and curve.is_file() else 1
@@ -180,7 +180,11 @@ def fig3(
             continue
         if len(cells) > 1:
             bounds = starts[1:]
-        ax.plot(np.arange(1, len(returns) + 1), returns, "o-", ms=3, lw=1, label=heading)
+        x = np.arange(1, len(returns) + 1)
+        if col == "baseline":  # drawn last-on-top, so timings that never fire do not hide it
+            ax.plot(x, returns, "k--", lw=1.5, label=f"{heading} (same seeds)", zorder=5)
+        else:
+            ax.plot(x, returns, "o-", ms=3, lw=1, label=heading)
         drawn += 1
     for b in bounds:
         ax.axvline(b + 0.5, color="0.6", ls=":", lw=1)

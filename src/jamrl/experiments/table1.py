@@ -4,9 +4,10 @@ The grid: 3 scenarios x {DQN, A3C} x {Baseline, Random (H = 40), WMA,
 PEPG-ASA, Lin et al. (beta = 0.3)} x {zero, gaussian, fgsm} x 10 episodes
 (the baseline: 30 clean episodes), plus a second table that holds every timing
 to the same budget H = 40 (the paper caps only Random and never reports how
-many frames WMA or Lin attacked). Episode i of every cell is seeded
-``SEED + i``, so the quick run's episodes are the first ones of the full run and
-a full run in the same folder reuses them.
+many frames WMA or Lin attacked). The baseline's episode i is seeded
+``SEED + i``; the zero, gaussian and fgsm cells take the seed blocks that
+follow one another from ``SEED`` (``noise_seed``), so each timing's 30
+attacked episodes are the baseline's 30 episodes, jammed.
 """
 
 from __future__ import annotations
@@ -28,11 +29,22 @@ if TYPE_CHECKING:
     from jamrl.experiments.figures import ObservationPanel
 
 SEED = 2020
-"""Base seed of every cell: episode i runs on seed ``SEED + i``."""
+"""The baseline's episode i runs on seed ``SEED + i``; see ``noise_seed``."""
 FULL_EPISODES = 10
 QUICK_EPISODES = 3
 N_ENVS = 10
 """Environments stepped together inside a cell (batched victim inference)."""
+
+
+def noise_seed(k: int, episodes: int) -> int:
+    """First episode seed of the k-th noise's cell: the noises take consecutive blocks.
+
+    With ``episodes`` per noise, a timing's three cells play exactly the
+    baseline's ``3 * episodes`` episodes (seeds ``SEED ... SEED + 3 * episodes - 1``),
+    so every attacked episode has a clean twin on the same seed.
+    """
+    return SEED + k * episodes
+
 
 SCENARIO_LABELS = {"reacher": "Reacher", "banana": "Banana", "donkey": "Donkey"}
 
@@ -102,13 +114,14 @@ def table1_layouts(
             layout.cells[(row, "baseline")] = [baseline]
             for column, _ in paper.COLUMNS[1:]:
                 cells = []
-                for noise in paper.NOISES:
+                for k, noise in enumerate(paper.NOISES):
                     adv = (adversaries or {}).get((scenario, algo, noise))
                     adv = adv or adversary_spec(victim, noise)
                     timing, budget, params = _attack(column, budgeted, adv)
+                    seed = noise_seed(k, episodes)
                     cells.append(
                         make_cell(
-                            env, victim, timing, noise, budget, params, SEED, episodes, kwargs
+                            env, victim, timing, noise, budget, params, seed, episodes, kwargs
                         )
                     )
                 layout.cells[(row, column)] = cells
@@ -241,7 +254,9 @@ def _write_report(
         "# Reproducing Yang et al. (ICASSP 2020): Table 1, Fig. 1, Fig. 3",
         "",
         f"{'Quick run: ' if quick else ''}{episodes} episodes per cell and noise "
-        f"(the baseline: {3 * episodes} clean episodes), episode i seeded {SEED} + i, "
+        f"(the baseline: {3 * episodes} clean episodes, seeded {SEED} + i; the zero, "
+        f"gaussian and fgsm cells replay its seeds in blocks of {episodes}, so every "
+        "attacked episode has a clean twin), "
         f"{N_ENVS} environments stepped together per cell. Reacher and Donkey victims act "
         "on the discrete-action scenarios (`jamrl/ReacherDiscrete-v0`, "
         "`jamrl/DonkeyDiscrete-v0`); the paper's own numbers come from the Unity and "
