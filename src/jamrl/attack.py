@@ -29,6 +29,11 @@ class StepDecision:
     prefs: np.ndarray | None
 
 
+def _any(mask: np.ndarray) -> bool:
+    """``mask.any()``, without numpy's call overhead on the one-env batch of every step."""
+    return bool(mask[0]) if len(mask) == 1 else bool(mask.any())
+
+
 def episode_horizon(
     env: gym.Env[Any, Any] | gym.vector.VectorEnv, default: int | None = None
 ) -> int:
@@ -106,7 +111,7 @@ class Attacker:
         prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
         attacked, potential = self._decide(rows, steps, prefs)
         out = obs
-        if attacked[0] if len(attacked) == 1 else attacked.any():
+        if _any(attacked):
             out = obs.copy()
             idx = np.flatnonzero(attacked)
             if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
@@ -171,7 +176,7 @@ class Attacker:
         d = self(obs, rows, steps)
         assert d.prefs is not None
         actions = d.prefs.argmax(axis=-1)
-        if d.attacked[0] if len(d.attacked) == 1 else d.attacked.any():
+        if _any(d.attacked):
             noisy = d.obs[d.attacked]
             key = noisy.tobytes()
             if key != self._seen_key:

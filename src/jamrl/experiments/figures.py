@@ -181,7 +181,7 @@ def fig3(
         if len(cells) > 1:
             bounds = starts[1:]
         x = np.arange(1, len(returns) + 1)
-        if col == "baseline":  # drawn last-on-top, so timings that never fire do not hide it
+        if col == "baseline":  # on top: a timing that never fires traces it exactly
             ax.plot(x, returns, "k--", lw=1.5, label=f"{heading} (same seeds)", zorder=5)
         else:
             ax.plot(x, returns, "o-", ms=3, lw=1, label=heading)
