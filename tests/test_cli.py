@@ -110,6 +110,18 @@ def test_default_attack_is_random_zero_and_json_is_reproducible(capsys, dqn_zip)
     assert a["returns"] == b["returns"] and a["attacks"] == b["attacks"]
 
 
+@pytest.mark.parametrize(
+    ("timing", "noise"),
+    [(t, "zero") for t in ("never", "always", "random", "lin", "wma")]
+    + [("always", n) for n in ("gaussian", "fgsm", "shuffle", "uniform")],
+)
+def test_every_timing_and_noise_against_ppo(capsys, ppo_cartpole, timing, noise):
+    args = ("--timing", timing, "--noise", noise, "--episodes", "2", "--budget", "7")
+    row = attack_json(capsys, ppo_cartpole[1], *args)
+    assert (row["timing"], row["noise"], row["episodes"]) == (timing, noise, 2)
+    assert max(row["attacks"]) <= 7 and (timing != "always" or min(row["attacks"]) == 7)
+
+
 def test_ppo_victim(capsys, ppo_cartpole):
     row = attack_json(
         capsys, ppo_cartpole[1], "--timing", "wma", "--noise", "fgsm", "--episodes", "2"
