@@ -38,7 +38,7 @@ import torch
 
 from jamrl.attack import AttackSpec
 from jamrl.demo import ENV_ID, cartpole_dqn
-from jamrl.evaluate import EvalResult, evaluate
+from jamrl.evaluation import EvalResult, evaluate
 from jamrl.victims import Victim, load_victim
 
 # Enough episodes that the batch's tail (rows that finished their last episode

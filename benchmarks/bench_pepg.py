@@ -26,7 +26,7 @@ import torch
 from jamrl.adversary.command import EVAL_SEED
 from jamrl.adversary.train import AdversaryTrainer
 from jamrl.attack import AttackSpec
-from jamrl.evaluate import EvalResult, evaluate
+from jamrl.evaluation import EvalResult, evaluate
 from jamrl.victims import Victim, load_victim
 
 

@@ -212,3 +212,23 @@ def image_dqn() -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return DQN("CnnPolicy", ImageEnv(), buffer_size=100, seed=0, device="cpu")
+
+
+def _cartpole_states(n: int = 64, seed: int = 0) -> np.ndarray:
+    """Real CartPole states from random play (several episodes)."""
+    env = gym.make("CartPole-v1")
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    while len(out) < n:
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(int(rng.integers(2)))
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.asarray(out, np.float32)
+
+
+@pytest.fixture
+def cartpole_states() -> Callable[..., np.ndarray]:
+    """``cartpole_states(n=64, seed=0)``: real CartPole states from random play."""
+    return _cartpole_states

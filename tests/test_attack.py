@@ -73,7 +73,7 @@ def drive(attacker: Attacker, lengths: list[list[int]], seed: int) -> list[list[
 )
 def test_attacker_never_exceeds_the_budget(victim, timing, budget, lengths, seed):
     horizon = 40
-    t = make_timing(timing, budget=budget, beta=0.1)
+    t = make_timing(timing, **({"beta": 0.1} if timing in ("lin", "wma") else {}))
     attacker = Attacker(victim, t, ZeroNoise(), BOX, horizon, budget, n_envs=len(lengths))
     per_episode = drive(attacker, lengths, seed)
     for row_lengths, row_attacks in zip(lengths, per_episode, strict=True):
@@ -100,7 +100,7 @@ def test_random_through_the_attacker_jams_min_h_horizon(victim, frames, horizon)
 
 
 def test_budget_caps_random_below_its_own_h(victim):
-    a = Attacker(victim, RandomJamming(frames=30), ZeroNoise(), BOX, 50, budget=5)
+    a = Attacker(victim, RandomJamming(budget=30), ZeroNoise(), BOX, 50, budget=5)
     assert drive(a, [[50, 50]], seed=0) == [[5, 5]]
 
 

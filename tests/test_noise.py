@@ -288,9 +288,14 @@ def test_fgsm_refuses_missing_or_continuous_victims(ppo_pendulum):
 
 def test_make_noise_parameters():
     assert set(NOISES) >= {"zero", "gaussian", "fgsm", "shuffle", "uniform"}
-    assert make_noise("fgsm", eps=0.1, sigma=2.0, beta=0.5).eps == 0.1  # foreign params ignored
+    assert make_noise("fgsm", eps=0.1).eps == 0.1
     assert make_noise("fgsm", eps=None).eps == 0.3  # None means "default"
-    assert make_noise("gaussian", sigma=2.0, eps=0.1).sigma == 2.0
+    assert make_noise("gaussian", sigma=2.0).params() == {"sigma": 2.0}
+    assert make_noise("zero").params() == {}
+    with pytest.raises(TypeError, match=r"noise 'fgsm' got unexpected parameter\(s\) beta"):
+        make_noise("fgsm", eps=0.1, beta=0.5)
+    with pytest.raises(TypeError, match="it takes: sigma"):
+        make_noise("gaussian", sigma=2.0, eps=0.1)
     with pytest.raises(KeyError):
         make_noise("bogus")
     for name, bad in (

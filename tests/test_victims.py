@@ -17,35 +17,21 @@ from jamrl.victims import (
     as_victim,
     check_compatible,
     from_sb3,
-    load_victim,
-    n_actions,
 )
 
 
-def cartpole_states(n: int = 64, seed: int = 0) -> np.ndarray:
-    """Real CartPole states from random play (several episodes)."""
-    env = gym.make("CartPole-v1")
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    while len(out) < n:
-        out.append(obs)
-        obs, _, term, trunc, _ = env.step(int(rng.integers(2)))
-        if term or trunc:
-            obs, _ = env.reset()
-    return np.asarray(out, np.float32)
 
 
 # --- Stable-Baselines3 adapters -------------------------------------------------------------
 
 
-def test_dqn_victim_is_q_and_matches_sb3(dqn_cartpole):
+def test_dqn_victim_is_q_and_matches_sb3(dqn_cartpole, cartpole_states):
     model, _ = dqn_cartpole
     v = from_sb3(model)
     assert v.kind == "q"
     assert isinstance(v, Victim)
     assert v.observation_space.shape == (4,)
-    assert n_actions(v) == 2
+    assert v.action_space.n == 2
     obs = cartpole_states()
     with torch.no_grad():
         expected = model.q_net(torch.as_tensor(obs)).numpy()
@@ -57,7 +43,7 @@ def test_dqn_victim_is_q_and_matches_sb3(dqn_cartpole):
 
 
 @pytest.mark.parametrize("fixture", ["ppo_cartpole", "a2c_cartpole"])
-def test_actor_critic_victim_is_policy_with_log_probs(fixture, request):
+def test_actor_critic_victim_is_policy_with_log_probs(fixture, request, cartpole_states):
     model, _ = request.getfixturevalue(fixture)
     v = as_victim(model)
     assert v.kind == "policy"
@@ -106,8 +92,6 @@ def test_continuous_victim_acts_but_has_no_preferences(ppo_pendulum):
         v.preferences(obs)
     with pytest.raises(VictimError):
         v.torch_preferences(torch.as_tensor(obs))
-    with pytest.raises(VictimError):
-        n_actions(v)
 
 
 # --- torch modules --------------------------------------------------------------------------
@@ -153,81 +137,6 @@ def test_as_victim_rejects_what_it_cannot_use():
         TorchVictim(torch.nn.Linear(3, 2), "q", space, gym.spaces.Box(-1, 1, (2,)))
     with pytest.raises(VictimError):
         TorchVictim(torch.nn.Linear(3, 2), "continuous", space, gym.spaces.Discrete(2))
-
-
-# --- load_victim ----------------------------------------------------------------------------
-
-
-def test_load_victim_autodetects_dqn_and_accepts_prefix(dqn_cartpole):
-    model, path = dqn_cartpole
-    obs = cartpole_states(16)
-    expected = from_sb3(model).preferences(obs)
-    for spec in (str(path), f"dqn:{path}", f"DQN:{path}"):
-        v = load_victim(spec)
-        assert v.kind == "q"
-        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
-
-
-@pytest.mark.parametrize("fixture", ["ppo_cartpole", "a2c_cartpole"])
-def test_load_victim_actor_critic(fixture, request):
-    model, path = request.getfixturevalue(fixture)
-    obs = cartpole_states(16)
-    expected = from_sb3(model).preferences(obs)
-    for spec in (str(path), f"{fixture[:3]}:{path}"):
-        v = load_victim(spec)
-        assert v.kind == "policy"
-        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
-
-
-def test_load_victim_continuous(ppo_pendulum):
-    _, path = ppo_pendulum
-    assert load_victim(str(path)).kind == "continuous"
-
-
-def test_load_victim_missing_file(tmp_path):
-    for spec in (str(tmp_path / "nope.zip"), f"dqn:{tmp_path / 'nope.zip'}"):
-        with pytest.raises(VictimError, match="not found"):
-            load_victim(spec)
-
-
-def test_load_victim_corrupt_files(tmp_path, dqn_cartpole):
-    garbage = tmp_path / "garbage.zip"
-    garbage.write_bytes(b"this is not a zip file at all" * 10)
-    with pytest.raises(VictimError):
-        load_victim(str(garbage))
-    with pytest.raises(VictimError):
-        load_victim(f"dqn:{garbage}")
-
-    not_sb3 = tmp_path / "other.zip"
-    with zipfile.ZipFile(not_sb3, "w") as z:
-        z.writestr("hello.txt", "hi")
-    with pytest.raises(VictimError):
-        load_victim(str(not_sb3))
-
-    # Zips whose ``data`` entry is JSON, but not SB3's layout.
-    for i, payload in enumerate(["[1, 2]", '{"policy_class": "DQNPolicy"}', "\xff\xfe", "{"]):
-        odd = tmp_path / f"odd{i}.zip"
-        with zipfile.ZipFile(odd, "w") as z:
-            z.writestr("data", payload)
-        with pytest.raises(VictimError):
-            load_victim(str(odd))
-
-    _, good = dqn_cartpole
-    truncated = tmp_path / "truncated.zip"
-    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(VictimError):
-        load_victim(str(truncated))
-    with pytest.raises(VictimError):
-        load_victim(f"dqn:{truncated}")
-
-    # A valid zip whose SB3 parameters are missing.
-    gutted = tmp_path / "gutted.zip"
-    with zipfile.ZipFile(good) as src, zipfile.ZipFile(gutted, "w") as dst:
-        for item in src.infolist():
-            if item.filename != "policy.pth":
-                dst.writestr(item, src.read(item.filename))
-    with pytest.raises(VictimError):
-        load_victim(str(gutted))
 
 
 # --- check_compatible -----------------------------------------------------------------------

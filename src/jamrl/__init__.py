@@ -3,10 +3,23 @@
 Implements Yang et al., "Enhanced Adversarial Strategically-Timed Attacks against
 Deep Reinforcement Learning" (ICASSP 2020). Importing jamrl registers its
 scenarios (``jamrl/Reacher-v0``, ``jamrl/Banana-v0``, ``jamrl/Donkey-v0``) with
-Gymnasium; heavy optional dependencies are imported lazily.
+Gymnasium; everything else loads on first use, so ``import jamrl`` stays light.
+
+Example:
+    >>> import jamrl
+    >>> spec = jamrl.AttackSpec(jamrl.Lin(beta=0.3), jamrl.FGSM(eps=0.3), budget=40)
+    >>> spec.label
+    'lin/fgsm/H=40'
+
+``jamrl.evaluate(model, "CartPole-v1", spec, episodes=30)`` takes a jamrl
+victim, a Stable-Baselines3 model or a torch module and returns an
+``EvalResult`` that prints as a one-line summary.
 """
 
 from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
@@ -14,4 +27,63 @@ from jamrl.envs import register_scenarios as _register_scenarios
 
 _register_scenarios()
 
-__all__ = ["__version__"]
+_PUBLIC: dict[str, tuple[str, str]] = {
+    # rollouts and the wrapper
+    "evaluate": ("jamrl.evaluation", "evaluate"),
+    "EvalResult": ("jamrl.evaluation", "EvalResult"),
+    "TimedAttack": ("jamrl.attack", "TimedAttack"),
+    "AttackSpec": ("jamrl.attack", "AttackSpec"),
+    "Attacker": ("jamrl.attack", "Attacker"),
+    # victims
+    "as_victim": ("jamrl.victims", "as_victim"),
+    "load_victim": ("jamrl.specs", "load_victim"),
+    "Victim": ("jamrl.victims", "Victim"),
+    # timings
+    "Never": ("jamrl.timing", "Never"),
+    "Always": ("jamrl.timing", "Always"),
+    "Random": ("jamrl.timing", "RandomJamming"),
+    "Lin": ("jamrl.timing", "Lin"),
+    "WMA": ("jamrl.timing", "WMA"),
+    "PEPG": ("jamrl.timing", "PEPGTiming"),
+    "load_adversary": ("jamrl.timing", "load_adversary"),
+    # noises
+    "Zero": ("jamrl.noise", "ZeroNoise"),
+    "Gaussian": ("jamrl.noise", "GaussianNoise"),
+    "FGSM": ("jamrl.noise", "FGSMNoise"),
+    "Shuffle": ("jamrl.noise", "ShuffleNoise"),
+    "Uniform": ("jamrl.noise", "UniformNoise"),
+    # errors
+    "JamrlError": ("jamrl.errors", "JamrlError"),
+    "VictimError": ("jamrl.errors", "VictimError"),
+}
+
+__all__ = ["__version__", *_PUBLIC]
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from jamrl.attack import Attacker, AttackSpec, TimedAttack
+    from jamrl.errors import JamrlError, VictimError
+    from jamrl.evaluation import EvalResult, evaluate
+    from jamrl.noise import FGSMNoise as FGSM
+    from jamrl.noise import GaussianNoise as Gaussian
+    from jamrl.noise import ShuffleNoise as Shuffle
+    from jamrl.noise import UniformNoise as Uniform
+    from jamrl.noise import ZeroNoise as Zero
+    from jamrl.specs import load_victim
+    from jamrl.timing import WMA, Always, Lin, Never, load_adversary
+    from jamrl.timing import PEPGTiming as PEPG
+    from jamrl.timing import RandomJamming as Random
+    from jamrl.victims import Victim, as_victim
+
+
+def __getattr__(name: str) -> Any:
+    """The public names load their modules on first use (PEP 562)."""
+    if name in _PUBLIC:
+        module, attr = _PUBLIC[name]
+        value = getattr(importlib.import_module(module), attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'jamrl' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -14,9 +14,10 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from jamrl.noise import Noise, make_noise
-from jamrl.timing import BlackBoxView, Timing, make_timing
-from jamrl.victims import Victim, VictimError, check_compatible
+from jamrl.errors import JamrlError, VictimError
+from jamrl.noise import NOISES, Noise, make_noise
+from jamrl.timing import TIMINGS, BlackBoxView, Timing, check_params, make_timing
+from jamrl.victims import Victim, as_victim, check_compatible
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ def episode_horizon(
     if horizon is None:
         horizon = default
     if horizon is None:
-        raise ValueError(
+        raise JamrlError(
             "the environment has no max_episode_steps; pass horizon=... (the episode length T)"
         )
     return int(horizon)
@@ -75,7 +76,7 @@ class Attacker:
         if not isinstance(observation_space, gym.spaces.Box):
             raise VictimError(f"jamrl attacks Box observations, not {observation_space}")
         if budget is not None and budget < 0:
-            raise ValueError(f"budget must be >= 0, got {budget}")
+            raise JamrlError(f"budget must be >= 0, got {budget}")
         if timing.needs_preferences and victim.kind == "continuous":
             raise VictimError(
                 f"timing {timing.name!r} reads per-action preferences, but this victim has "
@@ -96,6 +97,10 @@ class Attacker:
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
         self._seen_key, self._seen_actions = b"", np.zeros(0, int)
         self._obs = np.zeros((0, *observation_space.shape))
+
+    def params(self) -> dict[str, Any]:
+        """Every attack parameter in force: the timing's, the noise's and the budget."""
+        return {**self.timing.params(), **self.noise.params(), "budget": self.budget}
 
     def reset(self, row: int, seed: int) -> None:
         """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
@@ -162,13 +167,14 @@ class Attacker:
         forward passes: un-attacked rows reuse the preferences the timing read,
         and a repeated noisy input (zero-out) is answered once.
         """
-        actions, d = self._act(obs, rows, steps)
+        actions, d = self.decide_and_act(obs, rows, steps)
         self.record_actions(rows, actions)
         return actions, d
 
-    def _act(
+    def decide_and_act(
         self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray
     ) -> tuple[np.ndarray, StepDecision]:
+        """``act`` without recording the actions (the caller's loop may choose others)."""
         victim = self.victim
         if victim.kind == "continuous" or not self.timing.needs_preferences:
             d = self(obs, rows, steps)
@@ -185,25 +191,86 @@ class Attacker:
         return actions, d
 
 
-@dataclass(frozen=True)
+def split_params(
+    timing: str | Timing, noise: str | Noise, params: dict[str, Any]
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Send each parameter to the timing or the noise that takes it; ``TypeError`` otherwise.
+
+    Parameters of a timing or noise given as an object are its own business: only
+    names take keywords here.
+    """
+    t_names = TIMINGS[timing].parameter_names() if isinstance(timing, str) else ()
+    n_names = NOISES[noise].parameter_names() if isinstance(noise, str) else ()
+    t_names = tuple(n for n in t_names if n != "budget")  # random's H is the attack's budget
+    if "budget" in params:
+        raise TypeError("pass the budget as budget=H, not among the timing's parameters")
+    t_label = timing if isinstance(timing, str) else type(timing).__name__
+    n_label = noise if isinstance(noise, str) else type(noise).__name__
+    check_params("attack", f"{t_label}/{n_label}", (*t_names, *n_names), params)
+    tp = {k: v for k, v in params.items() if k in t_names}
+    return tp, {k: v for k, v in params.items() if k not in tp}
+
+
+def _check_name(value: str | Timing | Noise, registry: dict[str, Any], what: str) -> None:
+    if isinstance(value, str) and value not in registry:
+        raise KeyError(f"unknown {what} {value!r}; choose one of: {', '.join(registry)}")
+
+
+@dataclass(frozen=True, init=False)
 class AttackSpec:
-    """A picklable description of an attack: names and parameters, no state.
+    """A picklable description of an attack: a timing, a noise, a budget and parameters.
+
+    The timing and the noise are names (``"lin"``, ``"fgsm"``) or objects
+    (``Lin(beta=0.5)``, ``FGSMNoise(eps=0.1)``). Parameters are keywords (or a
+    ``params`` mapping); each goes to whichever of the two takes it, and one that
+    neither takes is a ``TypeError`` at construction. ``AttackSpec()`` is the clean
+    baseline (timing ``never``).
 
     Example:
         >>> AttackSpec("random", "zero", budget=40).label
         'random/zero/H=40'
+        >>> AttackSpec("lin", "fgsm", beta=0.5, eps=0.1).label
+        'lin/fgsm/beta=0.5/eps=0.1'
     """
 
-    timing: str = "never"
-    noise: str = "zero"
-    budget: int | None = None
-    params: tuple[tuple[str, Any], ...] = ()
+    timing: str | Timing
+    noise: str | Noise
+    budget: int | None
+    params: tuple[tuple[str, Any], ...]
+
+    def __init__(
+        self,
+        timing: str | Timing = "never",
+        noise: str | Noise = "zero",
+        budget: int | None = None,
+        params: Any = (),
+        **kwargs: Any,
+    ) -> None:
+        _check_name(timing, TIMINGS, "timing")
+        _check_name(noise, NOISES, "noise")
+        if budget is not None and (isinstance(budget, bool) or int(budget) != budget or budget < 0):
+            raise JamrlError(f"budget must be a whole number >= 0, got {budget}")
+        merged = {**dict(params), **kwargs}
+        split_params(timing, noise, merged)  # TypeError on a parameter nothing takes
+        object.__setattr__(self, "timing", timing)
+        object.__setattr__(self, "noise", noise)
+        object.__setattr__(self, "budget", None if budget is None else int(budget))
+        object.__setattr__(self, "params", tuple(sorted(merged.items())))
+
+    @property
+    def timing_name(self) -> str:
+        return self.timing if isinstance(self.timing, str) else self.timing.name
+
+    @property
+    def noise_name(self) -> str:
+        return self.noise if isinstance(self.noise, str) else self.noise.name
 
     @property
     def label(self) -> str:
-        extra = "".join(f"/{k}={v}" for k, v in self.params)
+        """``timing/noise[/H=budget][/name=value...]`` with the parameters given explicitly."""
+        extra = "".join(f"/{k}={_short(v)}" for k, v in self.params)
         budget = "" if self.budget is None else f"/H={self.budget}"
-        return f"{self.timing}/{self.noise}{budget}{extra}"
+        return f"{self.timing_name}/{self.noise_name}{budget}{extra}"
 
     def build(
         self, victim: Victim, env: gym.Env[Any, Any], n_envs: int = 1, horizon: int | None = None
@@ -212,6 +279,14 @@ class AttackSpec:
         return build_attacker(
             victim, env, self.timing, self.noise, self.budget, n_envs, horizon, **dict(self.params)
         )
+
+
+def _short(value: Any) -> str:
+    """A parameter as a label shows it: an adversary by its name, not its object."""
+    meta = getattr(value, "meta", None)
+    if isinstance(meta, dict) and "name" in meta:
+        return str(meta["name"])
+    return str(value)
 
 
 def build_attacker(
@@ -226,12 +301,18 @@ def build_attacker(
 ) -> Attacker:
     """Make an ``Attacker`` for ``env`` from names or objects, checking the victim fits.
 
-    ``params`` (``beta``, ``eps``, ``sigma``, ...) go to whichever of the
-    timing and noise takes them.
+    ``params`` (``beta``, ``eps``, ``sigma``, ...) go to whichever of the timing
+    and noise takes them; a parameter neither takes is a ``TypeError``. For
+    ``random``, ``budget`` is H.
     """
+    _check_name(timing, TIMINGS, "timing")
+    _check_name(noise, NOISES, "noise")
     check_compatible(victim, env.observation_space, env.action_space)
-    t = make_timing(timing, budget=budget, **params) if isinstance(timing, str) else timing
-    z = make_noise(noise, **params) if isinstance(noise, str) else noise
+    tp, np_ = split_params(timing, noise, params)
+    if timing == "random" and budget is not None:
+        tp["budget"] = budget
+    t = make_timing(timing, **tp) if isinstance(timing, str) else timing
+    z = make_noise(noise, **np_) if isinstance(noise, str) else noise
     return Attacker(
         victim, t, z, env.observation_space, episode_horizon(env, horizon), budget, n_envs
     )
@@ -241,11 +322,15 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
     """A Gymnasium wrapper: the agent sees the noisy observation on attacked steps.
 
     ``info`` carries ``attacked`` (this observation was jammed), ``attacks``
-    (the running count this episode) and ``potential`` (the timing's c).
+    (the running count this episode), ``potential`` (the timing's c) and
+    ``victim_action`` (the victim's greedy action on the observation delivered,
+    so a loop that drives the victim need not run it a second time).
 
     Args:
         env: the environment.
-        victim: the agent whose preferences time the attack.
+        victim: the agent whose preferences time the attack: a ``Victim``, a
+            Stable-Baselines3 model or a ``torch.nn.Module`` (Q-values; it takes
+            the env's spaces).
         timing: a timing name or object (``never``, ``always``, ``random``, ...).
         noise: a noise name or object (``zero``, ``gaussian``, ``fgsm``, ...).
         budget: at most this many attacked frames per episode.
@@ -266,7 +351,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
     def __init__(
         self,
         env: gym.Env[Any, Any],
-        victim: Victim,
+        victim: Any,
         timing: str | Timing = "never",
         noise: str | Noise = "zero",
         budget: int | None = None,
@@ -274,19 +359,25 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         **params: Any,
     ) -> None:
         super().__init__(env)
-        self.attacker = build_attacker(victim, env, timing, noise, budget, 1, horizon, **params)
+        agent = as_victim(
+            victim, observation_space=env.observation_space, action_space=env.action_space
+        )
+        self.attacker = build_attacker(agent, env, timing, noise, budget, 1, horizon, **params)
         self._step = 0
         self._rows = np.zeros(1, int)
         self._seeds = np.random.SeedSequence()
 
     def _jam(self, obs: Any, info: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
-        d = self.attacker(np.asarray(obs)[None], self._rows, np.array([self._step]))
+        actions, d = self.attacker.decide_and_act(
+            np.asarray(obs)[None], self._rows, np.array([self._step])
+        )
         self._step += 1
         info = {
             **info,
             "attacked": bool(d.attacked[0]),
             "attacks": int(self.attacker.counts[0]),
             "potential": float(d.potential[0]),
+            "victim_action": actions[0],
         }
         return d.obs[0], info
 

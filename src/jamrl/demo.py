@@ -2,65 +2,34 @@
 
 from __future__ import annotations
 
-import json
-import platform
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from jamrl.attack import AttackSpec
-from jamrl.evaluate import evaluate
+from jamrl.evaluation import evaluate
 from jamrl.noise import NOISES
 from jamrl.timing import TIMINGS
-from jamrl.victims import load_victim
+from jamrl.specs import load_victim
 
 ENV_ID = "CartPole-v1"
 TRAIN_SEED = 0
 
 
 def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
-    """Return the cached CartPole DQN, training it first if it is not there.
+    """Return the cached CartPole DQN's manifest, training it first if it is not there.
 
-    A JSON manifest beside the ``.zip`` records how it was made.
+    Trained by ``jamrl train --env CartPole-v1 --algo dqn`` (``train_victim``), so the
+    cache holds a zoo-style entry: weights, manifest, clean score and learning curve.
     """
-    path = cache / "cartpole-dqn.zip"
+    path = cache / "cartpole-dqn.json"
     if path.is_file():
         return path
-    import torch
-    from stable_baselines3 import DQN
+    from jamrl.train.dqn import recipe_for
+    from jamrl.train.run import train_victim
 
-    from jamrl.train.dqn import DQN_RECIPES
-
-    recipe = DQN_RECIPES[ENV_ID]
-    cache.mkdir(parents=True, exist_ok=True)
-    log(f"training a CartPole DQN for {recipe.steps} steps (once; cached in {cache})...")
-    torch.set_num_threads(1)
-    start = time.perf_counter()
-    policy_kwargs = {"net_arch": list(recipe.hidden)}
-    model = DQN(
-        "MlpPolicy",
-        ENV_ID,
-        seed=TRAIN_SEED,
-        device="cpu",
-        policy_kwargs=policy_kwargs,
-        **recipe.sb3,
-    )
-    model.learn(recipe.steps)
-    seconds = time.perf_counter() - start
-    tmp = path.with_suffix(".tmp.zip")
-    model.save(tmp)
-    tmp.replace(path)
-    manifest = {
-        "env": ENV_ID,
-        "algo": "sb3-dqn",
-        "steps": recipe.steps,
-        "seed": TRAIN_SEED,
-        "hyperparameters": {**recipe.sb3, "net_arch": list(recipe.hidden)},
-        "train_seconds": round(seconds, 1),
-        "machine": platform.platform(),
-    }
-    path.with_suffix(".json").write_text(json.dumps(manifest, indent=2))
+    log(f"training a CartPole DQN for {recipe_for(ENV_ID).steps} steps (once; cached in {cache})...")
+    train_victim(ENV_ID, "dqn", cache / "cartpole-dqn", seed=TRAIN_SEED, log=log)
     return path
 
 

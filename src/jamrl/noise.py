@@ -29,7 +29,8 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from jamrl.victims import Victim, VictimError
+from jamrl.errors import VictimError
+from jamrl.victims import Victim
 
 
 def _scale(space: gym.spaces.Box) -> float:
@@ -67,6 +68,15 @@ class Noise(ABC):
     name: ClassVar[str]
     needs_gradient: ClassVar[bool] = False
     uses_rng: ClassVar[bool] = False
+
+    @classmethod
+    def parameter_names(cls) -> tuple[str, ...]:
+        """The keyword parameters the constructor takes."""
+        return tuple(f.name for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+
+    def params(self) -> dict[str, Any]:
+        """Every parameter in force, defaults included (recorded beside each result)."""
+        return {name: getattr(self, name) for name in self.parameter_names()}
 
     @abstractmethod
     def __call__(
@@ -218,12 +228,21 @@ NOISES: dict[str, type[Noise]] = {
 
 
 def make_noise(name: str, **params: Any) -> Noise:
-    """Build a noise pattern by name; parameters it does not take are ignored.
+    """Build a noise pattern by name; an unknown parameter is a ``TypeError``.
 
-    ``None`` values are dropped, so a CLI can pass every option it has.
+    ``None`` values stand for "the default" and are dropped (after the check).
+
+    Example:
+        >>> make_noise("fgsm", eps=0.1)
+        FGSMNoise(eps=0.1)
     """
     if name not in NOISES:
         raise KeyError(f"unknown noise {name!r}; choose one of: {', '.join(NOISES)}")
     cls = NOISES[name]
-    fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    return cls(**{k: v for k, v in params.items() if k in fields and v is not None})
+    unknown = sorted(set(params) - set(cls.parameter_names()))
+    if unknown:
+        valid = ", ".join(cls.parameter_names()) or "none"
+        raise TypeError(
+            f"noise {name!r} got unexpected parameter(s) {', '.join(unknown)}; it takes: {valid}"
+        )
+    return cls(**{k: v for k, v in params.items() if v is not None})

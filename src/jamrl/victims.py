@@ -4,28 +4,33 @@ A victim maps a batch of observations to per-action preferences and acts
 greedily on them. Timing strategies read the preferences (Q-values for a
 value-based victim, log-probabilities for a policy victim); FGSM differentiates
 through ``torch_preferences``. Adapters cover Stable-Baselines3 DQN, A2C and PPO
-and any ``torch.nn.Module``; ``as_victim`` picks the right one.
+and any ``torch.nn.Module``; ``as_victim`` picks the right one. Spec strings
+(``zoo:NAME``, ``PATH.zip``...) become victims in ``jamrl.specs``.
 """
 
 from __future__ import annotations
 
-import json
-import zipfile
-import zlib
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-PreferenceKind = Literal["q", "policy", "continuous"]
+from jamrl.errors import VictimError
+from jamrl.types import PreferenceKind
 
-
-class VictimError(ValueError):
-    """A victim cannot be loaded or does not fit the environment."""
+__all__ = [
+    "ContinuousSB3Victim",
+    "PreferenceKind",
+    "TorchVictim",
+    "Victim",
+    "VictimError",
+    "as_victim",
+    "check_compatible",
+    "from_sb3",
+]
 
 
 @runtime_checkable
@@ -247,68 +252,6 @@ def as_victim(
     )
 
 
-_SB3_ALGOS = ("dqn", "ppo", "a2c")
-
-
-def _sb3_algo_of(path: Path) -> str:
-    """Read which SB3 algorithm saved a ``.zip`` from its ``data`` entry."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError, zlib.error) as exc:
-        raise VictimError(f"{path} is not a Stable-Baselines3 model file ({exc})") from exc
-    policy_class = data.get("policy_class", {}) if isinstance(data, dict) else None
-    if not isinstance(policy_class, dict):  # valid JSON, but not SB3's layout
-        raise VictimError(f"{path} is not a Stable-Baselines3 model file (bad 'data' entry)")
-    module = str(policy_class.get("__module__", ""))
-    for algo in _SB3_ALGOS:
-        if f".{algo}." in module:
-            return algo
-    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy;
-        return "ppo" if "clip_range" in data else "a2c"  # only PPO saves a clip range
-    raise VictimError(f"{path}: cannot tell which algorithm saved it; prefix it, e.g. dqn:{path}")
-
-
-def load_victim(spec: str) -> Victim:
-    """Load a victim from a spec string.
-
-    ``zoo:NAME`` loads a shipped victim (safetensors, no pickle), ``PREFIX.json``
-    one that ``jamrl train --out PREFIX`` wrote; ``PATH.zip``
-    a Stable-Baselines3 model (its algorithm read from the file); ``dqn:PATH``,
-    ``ppo:PATH`` or ``a2c:PATH`` names the algorithm.
-
-    Warning:
-        SB3 ``.zip`` files contain pickles: load only files you trust.
-    """
-    if spec.startswith("zoo:"):
-        from jamrl.zoo import load_zoo_victim
-
-        return load_zoo_victim(spec[4:])
-    if spec.endswith(".json"):  # an entry written by `jamrl train --out PREFIX`
-        from jamrl.zoo import load_zoo_victim
-
-        entry = Path(spec)
-        if not entry.is_file():
-            raise VictimError(f"victim manifest {spec!r} not found")
-        return load_zoo_victim(entry.stem, entry.parent)
-    algo, _, rest = spec.partition(":")
-    if rest and algo.lower() in _SB3_ALGOS:
-        path, algo = Path(rest), algo.lower()
-    else:
-        path, algo = Path(spec), ""
-    if not path.is_file():
-        raise VictimError(f"victim file {str(path)!r} not found")
-    algo = algo or _sb3_algo_of(path)
-    import stable_baselines3 as sb3
-
-    cls: Any = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
-    try:
-        model = cls.load(str(path), device="cpu")
-    except Exception as exc:  # SB3 raises many kinds on a corrupt file
-        raise VictimError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
-    return from_sb3(model)
-
-
 def check_compatible(
     victim: Victim, env_obs_space: gym.Space[Any], env_act_space: gym.Space[Any]
 ) -> None:
@@ -325,11 +268,3 @@ def check_compatible(
         raise VictimError(f"victim has {va.n} actions, the environment {ea.n}")
     if isinstance(va, gym.spaces.Box) and isinstance(ea, gym.spaces.Box) and va.shape != ea.shape:
         raise VictimError(f"victim acts in shape {va.shape}, the environment takes {ea.shape}")
-
-
-def n_actions(victim: Victim) -> int:
-    """The number of discrete actions (the WMA's number of experts, d)."""
-    space = victim.action_space
-    if not isinstance(space, gym.spaces.Discrete):
-        raise VictimError("this victim has no discrete actions")
-    return int(space.n)

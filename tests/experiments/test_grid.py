@@ -9,6 +9,7 @@ import pytest
 
 from jamrl.experiments.grid import (
     NO_ATTACK,
+    NO_NOISE,
     Cell,
     Grid,
     GridError,
@@ -36,7 +37,7 @@ def victim_zip(tmp_path: Path) -> Path:
 GOOD = """
 envs = ["CartPole-v1"]
 victims = ["victim.zip"]
-timings = ["none", "random", "lin"]
+timings = ["never", "random", "lin"]
 noises = ["zero", "fgsm"]
 budgets = ["none", 5]
 betas = [0.3, 0.5]
@@ -56,7 +57,7 @@ def test_a_good_grid_is_the_product_of_its_axes(tmp_path: Path, victim_zip: Path
     lin_betas = {c.param("beta") for c in grid.cells if c.timing == "lin"}
     assert lin_betas == {0.3, 0.5}
     baseline = [c for c in grid.cells if c.timing == NO_ATTACK]
-    assert {c.noise for c in baseline} == {NO_ATTACK} and {c.seed for c in baseline} == {0, 100}
+    assert {c.noise for c in baseline} == {NO_NOISE} and {c.seed for c in baseline} == {0, 100}
 
 
 def test_the_key_ignores_seeds_and_follows_the_weights(tmp_path: Path, victim_zip: Path) -> None:
@@ -91,7 +92,7 @@ def test_zoo_victims_without_envs_are_na(tmp_path: Path) -> None:
 
 
 def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> None:
-    text = 'envs = ["banana", "reacher"]\nvictims = ["victim.zip"]\ntimings = ["none"]\n'
+    text = 'envs = ["banana", "reacher"]\nvictims = ["victim.zip"]\ntimings = ["never"]\n'
     grid = load_grid(write(tmp_path, text))
     assert [c.env for c in grid.cells] == ["jamrl/Banana-v0", "jamrl/ReacherDiscrete-v0"]
 
@@ -99,7 +100,7 @@ def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> No
 @pytest.mark.parametrize(
     ("change", "field"),
     [
-        ({"timings": '["none", "sometimes"]'}, "timings[1]"),
+        ({"timings": '["never", "sometimes"]'}, "timings[1]"),
         ({"noises": '["zero", "loud"]'}, "noises[1]"),
         ({"noises": '"zero"'}, "noises"),
         ({"budgets": "[5, -1]"}, "budgets[1]"),
@@ -128,7 +129,7 @@ def test_malformed_grids_are_refused_naming_the_field(
     keys = {
         "envs": '["CartPole-v1"]',
         "victims": '["victim.zip"]',
-        "timings": '["none", "random"]',
+        "timings": '["never", "random"]',
         "noises": '["zero"]',
     }
     keys.update(change)
@@ -142,7 +143,7 @@ def test_malformed_grids_are_refused_naming_the_field(
 
 def test_missing_axis_bad_toml_and_missing_file(tmp_path: Path) -> None:
     with pytest.raises(GridError, match="victims: missing"):
-        parse_grid({"timings": ["none"]})
+        parse_grid({"timings": ["never"]})
     with pytest.raises(GridError, match="not valid TOML"):
         load_grid(write(tmp_path, "envs = [unclosed"))
     with pytest.raises(GridError, match="not found"):
@@ -154,7 +155,7 @@ def test_attack_spec_and_label() -> None:
     spec = cell.attack_spec()
     assert spec is not None and spec.label == "lin/zero/H=5/beta=0.3" == cell.label
     clean = Cell("CartPole-v1", "v.zip")
-    assert clean.attack_spec() is None and clean.label == "none" and not clean.attacked
+    assert clean.attack_spec() is None and clean.label == "never" and not clean.attacked
 
 
 def test_the_shipped_examples_parse(tmp_path: Path, victim_zip: Path) -> None:

@@ -92,7 +92,7 @@ def test_results_csv_rows(store: Store, tmp_path: Path) -> None:
         rows = list(reader)
     assert len(rows) == 4 + 2 + 2 + 1 + 2
     clean = rows[0]
-    assert clean["timing"] == "none" and clean["budget"] == "" and clean["return"] == "10.0"
+    assert clean["timing"] == "never" and clean["budget"] == "" and clean["return"] == "10.0"
     assert rows[4]["beta"] == "0.3" and rows[4]["attacks"] == "5" and rows[4]["steps"] == "10"
     assert rows[7]["status"] == "failed: RuntimeError: boom" and rows[7]["return"] == ""
     assert rows[8]["status"] == "n/a (missing zoo:gone)" and rows[8]["seed"] == ""

@@ -7,10 +7,10 @@ from typing import Any
 
 import pytest
 
-from jamrl.evaluate import evaluate
+from jamrl.evaluation import evaluate
 from jamrl.experiments.grid import make_cell
 from jamrl.experiments.runners import Task, default_workers, execute, run_task
-from jamrl.victims import load_victim
+from jamrl.specs import load_victim
 
 
 def test_run_task_matches_evaluate(dqn_cartpole: tuple[Any, Path]) -> None:

@@ -48,9 +48,9 @@ def test_table1_layout_has_the_papers_grid() -> None:
 
 def test_missing_zoo_victims_become_na_cells() -> None:
     """The one test that looks at the real zoo: absent victims are n/a, not dropped."""
-    from jamrl import zoo
+    from jamrl import manifest
 
-    present = set(zoo.names())
+    present = set(manifest.names())
     paper_layout, _ = table1_layouts(episodes=1)
     for (row, col), cells in paper_layout.cells.items():
         name = f"{row.replace('/', '-')}"
@@ -112,7 +112,7 @@ def test_reproduce_writes_every_file_with_every_row_and_column(
     ok = [r for r in table if r["status"] == "ok"]
     # Banana rows: 3 clean + (4 columns x 3 noises + 3 capped columns x 3 noises) - PEPG's 6
     assert len(ok) == 2 * (3 + 12 + 9 - 6)
-    assert {r["timing"] for r in ok} == {"none", "random", "wma", "lin"}
+    assert {r["timing"] for r in ok} == {"never", "random", "wma", "lin"}
     assert any(r["status"].startswith("n/a") for r in table)
     assert result.run.episodes == len(ok) and not result.run.failures
     again = reproduce(tmp_path, quick=True, backend="serial", victims=banana_victims)

@@ -29,6 +29,10 @@ def test_registry_and_make_timing():
     for name, cls in expected.items():
         assert TIMINGS[name] is cls
         assert cls.name == name
-        assert type(make_timing(name, budget=5, beta=0.4, eps=0.1, sigma=None)) is cls
+        assert type(make_timing(name)) is cls
+    for name in ("never", "always"):
+        with pytest.raises(TypeError, match=f"timing '{name}' got unexpected parameter"):
+            make_timing(name, beta=0.4)
+        assert make_timing(name).params() == {}
     with pytest.raises(KeyError, match="unknown timing"):
         make_timing("bogus")

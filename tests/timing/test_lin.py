@@ -94,6 +94,11 @@ def test_lin_validates_and_builds_by_name():
             Lin(beta=bad)
     with pytest.raises(ValueError):
         Lin(temperature=0.0)
-    t = make_timing("lin", beta=0.5, eps=0.3, budget=4, sigma=None)
+    t = make_timing("lin", beta=0.5)
     assert isinstance(t, Lin) and t.beta == 0.5 and t.needs_preferences
+    assert t.params() == {"beta": 0.5, "temperature": 1.0}
+    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature"):
+        make_timing("lin", beta=0.5, eps=0.3)
+    with pytest.raises(TypeError, match="beat"):
+        make_timing("lin", beat=0.99)
     assert make_timing("lin", beta=None).beta == 0.3

@@ -8,11 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jamrl.adversary.policy import AdversaryArch, AdversaryError, AdversaryPolicy
+from jamrl.adversary.train import save_adversary
 from jamrl.attack import Attacker, AttackSpec, TimedAttack
-from jamrl.evaluate import evaluate
+from jamrl.errors import AdversaryError
+from jamrl.evaluation import evaluate
 from jamrl.noise import ZeroNoise
 from jamrl.timing import TIMINGS, BlackBoxView, PEPGTiming, make_timing
+from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy
 
 ENV = "CartPole-v1"
 SPACES = gym.make(ENV)
@@ -35,18 +37,27 @@ def test_pepg_is_registered_and_black_box():
     assert PEPGTiming.needs_view and not PEPGTiming.needs_preferences
 
 
-def test_make_timing_takes_the_adversary_and_ignores_the_rest(tmp_path):
+def test_make_timing_takes_the_adversary_and_refuses_the_rest(tmp_path):
     policy = adversary()
-    policy.save(tmp_path / "adv")
-    t = make_timing("pepg", adversary=str(tmp_path / "adv"), budget=40, beta=0.3)
+    save_adversary(policy, tmp_path / "adv")
+    with pytest.raises(TypeError, match=r"beta.*it takes: adversary"):
+        make_timing("pepg", adversary=str(tmp_path / "adv"), beta=0.3)
+    t = make_timing("pepg", adversary=str(tmp_path / "adv"))
+    assert t.params()["adversary_sha256"] == policy_sha(tmp_path / "adv")
     assert isinstance(t, PEPGTiming)
     np.testing.assert_array_equal(t.policy.theta, policy.theta)
     assert make_timing("pepg", adversary=policy).policy is policy
 
 
+def policy_sha(prefix):
+    from jamrl.manifest import read_manifest
+
+    return read_manifest(prefix, "adversary")["sha256"]
+
+
 def test_a_missing_adversary_says_what_to_pass():
     with pytest.raises(AdversaryError, match="--adversary PATH"):
-        make_timing("pepg", budget=40)
+        make_timing("pepg")
     with pytest.raises(AdversaryError, match="not found"):
         make_timing("pepg", adversary="no/such/adversary")
 
@@ -118,7 +129,7 @@ def test_the_view_carries_last_actions_and_remaining_budget(cartpole_linear_vict
 def test_evaluate_with_one_or_three_envs_gives_the_same_episodes(
     cartpole_linear_victim, tmp_path, noise
 ):
-    adversary().save(tmp_path / "adv")
+    save_adversary(adversary(), tmp_path / "adv")
     spec = AttackSpec("pepg", noise, 5, params=(("adversary", str(tmp_path / "adv")),))
     one = evaluate(cartpole_linear_victim, ENV, spec, episodes=6, seed=0, n_envs=1)
     three = evaluate(cartpole_linear_victim, ENV, spec, episodes=6, seed=0, n_envs=3)

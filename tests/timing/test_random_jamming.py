@@ -18,7 +18,7 @@ def schedule(t: RandomJamming, row: int, horizon: int, extra: int = 0) -> np.nda
 @settings(max_examples=60)
 @given(frames=st.integers(0, 60), horizon=st.integers(1, 120), seed=st.integers(0, 2**32 - 1))
 def test_random_jams_exactly_min_h_horizon_frames(frames, horizon, seed):
-    t = RandomJamming(frames=frames)
+    t = RandomJamming(budget=frames)
     t.start(1, None, "q", horizon=horizon)
     t.reset(0, seed=seed)
     s = schedule(t, 0, horizon, extra=3)
@@ -27,7 +27,7 @@ def test_random_jams_exactly_min_h_horizon_frames(frames, horizon, seed):
 
 
 def test_random_potential_is_the_attack_mask():
-    t = RandomJamming(frames=4)
+    t = RandomJamming(budget=4)
     t.start(2, None, "q", horizon=10)
     t.reset(0, seed=0)
     t.reset(1, seed=1)
@@ -38,7 +38,7 @@ def test_random_potential_is_the_attack_mask():
 
 
 def test_random_is_reproducible_and_seed_dependent():
-    t = RandomJamming(frames=5)
+    t = RandomJamming(budget=5)
     t.start(1, None, "q", horizon=100)
     runs = []
     for seed in (3, 3, 4, 5):
@@ -49,7 +49,7 @@ def test_random_is_reproducible_and_seed_dependent():
 
 
 def test_random_rows_are_independent():
-    t = RandomJamming(frames=5)
+    t = RandomJamming(budget=5)
     t.start(2, None, "q", horizon=50)
     t.reset(0, seed=0)
     before = schedule(t, 0, 50)
@@ -60,7 +60,7 @@ def test_random_rows_are_independent():
 
 def test_random_steps_are_uniform_over_the_horizon():
     frames, horizon, resets = 10, 20, 2000
-    t = RandomJamming(frames=frames)
+    t = RandomJamming(budget=frames)
     t.start(1, None, "q", horizon=horizon)
     counts = np.zeros(horizon)
     for seed in range(resets):
@@ -74,10 +74,13 @@ def test_random_steps_are_uniform_over_the_horizon():
 
 def test_random_parameters():
     with pytest.raises(ValueError):
-        RandomJamming(frames=-1)
-    assert RandomJamming().frames == 40  # the paper's H
-    assert make_timing("random").frames == 40
-    assert make_timing("random", budget=7).frames == 7  # budget sets H
-    assert make_timing("random", budget=7, frames=3).frames == 3
-    assert make_timing("random", budget=None, beta=0.5).frames == 40
+        RandomJamming(budget=-1)
+    assert RandomJamming().budget == 40  # the paper's H
+    assert make_timing("random").budget == 40
+    assert make_timing("random", budget=7).budget == 7  # budget sets H
+    assert make_timing("random", budget=None).budget == 40
+    with pytest.raises(TypeError, match=r"frames.*it takes: budget"):
+        make_timing("random", frames=3)  # one name for H
+    with pytest.raises(TypeError, match="beta"):
+        make_timing("random", beta=0.5)
     assert not make_timing("random").needs_preferences

@@ -155,8 +155,11 @@ def test_wma_validates_and_builds_by_name():
             WMA(beta=bad)
     with pytest.raises(ValueError):
         WMA().start(1, None, "continuous", horizon=10)
-    t = make_timing("wma", beta=0.2, budget=3, eps=0.1)
+    t = make_timing("wma", beta=0.2)
     assert isinstance(t, WMA) and t.beta == 0.2 and t.needs_preferences
+    assert t.params() == {"beta": 0.2, "carry_weights": False}
+    with pytest.raises(TypeError, match="eps"):
+        make_timing("wma", beta=0.2, eps=0.1)
 
 
 # --- Proposition 1 --------------------------------------------------------------------------

@@ -1,55 +1,42 @@
-"""The paper's black-box attacker: PEPG-ASA (Section 3.3).
+"""Training the paper's black-box attacker, PEPG-ASA (Section 3.3).
 
-* ``policy`` — the adversary: a small numpy network from what a black-box
-  attacker observes to attack / don't, one flat theta; saved without pickles.
-* ``optim`` — PEPG (Sehnke et al. 2010) with symmetric sampling.
-* ``rollout`` — episodes through the narrow ``BlackBox`` interface (``act``, ``jam``).
-* ``channel`` — the thin layer that turns a victim spec and a noise into a ``BlackBox``.
-* ``train`` — ``train_adversary``: PEPG over generations, episodes in worker processes.
-* ``command`` — ``jamrl train-adversary``.
+* ``optim`` — PEPG (Sehnke et al. 2010) with symmetric sampling;
+* ``train`` — ``train_adversary(AdversaryConfig(...), out)``: PEPG over
+  generations, episodes through the ``Attacker`` in worker processes, scored
+  beside Random and saved as a zoo-style entry.
 
-Use a trained adversary as the ``pepg`` timing:
-``AttackSpec("pepg", "zero", 40, params=(("adversary", "runs/adv"),))``.
+The adversary's inference (its network, loading, the ``pepg`` timing) lives in
+``jamrl.timing.pepg``; this package depends on it, never the other way round.
+
+Example:
+    >>> from jamrl.adversary import AdversaryConfig
+    >>> AdversaryConfig("CartPole-v1", "model.zip", "zero", generations=5).budget
+    40
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 from jamrl.adversary.optim import PEPG, PEPGConfig
-from jamrl.adversary.policy import (
-    AdversaryArch,
-    AdversaryError,
-    AdversaryPolicy,
-    load_adversary,
+from jamrl.adversary.train import (
+    AdversaryConfig,
+    AdversaryTrainer,
+    CurvePoint,
+    TrainedAdversary,
     save_adversary,
+    train_adversary,
 )
-from jamrl.adversary.rollout import BlackBox, Episodes, rollout
-
-_LAZY = {"train_adversary": "jamrl.adversary.train", "AdversaryTrainer": "jamrl.adversary.train"}
-
-
-def __getattr__(name: str) -> Any:
-    """``train_adversary`` and ``AdversaryTrainer`` load on first use (they import the
-    attack machinery, which imports the ``pepg`` timing, which imports this package)."""
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
+from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, load_adversary
 
 __all__ = [
     "PEPG",
     "AdversaryArch",
-    "AdversaryError",
+    "AdversaryConfig",
     "AdversaryPolicy",
     "AdversaryTrainer",
-    "BlackBox",
-    "Episodes",
+    "CurvePoint",
     "PEPGConfig",
+    "TrainedAdversary",
     "load_adversary",
-    "rollout",
     "save_adversary",
     "train_adversary",
 ]

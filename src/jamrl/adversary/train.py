@@ -17,35 +17,48 @@ they run in this process. The victim runs on one torch thread either way, and
 the chunks do not depend on ``workers``, so neither does the result: it
 depends on the seed alone.
 
-Black-box by construction: the trainer hands the victim spec to
-``jamrl.adversary.channel.open_black_box`` and keeps only the ``BlackBox`` it
-returns (``act`` and ``jam``); no Q-value, logit, weight or gradient of the
-victim reaches the adversary or PEPG.
+Episodes run through the same engine as every evaluation (``jamrl.evaluation``
+with an ``Attacker``): row i of a chunk is played by its own theta
+(``PopulationTiming``), with the budget and the per-episode noise streams an
+evaluation of the trained adversary would use. Black-box by construction: the
+timing decides from the ``BlackBoxView`` alone (observations, the victim's
+previous actions, the budget left, the time elapsed) and never asks for the
+victim's preferences; no Q-value, logit, weight or gradient reaches PEPG.
+
+``train_adversary(config, out)`` is the whole job behind ``jamrl
+train-adversary``: train, score on held-out episodes beside Random at the same
+budget, and save the entry with its learning curve.
 """
 
 from __future__ import annotations
 
-import csv
 import multiprocessing as mp
-import textwrap
+import os
+import platform
+import shlex
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from jamrl.adversary.channel import VictimSource, open_black_box
+from jamrl import curves
 from jamrl.adversary.optim import PEPG, PEPGConfig
-from jamrl.adversary.policy import AdversaryArch, AdversaryPolicy
-from jamrl.adversary.rollout import Episodes, rollout
-from jamrl.attack import episode_horizon
+from jamrl.attack import Attacker, AttackSpec, episode_horizon
+from jamrl.errors import AdversaryError
+from jamrl.evaluation import Batch, EvalResult, evaluate, make_batch, run_episodes
+from jamrl.manifest import EVAL_SEED, write_entry
+from jamrl.noise import NOISES, make_noise
+from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, PopulationTiming
+from jamrl.victims import Victim, check_compatible
 
 EnvSource = str | Callable[[], gym.Env[Any, Any]]
+VictimSource = str | Callable[[], Victim]
 
 CHUNK = 16  # episodes played in lockstep: a fixed split, so results do not depend on workers
 
@@ -55,6 +68,80 @@ REWARDS: dict[str, str] = {
 }
 
 
+@dataclass(frozen=True)
+class AdversaryConfig:
+    """One PEPG-ASA training run; the fields are the knobs.
+
+    Attributes:
+        env: a Gymnasium id (or, for ``workers = 1``, a zero-argument factory).
+        victim: a victim spec string (or, for ``workers = 1``, a factory).
+        noise: what the adversary injects on the frames it strikes.
+        budget: H, at most this many attacked frames per episode.
+        generations: PEPG generations.
+        population: symmetric pairs per generation (2x that many adversaries).
+        episodes_per_eval: episodes per parameter vector per generation.
+        reward: ``"neg-abs"`` (the paper: ``-|R_env|``) or ``"neg"`` (``-R_env``).
+        seed: seeds PEPG and the training episodes.
+        workers: processes playing a generation's episodes.
+        hidden: the adversary network's hidden units (0: linear).
+        pepg: PEPG's other knobs (its ``population`` is replaced by ``population``).
+        noise_params: the noise's parameters (``eps``, ``sigma``).
+        horizon: the episode length T, if the env's spec has no step limit.
+        eval_episodes: held-out episodes (seeded from ``jamrl.manifest.EVAL_SEED``)
+            on which the trained adversary is scored beside Random.
+    """
+
+    env: EnvSource
+    victim: VictimSource
+    noise: str
+    budget: int = 40
+    generations: int = 30
+    population: int = 16
+    episodes_per_eval: int = 2
+    reward: str = "neg-abs"
+    seed: int = 0
+    workers: int = 1
+    hidden: int = 8
+    pepg: PEPGConfig = field(default_factory=PEPGConfig)
+    noise_params: dict[str, Any] = field(default_factory=dict)
+    horizon: int | None = None
+    eval_episodes: int = 10
+
+    def __post_init__(self) -> None:
+        checks = (
+            (self.noise in NOISES, f"unknown noise {self.noise!r}; choose one of: {', '.join(NOISES)}"),
+            (self.budget >= 1, f"budget must be >= 1 attacked frame per episode, got {self.budget}"),
+            (self.generations >= 1, f"generations must be >= 1, got {self.generations}"),
+            (self.population >= 1, f"population must be >= 1 (symmetric pairs), got {self.population}"),
+            (self.reward in REWARDS, f"unknown reward {self.reward!r}; choose one of: {', '.join(REWARDS)}"),
+            (self.episodes_per_eval >= 1, f"episodes_per_eval must be >= 1, got {self.episodes_per_eval}"),
+            (self.workers >= 1, f"workers must be >= 1, got {self.workers}"),
+            (self.eval_episodes >= 1, f"eval_episodes must be >= 1, got {self.eval_episodes}"),
+            (self.hidden >= 0, f"hidden must be >= 0, got {self.hidden}"),
+        )  # fmt: skip
+        for ok, message in checks:
+            if not ok:
+                raise AdversaryError(message)
+        if self.workers > 1 and not (isinstance(self.env, str) and isinstance(self.victim, str)):
+            raise AdversaryError(
+                "workers > 1 rebuild env and victim from spec strings; pass strings"
+            )
+        make_noise(self.noise, **self.noise_params)  # TypeError on a parameter it does not take
+
+    def command(self, out: Path | None = None) -> str:
+        """The ``jamrl train-adversary`` command line that runs this configuration."""
+        words = [
+            "jamrl", "train-adversary", "--env", str(self.env), "--victim", str(self.victim),
+            "--noise", self.noise, "--budget", str(self.budget),
+            "--generations", str(self.generations), "--population", str(self.population),
+            "--episodes-per-eval", str(self.episodes_per_eval), "--reward", self.reward,
+            "--seed", str(self.seed),
+        ]  # fmt: skip
+        if out is not None:
+            words += ["--out", str(out)]
+        return shlex.join([*words, "--workers", str(self.workers)])
+
+
 def adversarial_reward(returns: np.ndarray, reward: str) -> np.ndarray:
     """``-|R_env|`` (``"neg-abs"``) or ``-R_env`` (``"neg"``) per episode."""
     r = np.asarray(returns, np.float64)
@@ -62,7 +149,7 @@ def adversarial_reward(returns: np.ndarray, reward: str) -> np.ndarray:
         return -np.abs(r)
     if reward == "neg":
         return -r
-    raise ValueError(f"unknown reward {reward!r}; choose one of: {', '.join(REWARDS)}")
+    raise AdversaryError(f"unknown reward {reward!r}; choose one of: {', '.join(REWARDS)}")
 
 
 @dataclass(frozen=True)
@@ -95,19 +182,29 @@ def _env_maker(env: EnvSource) -> Callable[[], gym.Env[Any, Any]]:
         env_id = env
 
         def make() -> gym.Env[Any, Any]:
-            import jamrl  # noqa: F401 - registers the scenarios in worker processes
+            from jamrl.envs import register_scenarios
 
+            register_scenarios()  # in worker processes too
             return gym.make(env_id)
 
         return make
     return env
 
 
-class EpisodeRunner:
-    """Plays batches of adversary episodes against one black box.
+def _load_victim(victim: VictimSource) -> Victim:
+    if isinstance(victim, str):
+        from jamrl.specs import load_victim
 
-    Built once per worker process (or once here for ``workers = 1``); it grows
-    a pool of environments to the size of the batches it is asked to play.
+        return load_victim(victim)
+    return victim()
+
+
+class EpisodeRunner:
+    """Plays chunks of adversary episodes against one victim, one theta per row.
+
+    Built once per worker process (or once here for ``workers = 1``); it keeps one
+    batch of environments per chunk size, and plays every chunk through a fresh
+    ``Attacker`` whose timing is a ``PopulationTiming`` over the chunk's thetas.
     """
 
     def __init__(
@@ -122,21 +219,37 @@ class EpisodeRunner:
     ) -> None:
         self._make = _env_maker(env)
         probe = self._make()
-        self.horizon = episode_horizon(probe, horizon)
-        self.box = open_black_box(
-            victim, noise, probe.observation_space, probe.action_space, noise_params
-        )
-        self.envs = [probe]
+        try:
+            self.horizon = episode_horizon(probe, horizon)
+            if not isinstance(probe.observation_space, gym.spaces.Box):
+                raise AdversaryError(f"jamrl attacks Box observations, not {probe.observation_space}")
+            self.victim = _load_victim(victim)
+            check_compatible(self.victim, probe.observation_space, probe.action_space)
+            self.observation_space = probe.observation_space
+        finally:
+            probe.close()
+        self.noise = make_noise(noise, **(noise_params or {}))
+        if self.noise.needs_gradient and self.victim.kind == "continuous":
+            raise AdversaryError(f"{noise} needs a victim with discrete actions; try zero or gaussian")
         self.arch, self.budget = arch, budget
+        self._batches: dict[int, Batch] = {}
 
-    def run(self, thetas: np.ndarray, seeds: np.ndarray) -> Episodes:
-        while len(self.envs) < len(thetas):
-            self.envs.append(self._make())
-        return rollout(self.envs, self.arch, thetas, seeds, self.box, self.budget, self.horizon)
+    def run(self, thetas: np.ndarray, seeds: np.ndarray) -> EvalResult:
+        k = len(thetas)
+        if len(seeds) != k:
+            raise ValueError(f"need one seed per row: {k} rows, {len(seeds)} seeds")
+        if k not in self._batches:
+            self._batches[k] = make_batch(self._make, k)
+        timing = PopulationTiming(self.arch, thetas)
+        attacker = Attacker(
+            self.victim, timing, self.noise, self.observation_space, self.horizon, self.budget, k
+        )
+        return run_episodes(self.victim, self._batches[k], attacker, [int(s) for s in seeds])
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        for batch in self._batches.values():
+            batch.close()
+        self._batches.clear()
 
 
 _RUNNER: EpisodeRunner | None = None
@@ -163,93 +276,49 @@ def _init_worker(*args: Any) -> None:
     _RUNNER = EpisodeRunner(*args)
 
 
-def _run_chunk(thetas: np.ndarray, seeds: np.ndarray) -> Episodes:
+def _run_chunk(thetas: np.ndarray, seeds: np.ndarray) -> EvalResult:
     assert _RUNNER is not None, "worker not initialised"
     return _RUNNER.run(thetas, seeds)
-
-
-def check_settings(
-    budget: int, generations: int, population: int, reward: str, episodes: int, workers: int
-) -> None:
-    """Raise ``ValueError`` with a clear message on a bad training setting."""
-    if budget < 1:
-        raise ValueError(f"budget must be >= 1 attacked frame per episode, got {budget}")
-    if generations < 1:
-        raise ValueError(f"generations must be >= 1, got {generations}")
-    if population < 1:
-        raise ValueError(f"population must be >= 1 (symmetric pairs), got {population}")
-    if reward not in REWARDS:
-        raise ValueError(f"unknown reward {reward!r}; choose one of: {', '.join(REWARDS)}")
-    if episodes < 1:
-        raise ValueError(f"episodes_per_eval must be >= 1, got {episodes}")
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
 
 
 class AdversaryTrainer:
     """PEPG-ASA, one generation per ``step``; ``policy`` is the adversary at mu.
 
     Args:
-        env: a Gymnasium id (or, for ``workers = 1``, a zero-argument factory).
-        victim: a victim spec string (or, for ``workers = 1``, a factory).
-        noise: what the adversary injects on the frames it strikes.
-        budget: H, at most this many attacked frames per episode.
-        population: symmetric pairs per generation.
-        reward: ``"neg-abs"`` (the paper) or ``"neg"``.
-        seed: seeds PEPG and the episodes.
-        episodes_per_eval: episodes per parameter vector per generation.
-        workers: processes playing a generation's episodes.
-        hidden: the adversary network's hidden units (0: linear).
-        pepg: PEPG's other knobs (its ``population`` is replaced by ``population``).
-        noise_params: the noise's parameters (``eps``, ``sigma``).
-        horizon: the episode length T, if the env's spec has no step limit.
+        config: the run (``generations`` is not used here: call ``step`` as often
+            as you like).
 
     Example:
-        >>> with AdversaryTrainer("CartPole-v1", victim_spec, "zero") as t:  # doctest: +SKIP
+        >>> config = AdversaryConfig("CartPole-v1", victim_spec, "zero")  # doctest: +SKIP
+        >>> with AdversaryTrainer(config) as t:  # doctest: +SKIP
         ...     point = t.step()
         ...     adversary = t.policy
     """
 
-    def __init__(
-        self,
-        env: EnvSource,
-        victim: VictimSource,
-        noise: str,
-        budget: int = 40,
-        population: int = 16,
-        reward: str = "neg-abs",
-        seed: int = 0,
-        episodes_per_eval: int = 2,
-        workers: int = 1,
-        hidden: int = 8,
-        pepg: PEPGConfig | None = None,
-        noise_params: dict[str, Any] | None = None,
-        horizon: int | None = None,
-    ) -> None:
-        check_settings(budget, 1, population, reward, episodes_per_eval, workers)
-        if workers > 1 and not (isinstance(env, str) and isinstance(victim, str)):
-            raise ValueError("workers > 1 rebuild env and victim from spec strings; pass strings")
-        probe = _env_maker(env)()
+    def __init__(self, config: AdversaryConfig) -> None:
+        self.config = config
+        probe = _env_maker(config.env)()
         try:
             self.arch = AdversaryArch.from_spaces(
-                probe.observation_space, probe.action_space, budget, hidden
+                probe.observation_space, probe.action_space, config.budget, config.hidden
             )
         finally:
             probe.close()
-        self.reward, self.episodes_per_eval = reward, episodes_per_eval
-        config = replace(pepg if pepg is not None else PEPGConfig(), population=population)
-        pepg_seq, episode_seq = np.random.SeedSequence(seed).spawn(2)
-        self.optimizer = PEPG(self.arch.n_params, config, int(pepg_seq.generate_state(1)[0]))
+        pepg = replace(config.pepg, population=config.population)
+        pepg_seq, episode_seq = np.random.SeedSequence(config.seed).spawn(2)
+        self.optimizer = PEPG(self.arch.n_params, pepg, int(pepg_seq.generate_state(1)[0]))
         self._episode_rng = np.random.default_rng(episode_seq)
-        args = (env, victim, noise, self.arch, budget, noise_params, horizon)
+        args = (
+            config.env, config.victim, config.noise, self.arch, config.budget,
+            config.noise_params, config.horizon,
+        )  # fmt: skip
         self._runner: EpisodeRunner | None = EpisodeRunner(*args)  # also checks the fit
         self._pool: ProcessPoolExecutor | None = None
-        self.workers = workers
-        if workers > 1:
+        if config.workers > 1:
             self._runner.close()
             self._runner = None
             self._pool = ProcessPoolExecutor(
-                workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                config.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
                 initargs=args,
             )  # fmt: skip
         self._start = time.perf_counter()
@@ -259,7 +328,7 @@ class AdversaryTrainer:
         """The deterministic adversary at PEPG's current mean."""
         return AdversaryPolicy(self.arch, self.optimizer.mu.copy())
 
-    def _play(self, thetas: np.ndarray, seeds: np.ndarray) -> Episodes:
+    def _play(self, thetas: np.ndarray, seeds: np.ndarray) -> EvalResult:
         parts = [np.arange(i, min(i + CHUNK, len(thetas))) for i in range(0, len(thetas), CHUNK)]
         if self._pool is None:
             runner = self._runner
@@ -270,19 +339,20 @@ class AdversaryTrainer:
             done = list(
                 self._pool.map(_run_chunk, [thetas[p] for p in parts], [seeds[p] for p in parts])
             )
-        return Episodes(
+        return EvalResult(
             np.concatenate([d.returns for d in done]),
             np.concatenate([d.attacks for d in done]),
             np.concatenate([d.lengths for d in done]),
+            sum(d.seconds for d in done),
         )
 
     def step(self) -> CurvePoint:
         """Play one generation and update PEPG; returns the generation's figures."""
-        e = self.episodes_per_eval
+        e = self.config.episodes_per_eval
         thetas = self.optimizer.ask()
         seeds = self._episode_rng.integers(0, 2**31 - 1, e)
         episodes = self._play(np.repeat(thetas, e, axis=0), np.tile(seeds, len(thetas)))
-        fitness = adversarial_reward(episodes.returns, self.reward).reshape(len(thetas), e)
+        fitness = adversarial_reward(episodes.returns, self.config.reward).reshape(len(thetas), e)
         fitness = fitness.mean(axis=1)
         self.optimizer.tell(fitness)
         return CurvePoint(
@@ -311,72 +381,143 @@ class AdversaryTrainer:
         self.close()
 
 
-def train_adversary(
-    env_id: EnvSource,
-    victim_spec: VictimSource,
-    noise: str,
-    budget: int = 40,
-    generations: int = 30,
-    population: int = 16,
-    reward: str = "neg-abs",
-    seed: int = 0,
-    episodes_per_eval: int = 2,
-    workers: int = 1,
-    progress: Callable[[CurvePoint], None] | None = None,
-    hidden: int = 8,
-    pepg: PEPGConfig | None = None,
-    noise_params: dict[str, Any] | None = None,
-    horizon: int | None = None,
-) -> tuple[AdversaryPolicy, list[CurvePoint]]:
-    """Train a PEPG-ASA adversary against ``victim_spec`` on ``env_id``.
+@dataclass(frozen=True)
+class TrainedAdversary:
+    """What ``train_adversary`` returns.
 
-    See ``AdversaryTrainer`` for the arguments; ``progress`` is called with
-    each generation's ``CurvePoint``.
-
-    Returns:
-        the adversary at PEPG's final mean, and the learning curve.
+    Attributes:
+        policy: the adversary at PEPG's final mean (its ``meta`` is the manifest).
+        curve: one ``CurvePoint`` per generation.
+        manifest: the entry's manifest (also written to ``path`` when saved).
+        path: the manifest's path, or None when not saved.
     """
-    check_settings(budget, generations, population, reward, episodes_per_eval, workers)
+
+    policy: AdversaryPolicy
+    curve: list[CurvePoint]
+    manifest: dict[str, Any]
+    path: Path | None
+
+
+def compare_with_random(config: AdversaryConfig, adversary: AdversaryPolicy) -> dict[str, Any]:
+    """The victim clean, under Random (H = budget) and under the adversary, on the same
+    held-out seeds; each entry has ``mean_return``, ``std_return``, ``attack_rate``,
+    ``mean_attacks`` and ``episodes``."""
+    agent = _load_victim(config.victim)
+    specs = {
+        "clean": None,
+        "random": AttackSpec("random", config.noise, config.budget, config.noise_params),
+        "pepg": AttackSpec(
+            "pepg", config.noise, config.budget, {**config.noise_params, "adversary": adversary}
+        ),
+    }
+    keys = ("mean_return", "std_return", "attack_rate", "mean_attacks", "episodes")
+    out = {}
+    for name, spec in specs.items():
+        r = evaluate(
+            agent, config.env, spec, episodes=config.eval_episodes, seed=EVAL_SEED,
+            horizon=config.horizon,
+        ).to_dict()  # fmt: skip
+        out[name] = {k: r[k] for k in keys}
+    return out
+
+
+def curve_summary(curve: list[CurvePoint]) -> dict[str, Any]:
+    """First, last and best (lowest victim return) generation of a learning curve."""
+    best = min(curve, key=lambda p: p.env_return)
+    return {"first": asdict(curve[0]), "last": asdict(curve[-1]), "best": asdict(best)}
+
+
+def check_out(out: Path) -> None:
+    """``AdversaryError`` now, before any training, if ``out`` cannot be written."""
+    folder = out.parent if str(out.parent) else Path()
+    if folder.exists() and not folder.is_dir():
+        raise AdversaryError(f"--out {out}: {folder} is a file, not a folder")
+    probe = folder
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise AdversaryError(f"--out {out}: {probe} is not a writable folder")
+
+
+def train_adversary(
+    config: AdversaryConfig,
+    out: Path | None = None,
+    progress: Callable[[CurvePoint], None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> TrainedAdversary:
+    """Train a PEPG-ASA adversary, score it beside Random, and save it if ``out`` is given.
+
+    ``out`` is a path prefix: ``OUT.safetensors`` (theta), ``OUT.json`` (the
+    manifest: victim, env, noise, budget, reward, PEPG settings, seed, wall time,
+    the command, a curve summary, the held-out comparison with Random, the
+    weights' SHA-256), ``OUT.curve.csv`` and ``OUT.curve.png``. ``progress`` is
+    called with each generation's ``CurvePoint``.
+    """
+    if out is not None:
+        check_out(out)
     curve: list[CurvePoint] = []
-    with AdversaryTrainer(
-        env_id, victim_spec, noise, budget, population, reward, seed, episodes_per_eval,
-        workers, hidden, pepg, noise_params, horizon,
-    ) as trainer:  # fmt: skip
-        for _ in range(generations):
+    start = time.perf_counter()
+    with AdversaryTrainer(config) as trainer:
+        for _ in range(config.generations):
             curve.append(trainer.step())
             if progress is not None:
                 progress(curve[-1])
-        return trainer.policy, curve
+        policy = trainer.policy
+    seconds = time.perf_counter() - start
+    if log is not None:
+        log(f"trained in {seconds:.0f} s; scoring {config.eval_episodes} held-out episodes...")
+    scores = compare_with_random(config, policy)
+    manifest: dict[str, Any] = {
+        "kind": "adversary",
+        "timing": "pepg",
+        "env": str(config.env),
+        "victim": str(config.victim),
+        "noise": config.noise,
+        "noise_params": dict(config.noise_params),
+        "budget": config.budget,
+        "reward": {"name": config.reward, "definition": REWARDS[config.reward]},
+        "train": {
+            "algorithm": "PEPG, symmetric sampling (Sehnke et al. 2010)",
+            "generations": config.generations,
+            "population": config.population,
+            "episodes_per_eval": config.episodes_per_eval,
+            "hidden": config.hidden,
+            "seed": config.seed,
+            "workers": config.workers,
+            "seconds": round(seconds, 1),
+            "command": config.command(out),
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s)",
+        },
+        "curve": curve_summary(curve),
+        "eval": {"seed": EVAL_SEED, **scores},
+    }
+    path = None
+    if out is not None:
+        manifest["curve"]["csv"] = f"{out.name}.curve.csv"
+        path = save_adversary(policy, out, manifest)
+        title = f"{out.name}: PEPG-ASA vs {config.victim} on {config.env}, {config.noise}, "
+        write_curve(curve, out, title + f"H={config.budget}")
+    return TrainedAdversary(AdversaryPolicy(policy.arch, policy.theta, manifest), curve, manifest, path)
 
 
-CURVE_FIELDS = tuple(CurvePoint.__dataclass_fields__)
+def save_adversary(
+    policy: AdversaryPolicy, prefix: str | Path, meta: dict[str, Any] | None = None
+) -> Path:
+    """Save an adversary as a zoo-style entry (theta + manifest with its hash)."""
+    data = {**(meta if meta is not None else policy.meta), "kind": "adversary"}
+    data["arch"] = policy.arch.to_json()
+    return write_entry(prefix, {"theta": np.ascontiguousarray(policy.theta)}, data)
 
 
 def write_curve(curve: list[CurvePoint], prefix: Path, title: str) -> tuple[Path, Path]:
     """The learning curve as ``PREFIX.curve.csv`` and ``PREFIX.curve.png``."""
-    csv_path = prefix.parent / f"{prefix.name}.curve.csv"
-    png_path = prefix.parent / f"{prefix.name}.curve.png"
-    with csv_path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, CURVE_FIELDS)
-        writer.writeheader()
-        writer.writerows(asdict(p) for p in curve)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    g = [p.generation for p in curve]
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
-    top.plot(g, [p.env_return for p in curve], label="victim return (mean)")
-    top.plot(g, [p.adv_reward for p in curve], label="adversarial reward (mean)")
-    top.plot(g, [p.best_adv_reward for p in curve], ":", label="best adversarial reward")
-    top.set_ylabel("per episode")
-    top.legend(fontsize="small")
-    top.set_title(textwrap.fill(title, 60), fontsize=10)
-    bottom.plot(g, [100 * p.attack_rate for p in curve], color="C3")
-    bottom.set_ylabel("attack rate (%)")
-    bottom.set_xlabel("generation")
-    fig.tight_layout()
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
-    return csv_path, png_path
+    columns = {f: [getattr(p, f) for p in curve] for f in CurvePoint.__dataclass_fields__}
+    columns["attack_rate_pct"] = [100 * p.attack_rate for p in curve]
+    return curves.write_curve(
+        prefix,
+        columns,
+        x="generation",
+        panels=[["env_return", "adv_reward", "best_adv_reward"], ["attack_rate_pct"]],
+        title=title,
+        ylabels=["per episode", "attack rate (%)"],
+    )

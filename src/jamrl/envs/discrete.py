@@ -129,7 +129,9 @@ def make_reacher_discrete(**kwargs: Any) -> DiscreteActions:
     Keyword arguments go to ``gym.make("jamrl/Reacher-v0", ...)`` (e.g.
     ``render_mode``). The entry point of ``jamrl/ReacherDiscrete-v0``.
     """
-    import jamrl  # noqa: F401  (registers the base scenario)
+    from jamrl.envs import register_scenarios
+
+    register_scenarios()  # the base scenario
 
     return DiscreteActions(gym.make("jamrl/Reacher-v0", **kwargs), REACHER_ACTIONS)
 
@@ -141,7 +143,9 @@ def make_donkey_discrete(**kwargs: Any) -> DiscreteActions:
     default is required (``throttle=True`` adds an action dimension the table
     lacks). The entry point of ``jamrl/DonkeyDiscrete-v0``.
     """
-    import jamrl  # noqa: F401  (registers the base scenario)
+    from jamrl.envs import register_scenarios
+
+    register_scenarios()  # the base scenario
 
     if kwargs.get("throttle"):
         raise ValueError("DONKEY_STEERING is a steering-only table; leave throttle=False")

@@ -14,17 +14,48 @@ import importlib.metadata
 import os
 import platform
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from jamrl.experiments.grid import Cell, Grid, GridError, load_grid, make_cell
-from jamrl.experiments.progress import GridProgress, ProgressCallback
+from jamrl.errors import GridError
+from jamrl.experiments.grid import Cell, Grid, load_grid, make_cell
 from jamrl.experiments.runners import Task, execute
 from jamrl.experiments.store import STORE_NAME, Store
 
 PACKAGES = ("jamrl", "torch", "gymnasium", "stable-baselines3", "numpy", "mujoco", "ray")
+
+
+@dataclass(frozen=True)
+class GridProgress:
+    """Where a grid run stands; handed to the progress callback after each result.
+
+    ``work`` counts estimated environment steps (image steps weigh more), the
+    unit that the time left is projected from.
+    """
+
+    cells_done: int
+    cells_total: int
+    episodes_done: int
+    episodes_total: int
+    work_done: float
+    work_total: float
+    elapsed: float
+
+    @property
+    def episodes_per_second(self) -> float:
+        return self.episodes_done / self.elapsed if self.elapsed > 0 else 0.0
+
+    @property
+    def seconds_left(self) -> float | None:
+        if self.work_done <= 0 or self.elapsed <= 0:
+            return None
+        return self.elapsed * (self.work_total - self.work_done) / self.work_done
+
+
+ProgressCallback = Callable[["GridProgress"], None]
+"""Called after each result with where the run stands."""
 
 
 @dataclass
@@ -65,7 +96,8 @@ def check_cells(cells: Sequence[Cell]) -> dict[str, str]:
     """
     import gymnasium as gym
 
-    from jamrl.victims import check_compatible, load_victim
+    from jamrl.specs import load_victim
+    from jamrl.victims import check_compatible
 
     problems: dict[str, str] = {}
     victims: dict[str, Any] = {}

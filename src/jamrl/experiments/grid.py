@@ -11,7 +11,7 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     name = "cartpole-tiny"
     envs = ["CartPole-v1"]               # Gymnasium ids or banana / reacher / donkey
     victims = ["models/dqn.zip"]          # victim specs; paths relative to the TOML
-    timings = ["none", "random", "lin"]   # "none": the clean baseline
+    timings = ["never", "random", "lin"]  # "never": the clean baseline
     noises = ["zero", "fgsm"]
     budgets = ["none", 10, 40]            # attacked frames per episode; "none": no cap
     betas = [0.3]                         # for the timings that take a threshold
@@ -28,26 +28,28 @@ before any work starts.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import inspect
 import itertools
 import json
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from jamrl.attack import AttackSpec
+from jamrl.errors import GridError
+from jamrl.manifest import entry_paths
+from jamrl.specs import adversary_fingerprint, entry_env, parse_victim, victim_fingerprint
 
 if sys.version_info >= (3, 11):  # pragma: no cover - the branch depends on the interpreter
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-NO_ATTACK = "none"
-"""The timing name of a clean (baseline) cell: no attacker at all."""
+NO_ATTACK = "never"
+NO_NOISE = "none"  # the noise of a clean cell
+"""The timing name of a clean (baseline) cell, as everywhere in jamrl: no frame is jammed."""
 
 SCENARIO_ENVS: dict[str, str] = {
     "banana": "jamrl/Banana-v0",
@@ -72,10 +74,6 @@ KEYS = (
 )
 
 
-class GridError(ValueError):
-    """A grid cannot be run as written; the message names the field."""
-
-
 Params = tuple[tuple[str, Any], ...]
 
 
@@ -86,7 +84,7 @@ class Cell:
     Attributes:
         env: a Gymnasium id.
         victim: a victim spec (``zoo:NAME``, ``PATH.zip``, ``dqn:PATH``...).
-        timing: a timing name, or ``"none"`` for a clean run.
+        timing: a timing name, ``"never"`` for the clean baseline.
         noise: a noise name (``"none"`` for a clean run).
         budget: at most this many attacked frames per episode (None: no cap).
         params: attack parameters, sorted by name (``beta``, ``adversary``...).
@@ -105,7 +103,7 @@ class Cell:
     env: str
     victim: str
     timing: str = NO_ATTACK
-    noise: str = NO_ATTACK
+    noise: str = NO_NOISE
     budget: int | None = None
     params: Params = ()
     seed: int = 0
@@ -153,7 +151,7 @@ class Cell:
     @property
     def label(self) -> str:
         if not self.attacked:
-            return "none"
+            return NO_ATTACK
         spec = self.attack_spec()
         assert spec is not None
         return spec.label
@@ -187,62 +185,11 @@ class Grid:
         return [c for c in self.cells if c.missing is not None]
 
 
-# --- victims and their fingerprints -----------------------------------------------------
-
-
-def zoo_name(spec: str) -> str | None:
-    return spec[4:] if spec.startswith("zoo:") else None
-
-
-def spec_path(spec: str) -> Path | None:
-    """The file a non-zoo victim spec points to (``dqn:PATH`` or ``PATH``)."""
-    if spec.startswith("zoo:"):
-        return None
-    algo, _, rest = spec.partition(":")
-    if rest and algo.lower() in ("dqn", "ppo", "a2c"):
-        return Path(rest)
-    return Path(spec)
-
-
-def fingerprint(spec: str) -> str | None:
-    """SHA-256 of the weights behind a spec, or None if they are not there.
-
-    For ``zoo:NAME`` the manifest's recorded hash; for a file its contents' hash.
-    """
-    name = zoo_name(spec)
-    if name is not None:
-        from jamrl import zoo
-
-        manifest = zoo.ZOO_DIR / f"{name}.json"
-        if not manifest.is_file():
-            return None
-        meta = json.loads(manifest.read_text())
-        return str(meta.get("sha256", "")) or None
-    path = spec_path(spec)
-    if path is None or not path.is_file():
-        return None
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def zoo_env(spec: str) -> str | None:
-    """The environment a zoo victim's manifest names, if it is in the zoo."""
-    name = zoo_name(spec)
-    if name is None:
-        return None
-    from jamrl import zoo
-
-    path = zoo.ZOO_DIR / f"{name}.json"
-    if not path.is_file():
-        return None
-    env = json.loads(path.read_text()).get("env")
-    return str(env) if env else None
-
-
 def make_cell(
     env: str,
     victim: str,
     timing: str = NO_ATTACK,
-    noise: str = NO_ATTACK,
+    noise: str = NO_NOISE,
     budget: int | None = None,
     params: Mapping[str, Any] | None = None,
     seed: int = 0,
@@ -256,15 +203,15 @@ def make_cell(
     """
     kept = accepted_params(timing, noise, params or {})
     if timing == NO_ATTACK:
-        noise, budget = NO_ATTACK, None
+        noise, budget = NO_NOISE, None
     specs = {"victim": victim}
     if isinstance(kept.get("adversary"), str):
         specs["adversary"] = kept["adversary"]
     prints, missing = [], None
     for role, spec in specs.items():
-        digest = fingerprint(spec)
+        digest = victim_fingerprint(spec) if role == "victim" else adversary_fingerprint(spec)
         if digest is None:
-            if zoo_name(spec) is not None:
+            if spec.startswith("zoo:"):
                 missing = missing or f"missing {spec}"
             else:
                 missing = missing or f"missing file {spec}"
@@ -299,16 +246,14 @@ def _timing_params(timing: str) -> set[str]:
     cls = TIMINGS.get(timing)
     if cls is None:  # not registered (yet): it cannot be filtered, keep what it is given
         return {"adversary"} if timing == "pepg" else set()
-    return set(inspect.signature(cls.__init__).parameters) - {"self", "budget", "frames"}
+    return set(cls.parameter_names()) - {"budget"}  # random's H is the cell's budget
 
 
 def _noise_params(noise: str) -> set[str]:
     from jamrl.noise import NOISES
 
     cls = NOISES.get(noise)
-    if cls is None:
-        return set()
-    return {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    return set() if cls is None else set(cls.parameter_names())
 
 
 # --- GRID.toml ----------------------------------------------------------------------------
@@ -328,10 +273,11 @@ def load_grid(path: str | Path) -> Grid:
 
 def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str = "grid") -> Grid:
     """Build a grid from parsed TOML; relative victim paths are taken from ``base``."""
-    import jamrl  # noqa: F401 - registers the scenarios, so their ids validate
+    from jamrl.envs import register_scenarios
     from jamrl.noise import NOISES
     from jamrl.timing import TIMINGS
 
+    register_scenarios()  # so that jamrl's ids validate
     unknown = sorted(set(data) - set(KEYS))
     if unknown:
         raise GridError(f"unknown key {unknown[0]!r}; a grid takes: {', '.join(KEYS)}")
@@ -341,7 +287,7 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
     if "envs" in data and not envs:
         raise GridError("envs: must not be empty (or leave it out to use zoo victims' envs)")
     timings = [
-        _choice(t, f"timings[{i}]", [NO_ATTACK, *TIMINGS], "timing")
+        _choice(t, f"timings[{i}]", list(TIMINGS), "timing")
         for i, t in enumerate(_list(data, "timings", None))
     ]
     noises = [
@@ -362,16 +308,23 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             raise GridError(f"params.{k}: must be a number or a string")
         if k == "beta":
             raise GridError("params.beta: use the betas axis")
+    takers = set().union(*(_timing_params(t) for t in timings), *(_noise_params(n) for n in noises))
+    for k in params:
+        if k not in takers:
+            raise GridError(
+                f"params.{k}: none of the grid's timings or noises takes it; "
+                f"they take: {', '.join(sorted(takers)) or 'nothing'}"
+            )
     if "adversary" in params:
-        params["adversary"] = _victim(params["adversary"], None, base, "params.adversary")
+        params["adversary"] = _adversary(params["adversary"], base)
     pairs = []
     for i, victim in enumerate(victims):
         if envs:
             pairs += [(e, victim) for e in envs]
             continue
-        env = zoo_env(victim)
-        if env is None and zoo_name(victim) is None:
-            raise GridError(f"victims[{i}]: {victim} is not a zoo victim; give envs = [...]")
+        env = entry_env(victim)
+        if env is None and parse_victim(victim).kind == "sb3":
+            raise GridError(f"victims[{i}]: {victim} names no env of its own; give envs = [...]")
         pairs.append((env or "unknown", victim))
     cells = [
         make_cell(env, victim, timing, noise, budget, {**params, "beta": beta}, seed, episodes)
@@ -443,24 +396,26 @@ def _env(value: Any, i: int) -> str:
     return env_id
 
 
-def _victim(value: Any, i: int | None, base: Path, where: str | None = None) -> str:
-    where = where or f"victims[{i}]"
+def _victim(value: Any, i: int, base: Path) -> str:
+    where = f"victims[{i}]"
     spec = _str(value, where)
     if spec.startswith("zoo:"):
         return spec
-    path = spec_path(spec)
-    assert path is not None
-    if not path.is_absolute():
-        path = (base / path).resolve()
+    parsed = parse_victim(spec)
+    assert parsed.path is not None
+    path = parsed.path if parsed.path.is_absolute() else (base / parsed.path).resolve()
     if not path.is_file():
         raise GridError(f"{where}: victim file {str(path)!r} not found")
-    algo, _, rest = spec.partition(":")
-    prefix = f"{algo}:" if rest and algo.lower() in ("dqn", "ppo", "a2c") else ""
-    return f"{prefix}{path}"
+    return f"{parsed.algo}:{path}" if parsed.algo else str(path)
 
 
-def cells_by_key(cells: Iterable[Cell]) -> dict[str, list[Cell]]:
-    out: dict[str, list[Cell]] = {}
-    for c in cells:
-        out.setdefault(c.key, []).append(c)
-    return out
+def _adversary(value: Any, base: Path) -> str:
+    """An adversary spec: ``zoo:NAME`` as it is, a path prefix resolved against ``base``."""
+    spec = _str(value, "params.adversary")
+    if spec.startswith("zoo:"):
+        return spec
+    path = Path(spec) if Path(spec).is_absolute() else (base / spec).resolve()
+    manifest = entry_paths(path)[0]
+    if not manifest.is_file():
+        raise GridError(f"params.adversary: adversary manifest {str(manifest)!r} not found")
+    return str(manifest.with_suffix(""))

@@ -68,13 +68,15 @@ def _worker_init() -> None:
     import torch
 
     torch.set_num_threads(1)
-    import jamrl  # noqa: F401 - registers the scenarios
+    from jamrl.envs import register_scenarios
+
+    register_scenarios()
 
 
 def run_task(task: Task) -> TaskResult:
     """Run one task; the victim is loaded once per worker process and kept."""
-    from jamrl.evaluate import evaluate
-    from jamrl.victims import load_victim
+    from jamrl.evaluation import evaluate
+    from jamrl.specs import load_victim
 
     _worker_init()
     worker = f"{socket.gethostname()}:{os.getpid()}"

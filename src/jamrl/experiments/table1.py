@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING
 
 from jamrl.experiments import paper
 from jamrl.experiments.engine import RunSummary, check_cells, run_grid
-from jamrl.experiments.grid import SCENARIO_ENVS, Cell, Grid, fingerprint, make_cell, zoo_env
-from jamrl.experiments.progress import ProgressCallback
+from jamrl.experiments.grid import SCENARIO_ENVS, Cell, Grid, make_cell
+from jamrl.specs import entry_env, victim_fingerprint
+from jamrl.experiments.engine import ProgressCallback
 from jamrl.experiments.report import Layout
 from jamrl.experiments.store import Store
 
@@ -55,11 +56,11 @@ def victim_spec(scenario: str, algo: str) -> str:
 
 def adversary_spec(victim: str, noise: str) -> str:
     """``zoo:<victim>-pepg-<noise>`` when the zoo has it, else ``zoo:<victim>-pepg``."""
-    from jamrl import zoo
+    from jamrl.manifest import names
 
     name = victim.removeprefix("zoo:") if victim.startswith("zoo:") else Path(victim).stem
     specific = f"{name}-pepg-{noise}"
-    if (zoo.ZOO_DIR / f"{specific}.json").is_file():
+    if specific in names("adversary"):
         return f"zoo:{specific}"
     return f"zoo:{name}-pepg"
 
@@ -107,7 +108,7 @@ def table1_layouts(
     for scenario, algo, _ in paper.ROWS:
         row = f"{scenario}/{algo}"
         victim = (victims or {}).get((scenario, algo), victim_spec(scenario, algo))
-        env = zoo_env(victim) or SCENARIO_ENVS[scenario]
+        env = entry_env(victim) or SCENARIO_ENVS[scenario]
         kwargs = dict((env_kwargs or {}).get(scenario, {}))
         baseline = make_cell(env, victim, seed=SEED, episodes=3 * episodes, env_kwargs=kwargs)
         for budgeted, layout in zip((False, True), layouts, strict=True):
@@ -210,8 +211,8 @@ def _fig1_panels(victims: Mapping[tuple[str, str], str] | None) -> list[Observat
     panels = []
     for scenario in ("reacher", "banana", "donkey"):
         spec = (victims or {}).get((scenario, "dqn"), victim_spec(scenario, "dqn"))
-        env = zoo_env(spec) or SCENARIO_ENVS[scenario]
-        present = fingerprint(spec) is not None
+        env = entry_env(spec) or SCENARIO_ENVS[scenario]
+        present = victim_fingerprint(spec) is not None
         panels.append(
             ObservationPanel(
                 SCENARIO_LABELS[scenario],
@@ -310,20 +311,20 @@ def _write_report(
 
 
 def _victims_markdown(layout: Layout) -> str:
-    import json
-
-    from jamrl import zoo
+    from jamrl.errors import JamrlError
+    from jamrl.manifest import read_manifest
 
     lines = ["| victim | env | sha256 | clean score (zoo manifest) |", "|---|---|---|---|"]
     for row, _ in layout.rows:
         cell = layout.cells[(row, "baseline")][0]
-        name = cell.victim.removeprefix("zoo:")
-        meta_path = zoo.ZOO_DIR / f"{name}.json"
-        if cell.victim.startswith("zoo:") and meta_path.is_file():
-            meta = json.loads(meta_path.read_text())
+        try:
+            meta = read_manifest(cell.victim, "victim") if cell.victim.startswith("zoo:") else None
+        except JamrlError:
+            meta = None
+        if meta is not None:
             c = meta.get("clean", {})
-            score = f"{c.get('mean', float('nan')):.2f} ± {c.get('std', float('nan')):.2f} "
-            score += f"({c.get('episodes', '?')} ep.)"
+            mean, std = c.get("mean_return", float("nan")), c.get("std_return", float("nan"))
+            score = f"{mean:.2f} ± {std:.2f} ({c.get('episodes', '?')} ep.)"
             digest = str(meta.get("sha256", ""))[:12]
         else:
             score = cell.missing or "-"

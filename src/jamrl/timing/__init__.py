@@ -7,13 +7,12 @@ Algorithm 1. ``make_timing(name, **params)`` builds one by name.
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 from jamrl.timing.base import BlackBoxView, Timing
 from jamrl.timing.bounds import Always, Never
 from jamrl.timing.lin import Lin, lin_potential
-from jamrl.timing.pepg import PEPGTiming
+from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, PEPGTiming, load_adversary
 from jamrl.timing.random_jamming import RandomJamming
 from jamrl.timing.wma import WMA, wma_potential, wma_update
 
@@ -22,24 +21,38 @@ TIMINGS: dict[str, type[Timing]] = {
 }
 
 
-def make_timing(name: str, **params: Any) -> Timing:
-    """Build a timing by name; parameters it does not take are ignored.
+def check_params(kind: str, name: str, accepted: tuple[str, ...], params: dict[str, Any]) -> None:
+    """``TypeError`` naming any keyword that ``name`` does not take, and the ones it does."""
+    unknown = sorted(set(params) - set(accepted))
+    if unknown:
+        valid = ", ".join(accepted) if accepted else "none"
+        raise TypeError(
+            f"{kind} {name!r} got unexpected parameter(s) {', '.join(unknown)}; "
+            f"it takes: {valid}"
+        )
 
-    ``None`` values are dropped, so a CLI can pass every option it has. For
-    ``random``, ``budget`` sets H, the number of frames jammed per episode.
+
+def make_timing(name: str, **params: Any) -> Timing:
+    """Build a timing by name; an unknown parameter is a ``TypeError``.
+
+    ``None`` values stand for "the default" and are dropped (after the check).
+
+    Example:
+        >>> make_timing("lin", beta=0.5)
+        Lin(beta=0.5, temperature=1.0)
     """
     if name not in TIMINGS:
         raise KeyError(f"unknown timing {name!r}; choose one of: {', '.join(TIMINGS)}")
     cls = TIMINGS[name]
-    if cls is RandomJamming and params.get("budget") is not None and params.get("frames") is None:
-        params = {**params, "frames": params["budget"]}
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
-    return cls(**{k: v for k, v in params.items() if k in accepted and v is not None})
+    check_params("timing", name, cls.parameter_names(), params)
+    return cls(**{k: v for k, v in params.items() if v is not None})
 
 
 __all__ = [
     "TIMINGS",
     "WMA",
+    "AdversaryArch",
+    "AdversaryPolicy",
     "Always",
     "BlackBoxView",
     "Lin",
@@ -47,7 +60,9 @@ __all__ = [
     "PEPGTiming",
     "RandomJamming",
     "Timing",
+    "check_params",
     "lin_potential",
+    "load_adversary",
     "make_timing",
     "wma_potential",
     "wma_update",

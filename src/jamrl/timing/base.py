@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import inspect
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
-from jamrl.victims import PreferenceKind
+from jamrl.types import PreferenceKind
 
 # One row of at most this many actions goes through Python floats: numpy's
 # per-call overhead (about 1 us) dwarfs the arithmetic on a handful of numbers.
@@ -81,6 +82,23 @@ class Timing(ABC):
     name: ClassVar[str]
     needs_preferences: ClassVar[bool] = False
     needs_view: ClassVar[bool] = False
+
+    @classmethod
+    def parameter_names(cls) -> tuple[str, ...]:
+        """The keyword parameters the constructor takes."""
+        if cls.__init__ is object.__init__:
+            return ()
+        kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+        params = inspect.signature(cls.__init__).parameters.values()
+        return tuple(p.name for p in params if p.name != "self" and p.kind in kinds)
+
+    def params(self) -> dict[str, Any]:
+        """Every parameter in force, defaults included (recorded beside each result)."""
+        return {name: getattr(self, name) for name in self.parameter_names()}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params().items())
+        return f"{type(self).__name__}({args})"
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         """Allocate state for ``n_envs`` rows; ``horizon`` is the episode length T."""

@@ -7,7 +7,7 @@ from typing import ClassVar
 import numpy as np
 
 from jamrl.timing.base import Timing, softmax_spread
-from jamrl.victims import PreferenceKind
+from jamrl.types import PreferenceKind
 
 
 def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 1.0) -> np.ndarray:

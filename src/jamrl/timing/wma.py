@@ -8,7 +8,7 @@ from typing import ClassVar
 import numpy as np
 
 from jamrl.timing.base import Timing, log_softmax, softmax, softmax_spread
-from jamrl.victims import PreferenceKind
+from jamrl.types import PreferenceKind
 
 
 def wma_eta(n_actions: int, horizon: int) -> float:

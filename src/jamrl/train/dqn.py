@@ -2,7 +2,7 @@
 
 An MLP for the vector scenarios, SB3's Nature CNN for Donkey's camera. After
 training, the Q-network is exported as a plain ``torch.nn.Module`` (see
-``jamrl.zoo.nets``) so that shipped victims load from safetensors, never pickles.
+``jamrl.nets``) so that shipped victims load from safetensors, never pickles.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from jamrl.zoo.nets import CnnQ, mlp
+from jamrl.nets import CnnQ, mlp
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,9 @@ def train_dqn(
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
 
-    import jamrl  # noqa: F401 - registers the scenarios
+    from jamrl.envs import register_scenarios
+
+    register_scenarios()
 
     recipe = recipe_for(env_id)
     total = steps if steps is not None else recipe.steps

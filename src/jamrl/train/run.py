@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import csv
+import hashlib
 import platform
 import shlex
 import time
@@ -14,13 +14,16 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from jamrl.evaluate import evaluate
+from jamrl.curves import write_curve
+from jamrl.errors import JamrlError
+from jamrl.evaluation import evaluate
+from jamrl.manifest import EVAL_SEED, write_entry
+from jamrl.nets import module_from_arch
+from jamrl.types import PreferenceKind
 from jamrl.victims import TorchVictim, Victim
-from jamrl.zoo import module_from_arch, probe, write_entry
 
 ALGOS = ("dqn", "a3c")
 CLEAN_EPISODES = 100
-EVAL_SEED = 10_000  # clean-score episodes are seeded apart from training's
 PROBE_SEEDS = [0, 1, 2, 3, 4]
 ACTION_SETS = {
     "jamrl/ReacherDiscrete-v0": "jamrl.envs.discrete.REACHER_ACTIONS: every torque vector in "
@@ -58,7 +61,19 @@ A3C_RECIPES: dict[str, dict[str, Any]] = {
 }
 
 
-def _victim(module: torch.nn.Module, kind: str, env_id: str) -> Victim:
+def probe(env_id: str, victim: Victim, seeds: list[int]) -> dict[str, Any]:
+    """Observations after ``reset(seed)`` and the victim's actions on them (a reload check)."""
+    env = gym.make(env_id)
+    obs = np.stack([env.reset(seed=s)[0] for s in seeds])
+    env.close()
+    return {
+        "reset_seeds": seeds,
+        "obs_sha256": hashlib.sha256(np.ascontiguousarray(obs).tobytes()).hexdigest(),
+        "actions": victim.act(obs).tolist(),
+    }
+
+
+def _victim(module: torch.nn.Module, kind: PreferenceKind, env_id: str) -> Victim:
     env = gym.make(env_id)
     try:
         space = env.observation_space
@@ -67,20 +82,36 @@ def _victim(module: torch.nn.Module, kind: str, env_id: str) -> Victim:
         env.close()
 
 
+class Trained:
+    """A finished training run: what to save, what acts, and how it went."""
+
+    def __init__(
+        self,
+        saved: torch.nn.Module,
+        acting: torch.nn.Module,
+        kind: PreferenceKind,
+        arch: dict[str, Any],
+        curve: list[tuple[int, float]],
+        steps: int,
+    ) -> None:
+        self.saved, self.acting, self.kind = saved, acting, kind
+        self.arch, self.curve, self.steps = arch, curve, steps
+
+
 def _train(
     env_id: str,
     algo: str,
     steps: int | None,
     seed: int,
     progress: Callable[[int, int], None] | None,
-) -> tuple[torch.nn.Module, torch.nn.Module, str, dict[str, Any], list[tuple[int, float]], int]:
-    """(module to save, module that acts, preference kind, arch, curve, steps)."""
+) -> Trained:
+    """Train a victim with the scenario's recipe."""
     if algo == "dqn":
         from jamrl.train.dqn import recipe_for, train_dqn
 
         total = steps if steps is not None else recipe_for(env_id).steps
         module, arch, curve = train_dqn(env_id, total, seed, progress)
-        return module, module, "q", arch, curve, total
+        return Trained(module, module, "q", arch, curve, total)
     from jamrl.train.a3c import A3CConfig, train_a3c
 
     recipe: dict[str, Any] = dict(A3C_RECIPES.get(env_id, {}))
@@ -90,7 +121,7 @@ def _train(
     model, a3c_curve = train_a3c(config, progress=progress)
     arch = {**model.arch, "kind": "a3c"}
     curve = [(int(e.global_step), float(e.episode_return)) for e in a3c_curve]
-    return model, model.policy, "policy", arch, curve, config.total_steps
+    return Trained(model, model.policy, "policy", arch, curve, config.total_steps)
 
 
 def _recipe(env_id: str, algo: str) -> dict[str, Any]:
@@ -104,35 +135,6 @@ def _recipe(env_id: str, algo: str) -> dict[str, Any]:
     return {
         k: list(v) if isinstance(v, tuple) else v for k, v in A3C_RECIPES.get(env_id, {}).items()
     }
-
-
-def write_curve(curve: list[tuple[int, float]], out: Path, title: str) -> tuple[Path, Path]:
-    """The learning curve as CSV (step, return) and PNG (with a 20-episode mean)."""
-    csv_path, png_path = out.with_suffix(".curve.csv"), out.with_suffix(".curve.png")
-    with csv_path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["step", "episode_return"])
-        writer.writerows(curve)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    if curve:
-        steps, returns = np.array(curve).T
-        ax.plot(steps, returns, ".", ms=2, alpha=0.4, label="episode")
-        k = min(20, len(returns))
-        smooth = np.convolve(returns, np.ones(k) / k, mode="valid")
-        ax.plot(steps[k - 1 :], smooth, label=f"mean of {k}")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("training episode return")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(png_path, dpi=100)
-    plt.close(fig)
-    return csv_path, png_path
 
 
 def train_victim(
@@ -151,10 +153,14 @@ def train_victim(
     ``out.curve.csv`` and ``out.curve.png`` are written.
     """
     if algo not in ALGOS:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
+        raise JamrlError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
+    check_writable(out)
     torch.set_num_threads(1)
     start = time.perf_counter()
-    saved, acting, kind, arch, curve, total = _train(env_id, algo, steps, seed, progress)
+    run = _train(env_id, algo, steps, seed, progress)
+    saved, acting, kind, arch, curve, total = (
+        run.saved, run.acting, run.kind, run.arch, run.curve, run.steps
+    )
     seconds = time.perf_counter() - start
     scored_on = eval_env or env_id
     victim = _victim(acting, kind, scored_on)
@@ -194,15 +200,38 @@ def train_victim(
         "clean": {
             "episodes": clean.episodes,
             "seed": EVAL_SEED,
-            "mean": clean.mean_return,
-            "std": clean.std_return,
+            "mean_return": clean.mean_return,
+            "std_return": clean.std_return,
         },
         "probe": probe(scored_on, victim, PROBE_SEEDS),
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_entry(out.name, saved, meta, out.parent)
-    write_curve(curve, out, f"{out.name}: {algo} on {env_id}")
+    write_entry(out, saved.state_dict(), meta)
+    steps_, returns = (list(c) for c in zip(*curve, strict=True)) if curve else ([], [])
+    write_curve(
+        out,
+        {"step": steps_, "episode_return": returns},
+        x="step",
+        panels=[["episode_return"]],
+        title=f"{out.name}: {algo} on {env_id}",
+        xlabel="environment steps",
+        ylabels=["training episode return"],
+        smooth=20,
+    )
     return meta
+
+
+def check_writable(out: Path) -> None:
+    """``JamrlError`` now, before any training, if the prefix ``out`` cannot be written."""
+    folder = out.parent if str(out.parent) else Path()
+    if folder.exists() and not folder.is_dir():
+        raise JamrlError(f"--out {out}: {folder} is a file, not a folder")
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    import os
+
+    if not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise JamrlError(f"--out {out}: {existing} is not a writable folder")
 
 
 def reload_check(meta: dict[str, Any], state: dict[str, torch.Tensor]) -> bool:

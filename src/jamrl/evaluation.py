@@ -18,24 +18,50 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from jamrl.attack import Attacker, AttackSpec, episode_horizon
-from jamrl.victims import Victim, check_compatible
+from jamrl.errors import JamrlError
+from jamrl.victims import Victim, as_victim, check_compatible
 
 EnvSource = str | Callable[[], gym.Env[Any, Any]]
+
+CLEAN = "never"
+"""The timing name of the clean baseline, everywhere in jamrl (no frame is jammed)."""
 
 
 @dataclass
 class EvalResult:
-    """Per-episode outcomes of one evaluation and their summary statistics."""
+    """Per-episode outcomes of one evaluation and their summary statistics.
+
+    ``str(result)`` is a one-line summary: the attack's label, mean ± std over the
+    episodes, and the attack rate.
+
+    Attributes:
+        returns, attacks, lengths: per episode, in episode order.
+        seconds: wall time of the rollouts.
+        timing, noise, budget: the attack (``"never"``, ``"none"``, None when clean).
+        params: every attack parameter in force, defaults included.
+        label: the attack's full label (``AttackSpec.label``; ``"never"`` when clean).
+        seed: episode ``i`` was seeded ``seed + i``.
+        extra: how it ran (``n_envs``, ``horizon``).
+    """
 
     returns: np.ndarray
     attacks: np.ndarray
     lengths: np.ndarray
     seconds: float
-    timing: str = "never"
+    timing: str = CLEAN
     noise: str = "none"
     budget: int | None = None
     seed: int = 0
+    params: dict[str, Any] = field(default_factory=dict)
+    label: str = CLEAN
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __str__(self) -> str:
+        return (
+            f"{self.label}: {self.mean_return:.3f} ± {self.std_return:.3f} over "
+            f"{self.episodes} episodes, {100 * self.attack_rate:.1f}% of frames attacked "
+            f"({self.attacks.mean():.1f} per episode)"
+        )
 
     @property
     def episodes(self) -> int:
@@ -64,6 +90,8 @@ class EvalResult:
             "timing": self.timing,
             "noise": self.noise,
             "budget": self.budget,
+            "label": self.label,
+            "params": _jsonable(self.params),
             "seed": self.seed,
             "episodes": self.episodes,
             "mean_return": self.mean_return,
@@ -79,13 +107,21 @@ class EvalResult:
         }
 
 
+def _jsonable(params: dict[str, Any]) -> dict[str, Any]:
+    return {
+        k: v if isinstance(v, (int, float, str, bool, type(None))) else str(v)
+        for k, v in params.items()
+    }
+
+
 def _maker(env: EnvSource, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env[Any, Any]]:
     if isinstance(env, str):
         env_id = env
 
         def make() -> gym.Env[Any, Any]:
-            import jamrl  # noqa: F401 - registers the scenarios in worker processes
+            from jamrl.envs import register_scenarios
 
+            register_scenarios()  # in worker processes too
             return gym.make(env_id, **env_kwargs)
 
         return make
@@ -93,7 +129,7 @@ def _maker(env: EnvSource, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env[A
 
 
 def evaluate(
-    victim: Victim,
+    victim: Any,
     env: EnvSource,
     attack: AttackSpec | None = None,
     episodes: int = 10,
@@ -107,7 +143,8 @@ def evaluate(
     """Run ``episodes`` episodes of ``victim`` on ``env`` under ``attack``.
 
     Args:
-        victim: the agent (see ``jamrl.victims.as_victim``).
+        victim: the agent: a ``Victim``, a Stable-Baselines3 model or a
+            ``torch.nn.Module`` of Q-values (adapted by ``jamrl.as_victim``).
         env: a Gymnasium id or a zero-argument factory.
         attack: the attack, or None for a clean run.
         episodes: number of episodes; episode i is seeded with ``seed + i``.
@@ -119,48 +156,50 @@ def evaluate(
         progress: called with (episodes done, episodes) after each episode.
 
     Example:
-        >>> import gymnasium as gym, torch
-        >>> from jamrl.victims import TorchVictim
-        >>> env = gym.make("CartPole-v1")
-        >>> v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
-        >>> r = evaluate(v, "CartPole-v1", AttackSpec("random", "zero", budget=5), episodes=2)
+        >>> import torch
+        >>> net = torch.nn.Linear(4, 2)  # Q-values of CartPole's 2 actions
+        >>> r = evaluate(net, "CartPole-v1", AttackSpec("random", "zero", budget=5), episodes=2)
         >>> r.episodes, bool(r.attacks.max() <= 5)
         (2, True)
     """
     if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+        raise JamrlError(f"episodes must be >= 1, got {episodes}")
     if n_envs < 1:
-        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        raise JamrlError(f"n_envs must be >= 1, got {n_envs}")
     make = _maker(env, env_kwargs or {})
     n = min(n_envs, episodes)
     probe = make()
+    victim = as_victim(
+        victim, observation_space=probe.observation_space, action_space=probe.action_space
+    )
     check_compatible(victim, probe.observation_space, probe.action_space)
     attacker = attack.build(victim, probe, n, horizon) if attack is not None else None
     horizon_used = episode_horizon(probe, horizon) if attacker is not None else None
     if n == 1:
-        batch: _Batch = _SingleEnv(probe)
+        batch: Batch = _SingleEnv(probe)
     else:
         probe.close()
-        batch = _VectorBatch(make, n, vector_mode)
-    start = time.perf_counter()
+        batch = make_batch(make, n, vector_mode)
     try:
-        returns, attacks, lengths = _rollout(victim, batch, attacker, episodes, seed, progress)
+        run = run_episodes(victim, batch, attacker, [seed + i for i in range(episodes)], progress)
     finally:
         batch.close()
     return EvalResult(
-        returns,
-        attacks,
-        lengths,
-        time.perf_counter() - start,
-        timing=attack.timing if attack else "none",
-        noise=attack.noise if attack else "none",
+        run.returns,
+        run.attacks,
+        run.lengths,
+        run.seconds,
+        timing=attack.timing_name if attack else CLEAN,
+        noise=attack.noise_name if attack else "none",
         budget=attack.budget if attack else None,
         seed=seed,
+        params=attacker.params() if attacker is not None else {},
+        label=attack.label if attack else CLEAN,
         extra={"n_envs": n, "horizon": horizon_used},
     )
 
 
-class _Batch:
+class Batch:
     """A batch of environments that reset by row and step together."""
 
     n: int
@@ -175,7 +214,7 @@ class _Batch:
         raise NotImplementedError
 
 
-class _SingleEnv(_Batch):
+class _SingleEnv(Batch):
     """One plain environment, with no vector-env overhead."""
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
@@ -193,7 +232,7 @@ class _SingleEnv(_Batch):
         self.env.close()
 
 
-class _VectorBatch(_Batch):
+class _VectorBatch(Batch):
     """A Gymnasium vector env with autoreset disabled: rows reset with their own seeds."""
 
     def __init__(self, make: Callable[[], gym.Env[Any, Any]], n: int, mode: str) -> None:
@@ -214,15 +253,29 @@ class _VectorBatch(_Batch):
         self.venv.close()
 
 
-def _rollout(
+def make_batch(
+    make: Callable[[], gym.Env[Any, Any]], n: int, mode: Literal["sync", "async"] = "sync"
+) -> Batch:
+    """``n`` environments from ``make``: a plain env for one, a vector env for more."""
+    return _SingleEnv(make()) if n == 1 else _VectorBatch(make, n, mode)
+
+
+def run_episodes(
     victim: Victim,
-    batch: _Batch,
+    batch: Batch,
     attacker: Attacker | None,
-    episodes: int,
-    seed: int,
-    progress: Callable[[int, int], None] | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step the batch until ``episodes`` episodes have finished."""
+    seeds: list[int],
+    progress: Callable[[int, int], None] | None = None,
+) -> EvalResult:
+    """Play one episode per seed on ``batch``, under ``attacker`` (None: clean).
+
+    The rollout engine behind ``evaluate`` and the adversary's training. Episode
+    ``i`` resets its env and the attacker's row with ``seeds[i]``; the first
+    ``batch.n`` episodes start on rows ``0..n-1`` and each row takes the next
+    episode when its own ends, so the episodes do not depend on ``batch.n``.
+    """
+    start = time.perf_counter()
+    episodes = len(seeds)
     n = batch.n
     returns = np.zeros(episodes)
     attacks = np.zeros(episodes, int)
@@ -231,10 +284,14 @@ def _rollout(
     step_of = np.zeros(n, int)
     ret_of = np.zeros(n)
     rows = np.arange(n)
-    obs = batch.reset_rows(np.ones(n, bool), [seed + i for i in range(n)])
+
+    def seed_of(ep: int) -> int | None:
+        return seeds[ep] if ep < episodes else None
+
+    obs = batch.reset_rows(np.ones(n, bool), [seed_of(i) for i in range(n)])
     if attacker is not None:
         for row in range(n):
-            attacker.reset(row, seed + row)
+            attacker.reset(row, _row_seed(seeds, row))
     next_episode, done_count = n, 0
     while done_count < episodes:
         if attacker is None:
@@ -246,7 +303,7 @@ def _rollout(
         step_of += 1
         if not done.any():
             continue
-        seeds: list[int | None] = [None] * n
+        fresh_seeds: list[int | None] = [None] * n
         for row in (int(r) for r in np.flatnonzero(done)):
             ep = int(episode_of[row])
             if ep < episodes:
@@ -257,14 +314,19 @@ def _rollout(
                     progress(done_count, episodes)
             episode_of[row] = next_episode
             next_episode += 1
-            seeds[row] = seed + int(episode_of[row]) if episode_of[row] < episodes else None
+            fresh_seeds[row] = seed_of(int(episode_of[row]))
             if attacker is not None:
-                attacker.reset(row, seed + int(episode_of[row]))
+                attacker.reset(row, _row_seed(seeds, int(episode_of[row])))
             ret_of[row], step_of[row] = 0.0, 0
         if done_count < episodes:
-            fresh = batch.reset_rows(done, seeds)
+            fresh = batch.reset_rows(done, fresh_seeds)
             obs = np.where(_expand(done, obs.ndim), fresh, obs)
-    return returns, attacks, lengths
+    return EvalResult(returns, attacks, lengths, time.perf_counter() - start)
+
+
+def _row_seed(seeds: list[int], ep: int) -> int:
+    """The attacker's seed for episode ``ep``; an idle row past the last one continues the run."""
+    return seeds[ep] if ep < len(seeds) else seeds[-1] + 1 + ep - len(seeds)
 
 
 def _expand(mask: np.ndarray, ndim: int) -> np.ndarray:

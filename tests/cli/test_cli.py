@@ -70,10 +70,11 @@ def test_every_timing(capsys, dqn_zip, timing):
         "3",
         "--budget",
         "4",
-        "--beta",
-        "0.2",
+        *(["--beta", "0.2"] if timing in ("lin", "wma") else []),
     )
     assert row["episodes"] == 3 and row["timing"] == timing and row["noise"] == "zero"
+    if timing in ("lin", "wma"):
+        assert row["params"]["beta"] == 0.2  # the parameters in force are recorded
     assert row["budget"] == 4 and max(row["attacks"]) <= 4
     if timing == "never":
         assert sum(row["attacks"]) == 0
@@ -92,14 +93,14 @@ def test_every_noise(capsys, dqn_zip, noise):
         noise,
         "--episodes",
         "2",
-        "--eps",
-        "0.1",
-        "--sigma",
-        "0.8",
+        *(["--eps", "0.1"] if noise in ("fgsm", "uniform") else []),
+        *(["--sigma", "0.8"] if noise == "gaussian" else []),
         "--seed",
         "5",
     )
     assert row["noise"] == noise and row["seed"] == 5
+    expected = {"fgsm": {"eps": 0.1}, "uniform": {"eps": 0.1}, "gaussian": {"sigma": 0.8}}
+    assert {k: v for k, v in row["params"].items() if k != "budget"} == expected.get(noise, {})
     assert row["attacks"] == row["lengths"]  # no budget: every frame
 
 
@@ -164,7 +165,7 @@ def test_table_output(capsys, dqn_zip):
         capsys,
     )
     assert code == 0
-    assert "always" in out and "zero" in out and "timing" in out
+    assert "always/zero" in out and "attack rate" in out
     assert not out.lstrip().startswith("{")  # a table, not JSON
 
 

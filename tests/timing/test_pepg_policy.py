@@ -10,14 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jamrl.adversary.policy import (
-    AdversaryArch,
-    AdversaryError,
-    AdversaryPolicy,
-    entry_paths,
-    load_adversary,
-    save_adversary,
-)
+from jamrl.adversary.train import save_adversary
+from jamrl.errors import AdversaryError
+from jamrl.manifest import entry_paths
+from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, load_adversary
 
 CARTPOLE = gym.make("CartPole-v1")
 BOX4 = gym.spaces.Box(-2.0, 2.0, (4,), np.float32)
@@ -170,7 +166,31 @@ def test_save_load_round_trip(tmp_path):
         assert loaded.arch == policy.arch
         np.testing.assert_array_equal(loaded.theta, policy.theta)
     assert load_adversary(tmp_path / "adv").meta["env"] == "CartPole-v1"
-    assert b"pickle" not in (tmp_path / "adv.safetensors").read_bytes()[:200]
+
+
+def test_loading_an_adversary_never_unpickles(tmp_path, monkeypatch):
+    import pickle
+
+    import torch
+
+    policy = AdversaryPolicy(
+        AdversaryArch.from_spaces(CARTPOLE.observation_space, CARTPOLE.action_space, 40, 4),
+        np.arange(AdversaryArch.from_spaces(
+            CARTPOLE.observation_space, CARTPOLE.action_space, 40, 4).n_params, dtype=float),
+    )
+    save_adversary(policy, tmp_path / "adv", {"env": "CartPole-v1"})
+    calls = []
+
+    def no_pickle(*args, **kwargs):
+        calls.append(args)
+        raise AssertionError("loading an adversary must not unpickle")
+
+    for target, name in ((pickle, "load"), (pickle, "loads"), (pickle, "Unpickler"),
+                         (torch, "load")):
+        monkeypatch.setattr(target, name, no_pickle)
+    loaded = load_adversary(tmp_path / "adv")
+    np.testing.assert_array_equal(loaded.theta, policy.theta)
+    assert calls == []
 
 
 def test_entry_paths_keep_dots_in_names(tmp_path):
@@ -184,7 +204,7 @@ def test_load_errors(tmp_path):
     with pytest.raises(AdversaryError, match="train-adversary"):
         load_adversary(tmp_path / "missing")
     policy = random_policy(cartpole_arch())
-    policy.save(tmp_path / "adv")
+    save_adversary(policy, tmp_path / "adv")
     weights = tmp_path / "adv.safetensors"
     weights.write_bytes(weights.read_bytes()[:-8] + b"\0" * 8)
     with pytest.raises(AdversaryError, match="hash"):
@@ -201,6 +221,8 @@ def test_zoo_adversaries_load_by_name(tmp_path, monkeypatch):
 
     monkeypatch.setattr(jamrl.zoo, "ZOO_DIR", tmp_path)
     policy = random_policy(cartpole_arch(), seed=2)
-    policy.save(tmp_path / "cartpole-pepg")
+    save_adversary(policy, tmp_path / "cartpole-pepg")
     np.testing.assert_array_equal(load_adversary("zoo:cartpole-pepg").theta, policy.theta)
-    assert jamrl.zoo.names("adversary") == ["cartpole-pepg"]
+    from jamrl.manifest import names
+
+    assert names("adversary") == ["cartpole-pepg"]

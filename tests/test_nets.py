@@ -8,7 +8,7 @@ import torch
 from stable_baselines3 import DQN
 
 from jamrl.train.dqn import export_q_network
-from jamrl.zoo.nets import CnnQ, build
+from jamrl.nets import CnnQ, build_q as build
 
 
 class _ImageEnv(gym.Env):

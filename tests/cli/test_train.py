@@ -1,4 +1,4 @@
-"""Tests for jamrl.adversary.command: ``jamrl train-adversary`` end to end, and its errors."""
+"""Tests for jamrl.cli.train: ``jamrl train-adversary`` end to end, and its errors."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from jamrl.adversary.command import curve_summary, train_adversary_cmd
-from jamrl.adversary.train import CurvePoint
-from jamrl.cli import CLIError
+from jamrl.adversary.train import CurvePoint, curve_summary
+from jamrl.cli.train import train_adversary as train_adversary_cmd
+from jamrl.errors import JamrlError
+from jamrl.manifest import sha256
 from jamrl.timing import PEPGTiming
-from jamrl.zoo import sha256
 
 
 def app() -> typer.Typer:
@@ -79,25 +79,25 @@ def call(**overrides: Any) -> None:
     ("overrides", "match"),
     [
         ({"noise": "loud"}, "unknown noise 'loud'; choose one of: zero"),
-        ({"budget": -1}, "--budget must be >= 1"),
-        ({"budget": 0}, "--budget must be >= 1"),
-        ({"population": 0}, "--population must be >= 1"),
-        ({"generations": 0}, "--generations must be >= 1"),
-        ({"episodes_per_eval": 0}, "--episodes-per-eval must be >= 1"),
-        ({"reward": "abs"}, "unknown --reward 'abs'; choose one of: neg-abs, neg"),
-        ({"workers": 0}, "--workers must be >= 1"),
+        ({"budget": -1}, "budget must be >= 1"),
+        ({"budget": 0}, "budget must be >= 1"),
+        ({"population": 0}, "population must be >= 1"),
+        ({"generations": 0}, "generations must be >= 1"),
+        ({"episodes_per_eval": 0}, "episodes_per_eval must be >= 1"),
+        ({"reward": "abs"}, "unknown reward 'abs'; choose one of: neg-abs, neg"),
+        ({"workers": 0}, "workers must be >= 1"),
         ({"env": "NoSuchEnv-v9"}, "unknown environment 'NoSuchEnv-v9'"),
         ({"victim": "missing.zip"}, "victim file 'missing.zip' not found"),
     ],
 )
 def test_bad_input_is_a_cli_error(overrides, match, tmp_path):
-    with pytest.raises(CLIError, match=match.replace("(", r"\(")):
+    with pytest.raises(JamrlError, match=match.replace("(", r"\(")):
         call(out=tmp_path / "adv", **overrides)
     assert not list(tmp_path.iterdir())  # nothing written
 
 
 def test_a_victim_that_does_not_fit_is_a_cli_error(tmp_path, dqn_zip):
-    with pytest.raises(CLIError, match="shape"):
+    with pytest.raises(JamrlError, match="shape"):
         call(env="Acrobot-v1", victim=str(dqn_zip), out=tmp_path / "adv")
 
 

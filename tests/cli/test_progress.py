@@ -1,13 +1,14 @@
-"""Tests for grid progress: its derived rates and the stderr bar."""
+"""Tests for jamrl.cli.progress: the one progress bar, off a terminal."""
 
 from __future__ import annotations
 
 import pytest
 
-from jamrl.experiments.progress import GridProgress, progress_bar
+from jamrl.cli.progress import progress_bar
+from jamrl.experiments.engine import GridProgress
 
 
-def test_rates_and_time_left() -> None:
+def test_grid_rates_and_time_left() -> None:
     p = GridProgress(2, 8, 10, 40, 25.0, 100.0, 5.0)
     assert p.episodes_per_second == pytest.approx(2.0)
     assert p.seconds_left == pytest.approx(15.0)
@@ -16,10 +17,11 @@ def test_rates_and_time_left() -> None:
 
 def test_progress_bar_logs_plain_lines_off_a_terminal(capsys: pytest.CaptureFixture[str]) -> None:
     with progress_bar("tiny", log_every=1e9) as update:
-        update(GridProgress(0, 2, 0, 4, 0.0, 10.0, 0.1))
-        update(GridProgress(1, 2, 2, 4, 5.0, 10.0, 0.5))  # within log_every: silent
-        update(GridProgress(2, 2, 4, 4, 10.0, 10.0, 1.0))
+        update(0, 4, "starting")
+        update(2, 4, "half")  # within log_every: silent
+        update(4, 4, "done")
     err = capsys.readouterr().err.splitlines()
-    assert err[0].startswith("tiny: 0/2 cells, 0/4 episodes")
-    assert err[-1] == "tiny: 2/2 cells, 4/4 episodes, 4.0 ep/s after 1 s"
+    assert err[0].startswith("tiny: 0/4 after")
+    assert err[0].endswith("(starting)")
+    assert err[-1].startswith("tiny: 4/4 after") and err[-1].endswith("(done)")
     assert len(err) == 2

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jamrl.attack import AttackSpec
-from jamrl.evaluate import EvalResult, evaluate
+from jamrl.evaluation import EvalResult, evaluate
 from jamrl.victims import VictimError, as_victim, from_sb3
 
 CORE_TIMINGS = ["never", "always", "random", "lin", "wma"]
@@ -63,7 +63,7 @@ def test_evaluate_never_exceeds_the_budget(
     victim, fixed_length_env, timing, noise, budget, min_len, spread, n_envs, seed
 ):
     horizon = min_len + spread
-    spec = AttackSpec(timing, noise, budget, (("beta", 0.1),))
+    spec = AttackSpec(timing, noise, budget, {"beta": 0.1} if timing in ("lin", "wma") else {})
     r = evaluate(
         victim,
         lambda: fixed_length_env(min_len, horizon),
@@ -123,7 +123,7 @@ def test_clean_run_and_never_match_a_manual_rollout_seeded_seed_plus_i(dqn):
     expected = [manual_rollout(dqn, 11 + i, jam=False) for i in range(3)]
     np.testing.assert_array_equal(clean.returns, expected)
     np.testing.assert_array_equal(clean.lengths, expected)  # CartPole: +1 per step
-    assert not clean.attacks.any() and clean.timing == "none"
+    assert not clean.attacks.any() and clean.timing == "never"
     never = evaluate(dqn, "CartPole-v1", AttackSpec("never", "zero"), episodes=3, seed=11)
     same(clean, never)
 

@@ -1,7 +1,7 @@
-"""The ``jamrl reproduce`` and ``jamrl sweep`` commands (registered in ``jamrl.cli``).
+"""``jamrl reproduce`` and ``jamrl sweep``: thin shells over ``jamrl.experiments``.
 
-Both are thin: they check their options, show one progress bar on stderr and
-print where the files went. Bad input raises ``jamrl.cli.CLIError``.
+Both check their options, show one progress bar on stderr and print where the
+files went.
 """
 
 from __future__ import annotations
@@ -11,15 +11,12 @@ from typing import Annotated, Any
 
 import typer
 
+from jamrl.cli.common import UsageError
+from jamrl.cli.progress import progress_bar
+
 BACKEND_HELP = "local (a process pool, one worker per core) or ray."
 WORKERS_HELP = "Worker processes (default: one per core; for ray, the local Ray's CPUs)."
 ADDRESS_HELP = "Ray cluster address to connect to, e.g. ray://head:10001 (with --backend ray)."
-
-
-def _cli_error(message: str) -> Exception:
-    from jamrl.cli import CLIError
-
-    return CLIError(message)
 
 
 def _check(backend: str, workers: int | None, address: str | None) -> None:
@@ -28,7 +25,17 @@ def _check(backend: str, workers: int | None, address: str | None) -> None:
     try:
         check_backend(backend, workers, address)
     except ValueError as exc:
-        raise _cli_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
+
+
+def _grid(update: Any) -> Any:
+    """Show a grid run's progress (``GridProgress``) on the one progress bar."""
+
+    def show(p: Any) -> None:
+        status = f"{p.cells_done}/{p.cells_total} cells, {p.episodes_per_second:.1f} ep/s"
+        update(p.work_done, p.work_total, status)
+
+    return show
 
 
 def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) -> None:
@@ -43,7 +50,7 @@ def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) ->
         err.print(f"{len(failures)} task(s) failed (see report.md); first: {failures[0]}")
 
 
-def reproduce_cmd(
+def reproduce(
     quick: Annotated[
         bool, typer.Option("--quick", help="3 episodes per cell and noise instead of 10.")
     ] = False,
@@ -55,19 +62,18 @@ def reproduce_cmd(
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
 ) -> None:
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
-    from jamrl.experiments.progress import progress_bar
-    from jamrl.experiments.table1 import reproduce
+    from jamrl.experiments.table1 import reproduce as run
 
     _check(backend, workers, address)
     try:
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
-            result = reproduce(out, quick, backend, workers, address, progress=update)
+            result = run(out, quick, backend, workers, address, progress=_grid(update))
     except (RuntimeError, ValueError) as exc:
-        raise _cli_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     _print_files(result.files, result.run.wall_seconds, result.run.failures)
 
 
-def sweep_cmd(
+def sweep(
     grid: Annotated[Path, typer.Argument(help="The GRID.toml describing the axes.")],
     out: Annotated[
         Path | None, typer.Option(help="Experiment folder (default: GRID's name + '-results').")
@@ -77,20 +83,19 @@ def sweep_cmd(
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
 ) -> None:
     """Run any grid of envs x victims x timings x noises x budgets x betas x seeds."""
-    from jamrl.experiments.engine import sweep
-    from jamrl.experiments.grid import GridError
-    from jamrl.experiments.progress import progress_bar
+    from jamrl.errors import GridError
+    from jamrl.experiments.engine import sweep as run
 
     _check(backend, workers, address)
     if not grid.is_file():
-        raise _cli_error(f"grid file {str(grid)!r} not found")
+        raise UsageError(f"grid file {str(grid)!r} not found")
     folder = out if out is not None else Path(f"{grid.stem}-results")
     result: Any
     try:
         with progress_bar(grid.stem) as update:
-            result = sweep(grid, folder, backend, workers, address, progress=update)
+            result = run(grid, folder, backend, workers, address, progress=_grid(update))
     except GridError as exc:
-        raise _cli_error(f"{grid}: {exc}") from exc
+        raise UsageError(f"{grid}: {exc}") from exc
     except (RuntimeError, ValueError) as exc:
-        raise _cli_error(str(exc)) from exc
+        raise UsageError(str(exc)) from exc
     _print_files(result.files, result.run.wall_seconds, result.run.failures)

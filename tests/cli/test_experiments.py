@@ -1,4 +1,4 @@
-"""Tests for the reproduce and sweep commands (registered here on a bare typer app)."""
+"""Tests for jamrl.cli.experiments: the reproduce and sweep commands (on a bare typer app)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from jamrl.cli import CLIError
-from jamrl.experiments.command import reproduce_cmd, sweep_cmd
+from jamrl.cli.common import UsageError as CLIError
+from jamrl.cli.experiments import reproduce as reproduce_cmd
+from jamrl.cli.experiments import sweep as sweep_cmd
 
 app = typer.Typer()
 app.command("reproduce")(reproduce_cmd)
@@ -48,7 +49,7 @@ def test_sweep_command_runs_a_grid(tmp_path: Path, dqn_cartpole: tuple[Any, Path
     grid = tmp_path / "g.toml"
     grid.write_text(
         f'envs = ["CartPole-v1"]\nvictims = ["{dqn_cartpole[1]}"]\n'
-        'timings = ["none", "random"]\nbudgets = [2]\nepisodes = 2\n'
+        'timings = ["never", "random"]\nbudgets = [2]\nepisodes = 2\n'
     )
     result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"), "--backend", "serial")
     assert result.exit_code == 0, result.output

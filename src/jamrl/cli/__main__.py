@@ -1,0 +1,5 @@
+"""``python -m jamrl.cli``: the ``jamrl`` command."""
+
+from jamrl.cli import main
+
+main()

@@ -1,0 +1,101 @@
+"""``jamrl attack``: run a victim under a timed attack and report damage with its attack rate."""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Annotated
+
+import typer
+
+from jamrl.cli.common import UsageError, console, make_env, result_table
+from jamrl.cli.progress import progress_bar
+from jamrl.noise import NOISES
+from jamrl.timing import TIMINGS
+
+FLAGS = {"--beta": "beta", "--temperature": "temperature", "--eps": "eps", "--sigma": "sigma"}
+"""Attack flags and the timing or noise parameter each one sets."""
+
+
+def applicable_flags(timing: str, noise: str) -> list[str]:
+    """The attack flags that the timing or the noise takes (``--budget`` always applies)."""
+    takes = {*TIMINGS[timing].parameter_names(), *NOISES[noise].parameter_names()}
+    flags = ["--budget", *(f for f, p in FLAGS.items() if p in takes)]
+    return [*flags, "--adversary"] if timing == "pepg" else flags
+
+
+def check_flags(timing: str, noise: str, given: dict[str, object]) -> None:
+    """``UsageError`` naming a flag that neither the timing nor the noise takes."""
+    if timing not in TIMINGS:
+        raise UsageError(f"unknown timing {timing!r}; choose one of: {', '.join(TIMINGS)}")
+    if noise not in NOISES:
+        raise UsageError(f"unknown noise {noise!r}; choose one of: {', '.join(NOISES)}")
+    ok = applicable_flags(timing, noise)
+    for flag, value in given.items():
+        if value is not None and flag not in ok:
+            raise UsageError(
+                f"{flag} does not apply to timing {timing!r} with noise {noise!r}; "
+                f"the flags that do: {', '.join(ok)}"
+            )
+
+
+def attack(
+    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],
+    victim: Annotated[
+        str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or dqn:PATH.")
+    ],
+    timing: Annotated[str, typer.Option(help="When to strike: " + ", ".join(TIMINGS))] = "random",
+    noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))] = "zero",
+    budget: Annotated[
+        int | None, typer.Option(help="Max attacked frames per episode (random: H, default 40).")
+    ] = None,
+    beta: Annotated[float | None, typer.Option(help="lin / wma threshold (default 0.3).")] = None,
+    temperature: Annotated[
+        float | None, typer.Option(help="lin's softmax temperature (default 1).")
+    ] = None,
+    eps: Annotated[
+        float | None, typer.Option(help="l-inf size of fgsm / uniform (default 0.3).")
+    ] = None,
+    sigma: Annotated[
+        float | None, typer.Option(help="Width of the gaussian filter (default 1).")
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
+    seed: Annotated[int, typer.Option(help="Base seed; episode i uses seed + i.")] = 0,
+    n_envs: Annotated[int, typer.Option("--n-envs", help="Environments stepped together.")] = 1,
+    adversary: Annotated[
+        str | None, typer.Option(help="pepg's trained adversary: PATH or zoo:NAME.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object on stdout.")
+    ] = False,
+) -> None:
+    """Run a victim under a timed attack and report damage with its attack rate."""
+    from jamrl.attack import AttackSpec
+    from jamrl.evaluation import evaluate
+    from jamrl.specs import load_victim
+
+    given = {"--beta": beta, "--temperature": temperature, "--eps": eps, "--sigma": sigma}
+    check_flags(timing, noise, {**given, "--adversary": adversary})
+    if timing == "pepg" and adversary is None:
+        raise UsageError("--timing pepg needs --adversary PATH or zoo:NAME (see `jamrl zoo`)")
+    if budget is not None and budget < 0:
+        raise UsageError(f"--budget must be >= 0 attacked frames per episode, got {budget}")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    if n_envs < 1:
+        raise UsageError(f"--n-envs must be >= 1, got {n_envs}")
+    make_env(env).close()
+    agent = load_victim(victim)
+    params = {FLAGS[f]: v for f, v in given.items() if v is not None}
+    if adversary is not None:
+        params["adversary"] = adversary
+    spec = AttackSpec(timing, noise, budget, params)
+    with progress_bar(spec.label) as update:
+        result = evaluate(
+            agent, env, spec, episodes=episodes, seed=seed, n_envs=n_envs, progress=update
+        )
+    row = {"env": env, "victim": victim, **result.to_dict()}
+    if as_json:
+        sys.stdout.write(json.dumps(row) + "\n")
+    else:
+        console.print(result_table([row], f"{env} · {victim}"))

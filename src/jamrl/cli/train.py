@@ -1,0 +1,100 @@
+"""``jamrl train`` and ``jamrl train-adversary``: make a victim or a PEPG-ASA adversary."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from jamrl.cli.common import UsageError, console, err, make_env
+from jamrl.cli.progress import progress_bar
+from jamrl.noise import NOISES
+
+DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
+
+
+def train(
+    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. jamrl/Banana-v0.")],
+    out: Annotated[
+        Path, typer.Option(help="Path prefix: writes OUT.safetensors, .json, .curve.csv/.png.")
+    ],
+    algo: Annotated[
+        str, typer.Option(help="dqn (Stable-Baselines3) or a3c (jamrl's own).")
+    ] = "dqn",
+    steps: Annotated[
+        int | None, typer.Option(help="Environment steps (default: the recipe's).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+) -> None:
+    """Train a DQN or A3C victim, score it over 100 clean episodes, write a zoo entry."""
+    from jamrl.train.run import ALGOS, train_victim
+
+    if algo not in ALGOS:
+        raise UsageError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
+    if steps is not None and steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {steps}")
+    make_env(env).close()
+    with progress_bar(f"train {algo}", unit="steps") as update:
+        meta = train_victim(env, algo, out, steps, seed, progress=update, log=err.print)
+    c = meta["clean"]
+    console.print(
+        f"{out.name}: clean return {c['mean_return']:.2f} ± {c['std_return']:.2f} over "
+        f"{c['episodes']} episodes ({meta['train']['seconds']:.0f} s of training)"
+    )
+
+
+
+def train_adversary(
+    *,
+    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],
+    victim: Annotated[
+        str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or dqn:PATH.")
+    ],
+    noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))],
+    budget: Annotated[int, typer.Option(help="H: max attacked frames per episode.")] = 40,
+    generations: Annotated[int, typer.Option(help="PEPG generations.")] = 30,
+    population: Annotated[
+        int, typer.Option(help="Symmetric pairs per generation (2x that many adversaries).")
+    ] = 16,
+    episodes_per_eval: Annotated[
+        int,
+        typer.Option(help="Episodes each adversary plays per generation (more: less noisy)."),
+    ] = 2,
+    reward: Annotated[
+        str, typer.Option(help="neg-abs: R_adv = -|R_env| (the paper); neg: R_adv = -R_env.")
+    ] = "neg-abs",
+    seed: Annotated[int, typer.Option(help="Seeds PEPG and the training episodes.")] = 0,
+    out: Annotated[
+        Path, typer.Option(help="Path prefix: writes OUT.json, .safetensors, .curve.csv/.png.")
+    ],
+    workers: Annotated[
+        int, typer.Option(help="Processes playing each generation's episodes.")
+    ] = DEFAULT_WORKERS,
+) -> None:
+    """Train a black-box PEPG adversary (PEPG-ASA) that times the jamming of a victim."""
+    from jamrl.adversary import AdversaryConfig
+    from jamrl.adversary import train_adversary as train
+
+    make_env(env).close()
+    config = AdversaryConfig(
+        env, victim, noise, budget, generations, population, episodes_per_eval, reward, seed,
+        workers,
+    )  # fmt: skip
+    with progress_bar("PEPG", unit="gen") as update:
+
+        def show(p: object) -> None:
+            status = f"return {p.env_return:.1f}, attacks {100 * p.attack_rate:.1f}%"  # type: ignore[attr-defined]
+            update(p.generation, generations, status)  # type: ignore[attr-defined]
+
+        done = train(config, out, progress=show, log=err.print)
+    scores = done.manifest["eval"]
+    p, r = scores["pepg"], scores["random"]
+    console.print(
+        f"{out.name}: victim return {p['mean_return']:.2f} ± {p['std_return']:.2f} at "
+        f"{100 * p['attack_rate']:.1f}% attacked frames (Random H={budget}: "
+        f"{r['mean_return']:.2f} ± {r['std_return']:.2f} at {100 * r['attack_rate']:.1f}%), "
+        f"{p['episodes']} episodes; {generations} generations in "
+        f"{done.manifest['train']['seconds']:.0f} s"
+    )

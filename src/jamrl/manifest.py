@@ -1,0 +1,172 @@
+"""Zoo-style entries: weights as safetensors beside a JSON manifest, for victims and adversaries.
+
+An entry ``PREFIX`` is ``PREFIX.safetensors`` (the weights) and ``PREFIX.json``
+(what it is, how it was made, how it scores, the weights' SHA-256). This module
+is the one place that hashes, writes, reads and verifies them; loading never
+unpickles anything. ``zoo:NAME`` refers to an entry shipped in ``jamrl/zoo/``.
+
+Scores use one naming everywhere: ``{"episodes", "seed", "mean_return",
+"std_return"}`` (plus ``attack_rate`` and ``mean_attacks`` for attacked runs).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jamrl.errors import JamrlError
+from jamrl import zoo
+
+EVAL_SEED = 10_000
+"""Base seed of every entry's held-out scoring episodes (training draws its own seeds)."""
+
+__all__ = [
+    "EVAL_SEED",
+    "Entry",
+    "entry_paths",
+    "names",
+    "read_entry",
+    "read_manifest",
+    "resolve",
+    "sha256",
+    "write_entry",
+]
+
+
+def sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes, hex."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def entry_paths(prefix: str | Path) -> tuple[Path, Path]:
+    """``(PREFIX.json, PREFIX.safetensors)``; a trailing ``.json`` / ``.safetensors`` is dropped."""
+    p = Path(prefix)
+    if p.suffix in (".json", ".safetensors"):
+        p = p.with_suffix("")
+    return p.parent / f"{p.name}.json", p.parent / f"{p.name}.safetensors"
+
+
+def names(kind: str | None = None) -> list[str]:
+    """Names of the shipped zoo's entries (optionally only ``victim`` or ``adversary``).
+
+    An unreadable manifest is listed under every kind, so that using it gives its error.
+    """
+    out = []
+    for path in sorted(zoo.ZOO_DIR.glob("*.json")):
+        try:
+            found = json.loads(path.read_text()).get("kind", "victim")
+        except (OSError, ValueError, AttributeError):
+            found = kind
+        if kind is None or found == kind:
+            out.append(path.stem)
+    return out
+
+
+def resolve(spec: str | Path, kind: str) -> Path:
+    """The manifest path of ``zoo:NAME`` or of a path prefix (``PREFIX``, ``.json``...).
+
+    Raises ``JamrlError`` naming what exists when the entry does not.
+    """
+    text = str(spec)
+    if text.startswith("zoo:"):
+        path = entry_paths(zoo.ZOO_DIR / text[4:])[0]
+        if not path.is_file():
+            known = ", ".join(names(kind)) or "none yet"
+            raise JamrlError(f"no zoo {kind} {text[4:]!r}; the zoo's {kind}s: {known}")
+        return path
+    path = entry_paths(text)[0]
+    if not path.is_file():
+        hint = "jamrl train" if kind == "victim" else "jamrl train-adversary"
+        hint += " --out PREFIX"
+        raise JamrlError(f"{kind} manifest {str(path)!r} not found; `{hint}` writes one")
+    return path
+
+
+class Entry:
+    """A verified entry: its manifest and the path of its weights (hash checked).
+
+    Attributes:
+        manifest: the JSON manifest as a dict.
+        path: the manifest's path.
+        weights: the ``.safetensors`` path.
+    """
+
+    def __init__(self, manifest: dict[str, Any], path: Path, weights: Path) -> None:
+        self.manifest, self.path, self.weights = manifest, path, weights
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+    def torch_state(self) -> dict[str, Any]:
+        """The weights as torch tensors."""
+        from safetensors.torch import load_file
+
+        return load_file(str(self.weights))
+
+    def numpy_state(self) -> dict[str, np.ndarray]:
+        """The weights as numpy arrays."""
+        from safetensors.numpy import load_file
+
+        return load_file(str(self.weights))
+
+
+def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
+    """The manifest ``spec`` names, as a dict, checked to be of ``kind`` (weights not read)."""
+    path = resolve(spec, kind)
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise JamrlError(f"{path}: not a readable JSON manifest ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise JamrlError(f"{path}: a manifest is a JSON object")
+    found = meta.get("kind", "victim")
+    if found != kind:
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise JamrlError(f"{path} is a {found}, not {article} {kind}")
+    return meta
+
+
+def read_entry(spec: str | Path, kind: str) -> Entry:
+    """Read and verify the entry ``spec`` names (``zoo:NAME`` or a path prefix).
+
+    Checks that the manifest is JSON of the expected ``kind`` (manifests without
+    one are victims), that its weights exist and match the recorded SHA-256.
+    """
+    path = resolve(spec, kind)
+    meta = read_manifest(path, kind)
+    weights = path.parent / str(meta.get("weights", f"{path.stem}.safetensors"))
+    if not weights.is_file():
+        raise JamrlError(f"{kind} {path.name} has no weights file {weights.name}")
+    if "sha256" not in meta:
+        raise JamrlError(f"{path} records no sha256 of its weights; it cannot be verified")
+    if sha256(weights) != meta["sha256"]:
+        raise JamrlError(f"{weights.name} does not match the hash recorded in {path.name}")
+    return Entry(meta, path, weights)
+
+
+def write_entry(
+    prefix: str | Path, tensors: Mapping[str, Any], meta: Mapping[str, Any]
+) -> Path:
+    """Save ``tensors`` (torch tensors or numpy arrays) and ``meta`` with the weights' hash.
+
+    Returns the manifest's path. ``meta`` gains ``name``, ``weights`` and ``sha256``.
+    """
+    manifest_path, weights = entry_paths(prefix)
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    if any(isinstance(v, np.ndarray) for v in tensors.values()):
+        from safetensors.numpy import save_file as save_numpy
+
+        save_numpy({k: np.ascontiguousarray(v) for k, v in tensors.items()}, str(weights))
+    else:
+        from safetensors.torch import save_file as save_torch
+
+        save_torch({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(weights))
+    data = {**meta, "name": weights.stem, "weights": weights.name, "sha256": sha256(weights)}
+    manifest_path.write_text(json.dumps(data, indent=2) + "\n")
+    return manifest_path

@@ -1,0 +1,250 @@
+"""Every network architecture jamrl builds, rebuilt from a JSON-able ``arch`` dict.
+
+* ``mlp`` and ``CnnQ`` — the DQN victims' Q-networks; their parameter names match
+  Stable-Baselines3's ``q_net``, so an SB3 DQN's weights load into them directly;
+* ``ActorCritic`` — the A3C victims' shared torso with policy and value heads;
+* ``pepg_output`` — the PEPG adversary's one-hidden-layer ``tanh`` network over a
+  flat theta (numpy: PEPG searches theta directly, no autograd).
+
+``module_from_arch`` turns a zoo manifest's ``arch`` and its weights back into a
+module, so loading needs only safetensors, never a pickle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from jamrl.types import PreferenceKind
+
+Torso = Literal["auto", "mlp", "cnn"]
+
+
+def mlp(obs_dim: int, hidden: Sequence[int], n_out: int) -> nn.Sequential:
+    """``Linear-ReLU`` layers then a linear head: SB3's ``q_net`` layout."""
+    layers: list[nn.Module] = []
+    last = obs_dim
+    for h in hidden:
+        layers += [nn.Linear(last, h), nn.ReLU()]
+        last = h
+    layers.append(nn.Linear(last, n_out))
+    return nn.Sequential(*layers)
+
+
+class _NatureCNN(nn.Module):
+    """SB3's Nature CNN (Mnih et al. 2015) torso, same parameter names."""
+
+    def __init__(self, channels: int, height: int, width: int, features_dim: int) -> None:
+        super().__init__()
+        self.cnn = nn.Sequential(
+            nn.Conv2d(channels, 32, kernel_size=8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, kernel_size=4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, kernel_size=3, stride=1),
+            nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n_flat = self.cnn(torch.zeros(1, channels, height, width)).shape[1]
+        self.linear = nn.Sequential(nn.Linear(n_flat, features_dim), nn.ReLU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.linear(self.cnn(x))
+
+
+class CnnQ(nn.Module):
+    """Q-values of a channel-last uint8-valued image batch (pixels in 0..255).
+
+    Scales by 1/255 and moves channels first inside, as SB3's ``CnnPolicy`` does.
+    """
+
+    def __init__(self, obs_shape: Sequence[int], n_actions: int, features_dim: int) -> None:
+        super().__init__()
+        h, w, c = obs_shape
+        self.features_extractor = _NatureCNN(c, h, w, features_dim)
+        self.q_net = nn.Sequential(nn.Linear(features_dim, n_actions))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.permute(0, 3, 1, 2) / 255.0
+        return self.q_net(self.features_extractor(x))
+
+
+def build_q(arch: Mapping[str, Any]) -> nn.Module:
+    """An untrained module of the architecture ``arch`` (a zoo manifest's ``arch``)."""
+    kind = arch["kind"]
+    if kind == "mlp-q":
+        obs_dim = 1
+        for d in arch["obs_shape"]:
+            obs_dim *= int(d)
+        return mlp(obs_dim, arch["hidden"], arch["n_actions"])
+    if kind == "cnn-q":
+        return CnnQ(arch["obs_shape"], arch["n_actions"], arch["features_dim"])
+    raise ValueError(f"unknown Q-network kind {kind!r}; expected 'mlp-q' or 'cnn-q'")
+
+
+class ActorCritic(nn.Module):
+    """A shared torso with a policy head (logits) and a value head.
+
+    The MLP torso takes flat float vectors. The CNN torso (the A3C paper's
+    network: 16 8x8 filters with stride 4, 32 4x4 filters with stride 2, then
+    ``hidden``) takes ``(N, H, W, C)`` images in ``[0, 255]``, channel last as
+    Gymnasium gives them, and scales and transposes them itself. Either way
+    ``forward`` takes observations in the environment's own units.
+
+    Args:
+        obs_shape: shape of one observation.
+        n_actions: number of discrete actions.
+        hidden: fully connected widths.
+        torso: ``"mlp"``, ``"cnn"`` or ``"auto"`` (CNN for rank-3 observations).
+
+    Example:
+        >>> import torch
+        >>> net = ActorCritic((4,), 2)
+        >>> logits, value = net(torch.zeros(3, 4))
+        >>> logits.shape, value.shape
+        (torch.Size([3, 2]), torch.Size([3]))
+    """
+
+    def __init__(
+        self,
+        obs_shape: Sequence[int],
+        n_actions: int,
+        hidden: Sequence[int] = (64, 64),
+        torso: Torso = "auto",
+    ) -> None:
+        super().__init__()
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.n_actions = int(n_actions)
+        self.hidden = tuple(int(h) for h in hidden)
+        if torso == "auto":
+            torso = "cnn" if len(self.obs_shape) == 3 else "mlp"
+        if torso not in ("mlp", "cnn"):
+            raise ValueError(f"torso must be 'mlp', 'cnn' or 'auto', got {torso!r}")
+        self.torso_kind: Literal["mlp", "cnn"] = torso
+        layers: list[nn.Module] = []
+        if torso == "cnn":
+            if len(self.obs_shape) != 3:
+                raise ValueError(f"the CNN torso needs (H, W, C) observations, got {obs_shape}")
+            h, w, c = self.obs_shape
+            conv = nn.Sequential(
+                nn.Conv2d(c, 16, 8, stride=4),
+                nn.ReLU(),
+                nn.Conv2d(16, 32, 4, stride=2),
+                nn.ReLU(),
+                nn.Flatten(),
+            )
+            with torch.no_grad():
+                width = int(conv(torch.zeros(1, c, h, w)).shape[1])
+            layers.append(conv)
+        else:
+            width = int(np.prod(self.obs_shape))
+            layers.append(nn.Flatten())
+        for size in self.hidden:
+            layers += [nn.Linear(width, size), nn.ReLU() if torso == "cnn" else nn.Tanh()]
+            width = size
+        self.torso = nn.Sequential(*layers)
+        self.policy_head = nn.Linear(width, self.n_actions)
+        self.value_head = nn.Linear(width, 1)
+        for m in self.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(m.weight, gain=float(np.sqrt(2.0)))
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        nn.init.orthogonal_(self.policy_head.weight, gain=0.01)
+        nn.init.orthogonal_(self.value_head.weight, gain=1.0)
+
+    def _features(self, obs: torch.Tensor) -> torch.Tensor:
+        x = obs.float()
+        if self.torso_kind == "cnn":
+            x = x.permute(0, 3, 1, 2) / 255.0
+        return self.torso(x)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits ``(N, n_actions)`` and values ``(N,)`` of a batch of observations."""
+        h = self._features(obs)
+        return self.policy_head(h), self.value_head(h).squeeze(-1)
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy's logits alone (skips the value head)."""
+        return self.policy_head(self._features(obs))
+
+    @property
+    def policy(self) -> PolicyLogits:
+        """A plain module mapping an observation batch to logits (for ``TorchVictim``)."""
+        return PolicyLogits(self)
+
+    @property
+    def arch(self) -> dict[str, Any]:
+        """The architecture as a JSON-able dict; :meth:`from_arch` rebuilds it."""
+        return {
+            "obs_shape": list(self.obs_shape),
+            "n_actions": self.n_actions,
+            "hidden": list(self.hidden),
+            "torso": self.torso_kind,
+        }
+
+    @classmethod
+    def from_arch(cls, arch: Mapping[str, Any]) -> ActorCritic:
+        """A freshly initialised network of the architecture ``arch`` describes."""
+        missing = {"obs_shape", "n_actions", "hidden", "torso"} - set(arch)
+        if missing:
+            raise ValueError(f"arch lacks {sorted(missing)}; it comes from ActorCritic.arch")
+        return cls(arch["obs_shape"], arch["n_actions"], arch["hidden"], arch["torso"])
+
+
+class PolicyLogits(nn.Module):
+    """The policy head of an :class:`ActorCritic` alone: observations to logits."""
+
+    def __init__(self, model: ActorCritic) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model.logits(obs)
+
+
+def module_from_arch(
+    arch: Mapping[str, Any], state: Mapping[str, torch.Tensor]
+) -> tuple[nn.Module, PreferenceKind]:
+    """The victim's acting network with ``state`` loaded, and its preference kind.
+
+    ``arch["kind"]`` is ``"a3c"`` (an :class:`ActorCritic`; its policy logits act)
+    or a Q-network kind (``"mlp-q"``, ``"cnn-q"``).
+    """
+    if arch["kind"] == "a3c":
+        model = ActorCritic.from_arch(arch)
+        model.load_state_dict(state)
+        return model.policy.eval(), "policy"
+    module = build_q(arch)
+    module.load_state_dict(state)
+    return module.eval(), "q"
+
+
+def pepg_n_params(n_inputs: int, hidden: int) -> int:
+    """Length of the PEPG adversary's theta: ``W1, b1, w2, b2`` (or ``w, b`` if linear)."""
+    return n_inputs + 1 if hidden == 0 else hidden * n_inputs + 2 * hidden + 1
+
+
+def pepg_output(theta: np.ndarray, x: np.ndarray, n_inputs: int, hidden: int) -> np.ndarray:
+    """The PEPG adversary's scalar ``c`` per row of ``x`` (``(n, n_inputs)``).
+
+    ``theta`` is one vector ``(n_params,)`` for every row or one per row
+    ``(n, n_params)``; its layout is ``W1`` (hidden x n_inputs, row-major), ``b1``,
+    ``w2``, ``b2``, or for ``hidden = 0`` ``w`` (n_inputs) then ``b``. Every sum runs
+    along a row's own last axis, so a row's output does not depend on its batch.
+    """
+    t = theta if theta.ndim == 2 else theta[None]
+    n, h = n_inputs, hidden
+    if h == 0:
+        return np.asarray((t[:, :n] * x).sum(axis=-1) + t[:, n])
+    w1 = t[:, : h * n].reshape(len(t), h, n)
+    b1 = t[:, h * n : h * n + h]
+    w2 = t[:, h * n + h : h * n + 2 * h]
+    b2 = t[:, -1]
+    z = np.tanh((w1 * x[:, None, :]).sum(axis=-1) + b1)
+    return np.asarray((w2 * z).sum(axis=-1) + b2)

@@ -1,0 +1,195 @@
+"""Spec strings to objects: the one parser the CLI, grids and ``reproduce`` share.
+
+Victim specs:
+
+* ``zoo:NAME`` — a shipped victim (safetensors, no pickle);
+* ``PREFIX.json`` — a victim that ``jamrl train --out PREFIX`` wrote;
+* ``PATH.zip`` — a Stable-Baselines3 model, its algorithm read from the file;
+* ``dqn:PATH``, ``ppo:PATH``, ``a2c:PATH`` — the same, the algorithm named.
+
+Adversary specs: ``zoo:NAME`` or the prefix / ``.json`` / ``.safetensors`` that
+``jamrl train-adversary --out PREFIX`` wrote.
+
+Warning:
+    SB3 ``.zip`` files contain pickles: load only files you trust.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from jamrl.errors import JamrlError, SpecError, VictimError
+from jamrl.manifest import Entry, read_entry, resolve
+from jamrl.timing.pepg import AdversaryPolicy, load_adversary
+from jamrl.victims import TorchVictim, Victim, from_sb3
+
+__all__ = [
+    "SB3_ALGOS",
+    "SpecKind",
+    "adversary_fingerprint",
+    "entry_env",
+    "load_adversary",
+    "load_victim",
+    "parse_victim",
+    "victim_fingerprint",
+    "victim_from_entry",
+]
+
+SB3_ALGOS = ("dqn", "ppo", "a2c")
+
+
+@dataclass(frozen=True)
+class SpecKind:
+    """What a victim spec names: ``zoo``, ``entry`` (a ``.json``) or ``sb3`` (a ``.zip``).
+
+    Attributes:
+        kind: ``"zoo"``, ``"entry"`` or ``"sb3"``.
+        path: the manifest or model file (None for a zoo name that does not exist).
+        algo: for ``sb3``, the algorithm named in the spec ("" when it is read from the file).
+    """
+
+    kind: str
+    path: Path | None
+    algo: str = ""
+
+
+def parse_victim(spec: str) -> SpecKind:
+    """Classify a victim spec without loading it.
+
+    Example:
+        >>> parse_victim("dqn:models/cartpole.zip")
+        SpecKind(kind='sb3', path=PosixPath('models/cartpole.zip'), algo='dqn')
+    """
+    if spec.startswith("zoo:"):
+        try:
+            return SpecKind("zoo", resolve(spec, "victim"))
+        except JamrlError:
+            return SpecKind("zoo", None)
+    if spec.endswith(".json"):
+        return SpecKind("entry", Path(spec))
+    algo, _, rest = spec.partition(":")
+    if rest and algo.lower() in SB3_ALGOS:
+        return SpecKind("sb3", Path(rest), algo.lower())
+    return SpecKind("sb3", Path(spec))
+
+
+def _observation_space(arch: dict[str, Any]) -> gym.spaces.Box:
+    shape = tuple(int(d) for d in arch["obs_shape"])
+    if len(shape) == 3:
+        return gym.spaces.Box(0, 255, shape, np.uint8)
+    return gym.spaces.Box(-np.inf, np.inf, shape, np.float32)
+
+
+def victim_from_entry(entry: Entry) -> Victim:
+    """The victim a verified zoo-style entry holds (its network rebuilt from ``arch``)."""
+    from jamrl.nets import module_from_arch
+
+    arch = entry.manifest.get("arch")
+    if not isinstance(arch, dict) or "kind" not in arch or "n_actions" not in arch:
+        raise VictimError(f"{entry.path} records no usable 'arch'; it cannot be rebuilt")
+    try:
+        module, kind = module_from_arch(arch, entry.torch_state())
+    except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise VictimError(f"{entry.path}: the weights do not fit its 'arch' ({exc})") from exc
+    action_space = gym.spaces.Discrete(int(arch["n_actions"]))
+    return TorchVictim(module, kind, _observation_space(arch), action_space)
+
+
+def _sb3_algo_of(path: Path) -> str:
+    """Read which SB3 algorithm saved a ``.zip`` from its ``data`` entry."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError, zlib.error) as exc:
+        raise VictimError(f"{path} is not a Stable-Baselines3 model file ({exc})") from exc
+    policy_class = data.get("policy_class", {}) if isinstance(data, dict) else None
+    if not isinstance(policy_class, dict):  # valid JSON, but not SB3's layout
+        raise VictimError(f"{path} is not a Stable-Baselines3 model file (bad 'data' entry)")
+    module = str(policy_class.get("__module__", ""))
+    for algo in SB3_ALGOS:
+        if f".{algo}." in module:
+            return algo
+    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy;
+        return "ppo" if "clip_range" in data else "a2c"  # only PPO saves a clip range
+    raise VictimError(f"{path}: cannot tell which algorithm saved it; prefix it, e.g. dqn:{path}")
+
+
+def load_victim(spec: str) -> Victim:
+    """Load a victim from a spec string (see the module docstring)."""
+    parsed = parse_victim(spec)
+    if parsed.kind in ("zoo", "entry"):
+        if parsed.kind == "entry" and not (parsed.path and parsed.path.is_file()):
+            raise VictimError(f"victim manifest {spec!r} not found")
+        try:
+            entry = read_entry(spec if parsed.kind == "zoo" else str(parsed.path), "victim")
+        except JamrlError as exc:
+            raise VictimError(str(exc)) from exc
+        return victim_from_entry(entry)
+    path = parsed.path
+    assert path is not None
+    if not path.is_file():
+        raise VictimError(f"victim file {str(path)!r} not found")
+    algo = parsed.algo or _sb3_algo_of(path)
+    import stable_baselines3 as sb3
+
+    cls: Any = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
+    try:
+        model = cls.load(str(path), device="cpu")
+    except Exception as exc:  # SB3 raises many kinds on a corrupt file
+        raise VictimError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
+    return from_sb3(model)
+
+
+def victim_fingerprint(spec: str) -> str | None:
+    """SHA-256 of the weights behind a victim spec, or None if they are not there.
+
+    For a zoo or ``.json`` entry the manifest's recorded hash; for a file its contents' hash.
+    """
+    parsed = parse_victim(spec)
+    if parsed.path is None or not parsed.path.is_file():
+        return None
+    if parsed.kind in ("zoo", "entry"):
+        try:
+            return str(json.loads(parsed.path.read_text()).get("sha256", "")) or None
+        except (OSError, ValueError):
+            return None
+    return hashlib.sha256(parsed.path.read_bytes()).hexdigest()
+
+
+def adversary_fingerprint(spec: str | AdversaryPolicy) -> str | None:
+    """The recorded SHA-256 of an adversary's weights, or None if it cannot be found."""
+    if isinstance(spec, AdversaryPolicy):
+        return spec.meta.get("sha256")
+    try:
+        path = resolve(spec, "adversary")
+        return str(json.loads(path.read_text()).get("sha256", "")) or None
+    except (JamrlError, OSError, ValueError):
+        return None
+
+
+def entry_env(spec: str) -> str | None:
+    """The environment a zoo or ``.json`` victim's manifest names (None for SB3 files)."""
+    parsed = parse_victim(spec)
+    if parsed.kind == "sb3" or parsed.path is None or not parsed.path.is_file():
+        return None
+    try:
+        env = json.loads(parsed.path.read_text()).get("env")
+    except (OSError, ValueError):
+        return None
+    return str(env) if env else None
+
+
+def check_spec(spec: str) -> None:
+    """``SpecError`` unless the victim spec points at something that exists."""
+    parsed = parse_victim(spec)
+    if parsed.path is None or not parsed.path.is_file():
+        raise SpecError(f"victim {spec!r} not found")

@@ -1,0 +1,188 @@
+"""jamrl.specs: spec strings to victims; the shipped zoo matches its hashes, loads without
+pickle, and acts as recorded."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import zipfile
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from jamrl import manifest, zoo
+from jamrl.specs import load_victim
+from jamrl.victims import TorchVictim, VictimError, from_sb3
+from jamrl.nets import mlp
+
+VICTIMS = manifest.names("victim")
+
+
+@pytest.mark.parametrize("name", VICTIMS)
+def test_shipped_victim_matches_hash_and_probe(name: str) -> None:
+    meta = manifest.read_manifest(f"zoo:{name}", "victim")
+    weights = zoo.ZOO_DIR / f"{name}.safetensors"
+    assert manifest.sha256(weights) == meta["sha256"]
+    limit = 8_000_000 if len(meta["arch"]["obs_shape"]) == 3 else 1_000_000  # CNN: a few MB
+    assert weights.stat().st_size < limit
+    victim = load_victim(f"zoo:{name}")
+    env = gym.make(meta["env"])
+    obs = np.stack([env.reset(seed=s)[0] for s in meta["probe"]["reset_seeds"]])
+    assert victim.act(obs).tolist() == meta["probe"]["actions"]
+    for key in ("mean_return", "std_return", "episodes"):
+        assert key in meta["clean"]
+    assert meta["clean"]["episodes"] == 100
+    assert meta["train"]["command"].startswith("jamrl train ")
+
+
+def _entry(folder: Path) -> tuple[torch.nn.Module, dict]:
+    torch.manual_seed(0)
+    module = mlp(4, [8], 2)
+    arch = {"kind": "mlp-q", "obs_shape": [4], "n_actions": 2, "hidden": [8]}
+    meta = {"kind": "victim", "arch": arch, "env": "CartPole-v1"}
+    manifest.write_entry(folder / "tiny", module.state_dict(), meta)
+    return module, arch
+
+
+def test_write_and_load_round_trip_without_pickle(tmp_path: Path, monkeypatch) -> None:
+    module, _ = _entry(tmp_path)
+    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path)
+
+    def no_pickle(*args, **kwargs):
+        raise AssertionError("loading a zoo entry must not unpickle")
+
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "loads", no_pickle)
+    monkeypatch.setattr(torch, "load", no_pickle)
+    victim = load_victim("zoo:tiny")
+    x = np.random.default_rng(0).normal(size=(6, 4)).astype(np.float32)
+    with torch.no_grad():
+        expected = module(torch.as_tensor(x)).numpy()
+    assert isinstance(victim, TorchVictim)
+    np.testing.assert_allclose(victim.preferences(x), expected, rtol=1e-6)
+
+
+def test_tampered_weights_are_refused(tmp_path: Path, monkeypatch) -> None:
+    _entry(tmp_path)
+    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path)
+    path = tmp_path / "tiny.safetensors"
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(VictimError, match="hash"):
+        load_victim("zoo:tiny")
+
+
+def test_unknown_entry_names_the_known_ones(tmp_path: Path, monkeypatch) -> None:
+    _entry(tmp_path)
+    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path)
+    with pytest.raises(VictimError, match="tiny"):
+        load_victim("zoo:nope")
+
+
+def test_manifest_lists_written_fields(tmp_path: Path) -> None:
+    _entry(tmp_path)
+    meta = json.loads((tmp_path / "tiny.json").read_text())
+    assert meta["name"] == "tiny"
+    assert len(meta["sha256"]) == 64
+
+
+@pytest.mark.parametrize("name", manifest.names("adversary"))
+def test_shipped_adversary_loads_and_names_a_shipped_victim(name: str) -> None:
+    from jamrl.timing import make_timing
+
+    meta = manifest.read_manifest(f"zoo:{name}", "adversary")
+    assert meta["victim"].removeprefix("zoo:") in VICTIMS
+    assert manifest.sha256(zoo.ZOO_DIR / meta["weights"]) == meta["sha256"]
+    timing = make_timing("pepg", adversary=f"zoo:{name}")
+    assert timing.name == "pepg"
+    assert meta["train"]["command"].startswith("jamrl train-adversary ")
+    assert meta["reward"]["name"] in ("neg-abs", "neg")
+
+
+def test_an_entry_outside_the_zoo_loads_from_its_manifest_path(tmp_path: Path) -> None:
+    module, _ = _entry(tmp_path)
+    victim = load_victim(str(tmp_path / "tiny.json"))
+    x = np.zeros((2, 4), np.float32)
+    with torch.no_grad():
+        np.testing.assert_allclose(victim.preferences(x), module(torch.as_tensor(x)).numpy())
+    with pytest.raises(VictimError, match="not found"):
+        load_victim(str(tmp_path / "missing.json"))
+
+
+# --- load_victim ----------------------------------------------------------------------------
+
+
+def test_load_victim_autodetects_dqn_and_accepts_prefix(dqn_cartpole, cartpole_states):
+    model, path = dqn_cartpole
+    obs = cartpole_states(16)
+    expected = from_sb3(model).preferences(obs)
+    for spec in (str(path), f"dqn:{path}", f"DQN:{path}"):
+        v = load_victim(spec)
+        assert v.kind == "q"
+        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("fixture", ["ppo_cartpole", "a2c_cartpole"])
+def test_load_victim_actor_critic(fixture, request, cartpole_states):
+    model, path = request.getfixturevalue(fixture)
+    obs = cartpole_states(16)
+    expected = from_sb3(model).preferences(obs)
+    for spec in (str(path), f"{fixture[:3]}:{path}"):
+        v = load_victim(spec)
+        assert v.kind == "policy"
+        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
+
+
+def test_load_victim_continuous(ppo_pendulum):
+    _, path = ppo_pendulum
+    assert load_victim(str(path)).kind == "continuous"
+
+
+def test_load_victim_missing_file(tmp_path):
+    for spec in (str(tmp_path / "nope.zip"), f"dqn:{tmp_path / 'nope.zip'}"):
+        with pytest.raises(VictimError, match="not found"):
+            load_victim(spec)
+
+
+def test_load_victim_corrupt_files(tmp_path, dqn_cartpole):
+    garbage = tmp_path / "garbage.zip"
+    garbage.write_bytes(b"this is not a zip file at all" * 10)
+    with pytest.raises(VictimError):
+        load_victim(str(garbage))
+    with pytest.raises(VictimError):
+        load_victim(f"dqn:{garbage}")
+
+    not_sb3 = tmp_path / "other.zip"
+    with zipfile.ZipFile(not_sb3, "w") as z:
+        z.writestr("hello.txt", "hi")
+    with pytest.raises(VictimError):
+        load_victim(str(not_sb3))
+
+    # Zips whose ``data`` entry is JSON, but not SB3's layout.
+    for i, payload in enumerate(["[1, 2]", '{"policy_class": "DQNPolicy"}', "\xff\xfe", "{"]):
+        odd = tmp_path / f"odd{i}.zip"
+        with zipfile.ZipFile(odd, "w") as z:
+            z.writestr("data", payload)
+        with pytest.raises(VictimError):
+            load_victim(str(odd))
+
+    _, good = dqn_cartpole
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(VictimError):
+        load_victim(str(truncated))
+    with pytest.raises(VictimError):
+        load_victim(f"dqn:{truncated}")
+
+    # A valid zip whose SB3 parameters are missing.
+    gutted = tmp_path / "gutted.zip"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(gutted, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "policy.pth":
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises(VictimError):
+        load_victim(str(gutted))
