@@ -5,13 +5,14 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jamrl.attack import Attacker, AttackSpec, TimedAttack, build_attacker, episode_horizon
 from jamrl.noise import UniformNoise, ZeroNoise, make_noise
 from jamrl.timing import Always, RandomJamming, lin_potential, make_timing
-from jamrl.victims import VictimError, as_victim
+from jamrl.victims import TorchVictim, VictimError, as_victim
 
 BOX = gym.spaces.Box(-1, 1, (4,), np.float32)
 CORE_TIMINGS = ["never", "always", "random", "lin", "wma"]
@@ -310,3 +311,32 @@ def test_timed_attack_rejects_a_victim_that_does_not_fit(cartpole_victim, ppo_pe
     for _ in range(199):
         obs, *_, info = env.step(continuous.act(obs[None])[0])
     assert info["attacks"] == 2 and total <= 2
+
+
+# --- strict parameters ------------------------------------------------------------------------
+
+
+def test_an_unknown_keyword_is_a_type_error_naming_it_and_the_valid_ones(victim) -> None:
+    env = gym.make("CartPole-v1")
+    v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
+    with pytest.raises(TypeError, match=r"beat; it takes: beta, temperature"):
+        TimedAttack(env, v, timing="lin", noise="zero", beat=0.99)
+    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, sigma"):
+        AttackSpec("lin", "gaussian", eps=0.1)
+    with pytest.raises(TypeError, match="budget=H"):
+        AttackSpec("random", "zero", params={"budget": 3})
+    spec = AttackSpec("lin", "gaussian", beta=0.5, sigma=2.0)
+    attacker = spec.build(v, env)
+    assert attacker.params() == {"beta": 0.5, "temperature": 1.0, "sigma": 2.0, "budget": None}
+
+
+def test_the_wrapper_hands_over_the_victims_action(victim) -> None:
+    env = gym.make("CartPole-v1")
+    v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
+    wrapped = TimedAttack(env, v, timing="lin", noise="zero", beta=0.0)
+    obs, info = wrapped.reset(seed=3)
+    for _ in range(20):
+        assert info["victim_action"] == int(v.act(obs[None])[0])
+        obs, _, term, trunc, info = wrapped.step(info["victim_action"])
+        if term or trunc:
+            break

@@ -211,6 +211,24 @@ def split_params(
     return tp, {k: v for k, v in params.items() if k not in tp}
 
 
+def defaults_in_force(timing: str, noise: str, params: dict[str, Any]) -> dict[str, Any]:
+    """Every parameter the named timing and noise would run with: ``params`` over defaults.
+
+    Read from the constructors' signatures, so nothing is built (no adversary loaded).
+    """
+    import dataclasses
+    import inspect
+
+    out: dict[str, Any] = {}
+    for name in TIMINGS[timing].parameter_names():
+        default = inspect.signature(TIMINGS[timing].__init__).parameters[name].default
+        if name != "budget" and default is not inspect.Parameter.empty:
+            out[name] = default
+    for f in dataclasses.fields(NOISES[noise]):  # type: ignore[arg-type]
+        out[f.name] = f.default
+    return {**out, **{k: v for k, v in params.items() if v is not None}}
+
+
 def _check_name(value: str | Timing | Noise, registry: dict[str, Any], what: str) -> None:
     if isinstance(value, str) and value not in registry:
         raise KeyError(f"unknown {what} {value!r}; choose one of: {', '.join(registry)}")

@@ -54,3 +54,37 @@ def test_sweep_command_runs_a_grid(tmp_path: Path, dqn_cartpole: tuple[Any, Path
     result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"), "--backend", "serial")
     assert result.exit_code == 0, result.output
     assert "report:" in result.output and (tmp_path / "out" / "results.csv").is_file()
+
+
+def test_a_sweep_with_a_path_adversary_runs(tmp_path: Path, dqn_cartpole: tuple[Any, Path]) -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    from jamrl.adversary import AdversaryArch, AdversaryPolicy, save_adversary
+    from jamrl.experiments.grid import load_grid
+
+    env = gym.make("CartPole-v1")
+    arch = AdversaryArch.from_spaces(env.observation_space, env.action_space, 3, 0)
+    theta = np.zeros(arch.n_params)
+    theta[-1] = 1.0  # always wants to attack; the budget caps it
+    save_adversary(AdversaryPolicy(arch, theta), tmp_path / "advs" / "always", {"env": "CartPole-v1"})
+    grid = tmp_path / "g.toml"
+    grid.write_text(
+        f'envs = ["CartPole-v1"]\nvictims = ["{dqn_cartpole[1]}"]\n'
+        'timings = ["pepg"]\nbudgets = [3]\nepisodes = 2\n'
+        '[params]\nadversary = "advs/always"\n'  # relative to the grid file
+    )
+    (cell,) = load_grid(grid).cells
+    assert cell.missing is None and dict(cell.fingerprint).keys() == {"victim", "adversary"}
+    result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"), "--backend", "serial")
+    assert result.exit_code == 0, result.output
+    rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    assert any(",pepg," in r for r in rows[1:]), rows
+
+
+def test_a_grid_parameter_nothing_takes_is_refused(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text('victims = ["zoo:x"]\ntimings = ["random"]\n[params]\neps = 0.1\n')
+    result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"))
+    assert isinstance(result.exception, CLIError)
+    assert "params.eps: none of the grid's timings or noises takes it" in str(result.exception)

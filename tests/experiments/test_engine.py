@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import shutil
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from jamrl.experiments.engine import check_cells, plan, run_grid, sweep, with_baselines
-from jamrl.experiments.grid import Grid, GridError, load_grid, make_cell
-from jamrl.experiments.progress import GridProgress
+from jamrl.experiments.engine import GridProgress, check_cells, plan, run_grid, sweep
+from jamrl.experiments.grid import NO_ATTACK, NO_NOISE, Grid, GridError, load_grid, make_cell
 from jamrl.experiments.report import CSV_COLUMNS
 from jamrl.experiments.runners import Task
 from jamrl.experiments.store import STORE_NAME, Store
@@ -25,7 +25,7 @@ def tiny_toml(folder: Path, victim: Path, budgets: str = '["none", 3]', extra: s
 name = "tiny"
 envs = ["CartPole-v1"]
 victims = ["{victim}"]
-timings = ["none", "random", "lin", "wma"]
+timings = ["{NO_ATTACK}", "random", "lin", "wma"]
 noises = ["zero", "fgsm"]
 budgets = {budgets}
 episodes = 3
@@ -69,8 +69,8 @@ def test_results_csv_has_every_episode_and_setting(serial_run: Path) -> None:
     )
     assert len(table) == (1 + 3 * 2 * 2) * 3  # baseline + timings x noises x budgets, 3 episodes
     assert all(r["status"] == "ok" for r in table)
-    clean = [r for r in table if r["timing"] == "none"]
-    assert len(clean) == 3 and {r["noise"] for r in clean} == {"none"}
+    clean = [r for r in table if r["timing"] == NO_ATTACK]
+    assert len(clean) == 3 and {r["noise"] for r in clean} == {NO_NOISE}
     assert {r["beta"] for r in table if r["timing"] == "lin"} == {"0.3"}
     assert {r["budget"] for r in table if r["timing"] == "wma"} == {"", "3"}
     assert [r["seed"] for r in clean] == ["0", "1", "2"] == [r["episode"] for r in clean]
@@ -93,36 +93,21 @@ def test_local_and_ray_backends_give_identical_results(
     assert not local.run.failures and not ray_run.run.failures
 
 
-class Stop(Exception):
-    pass
-
-
-@pytest.mark.parametrize("backend", ["serial", "local"])
-def test_a_run_killed_part_way_resumes_to_the_same_store(
-    tmp_path: Path, serial_run: Path, dqn_cartpole: tuple[Any, Path], backend: str
+def test_a_finished_run_has_nothing_left_to_do(
+    tmp_path: Path, serial_run: Path, dqn_cartpole: tuple[Any, Path]
 ) -> None:
-    grid = with_baselines(load_grid(tiny_toml(tmp_path, dqn_cartpole[1])))
-    seen: list[GridProgress] = []
-
-    def stop_after_4(p: GridProgress) -> None:
-        seen.append(p)
-        if p.cells_done >= 4:
-            raise Stop
-
+    # Resuming after a real kill is tests/experiments/test_kill.py's; this is the rerun
+    # of a complete folder: it plans no task, runs no episode and changes no row.
     out = tmp_path / "out"
-    with pytest.raises(Stop):
-        run_grid(grid, out, backend=backend, workers=2, progress=stop_after_4)
-    partial = rows(out)
-    assert 4 * 3 <= len(partial) < len(rows(serial_run))
-    resumed = run_grid(grid, out, backend=backend, workers=2)
-    assert resumed.tasks == len(grid.cells) - len(partial) // 3  # only what was missing
-    assert rows(out) == rows(serial_run)
-    again = run_grid(grid, out, backend="serial")
-    assert again.tasks == 0 and again.episodes == 0
-    assert rows(out) == rows(serial_run)
+    shutil.copytree(serial_run, out)
+    before = rows(out)
+    again = sweep(tiny_toml(tmp_path, dqn_cartpole[1]), out, backend="serial")
+    assert again.run.tasks == 0 and again.run.episodes == 0
+    assert rows(out) == before
+    assert len(before) == 3 * len({c.key for c in again.grid.cells})  # 3 episodes a cell
     with Store(out / STORE_NAME) as store:
         runs = store.runs()
-    assert len(runs) == 3 and "wall_seconds" not in runs[0] and "wall_seconds" in runs[1]
+    assert len(runs) == 2 and all("wall_seconds" in r for r in runs)
 
 
 def test_progress_reports_cells_and_episodes(

@@ -92,7 +92,7 @@ def run_to_the_end(grid: Path, out: Path, log: Path) -> None:
 
 
 def committed(out: Path) -> int | None:
-    """Episode rows committed so far, read as another process would (None: no store yet)."""
+    """StoredEpisode rows committed so far, read as another process would (None: no store yet)."""
     path = out / STORE_NAME
     if not path.is_file():
         return None

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import sqlite3
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from jamrl.experiments.grid import Cell
-from jamrl.experiments.store import CellStats, Episode, Store
+from jamrl.experiments.store import CellStats, StoredEpisode, Store
 
 CELL = Cell("CartPole-v1", "v.zip", "random", "zero", 5, seed=10, episodes=3)
 
@@ -54,17 +56,82 @@ def test_failures_are_recorded_and_cleared_by_success(tmp_path: Path) -> None:
         assert store.failures(CELL.key) == []
 
 
-def test_a_failed_transaction_adds_nothing(tmp_path: Path) -> None:
+def snapshot(db: sqlite3.Connection) -> dict[str, list[tuple[Any, ...]]]:
+    """Every row of every table, sorted: what the store holds, as ``db`` sees it."""
+    tables = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+    return {t: sorted(db.execute(f"SELECT * FROM {t}"), key=repr) for t in sorted(tables)}
+
+
+OTHER = Cell("CartPole-v1", "v.zip", "lin", "zero", 5, seed=10, episodes=3)
+
+# (name, trigger that fails one statement part-way through a transaction, the write)
+FAILING_WRITES: list[tuple[str, str, Callable[[Store], Any]]] = [
+    (
+        "the third episode row of a new cell",
+        "BEFORE INSERT ON episodes WHEN NEW.seed = 12",
+        lambda s: s.add(OTHER, [10, 11, 12], [1.0, 2.0, 3.0], [0, 0, 0], [5, 5, 5], 1.0, "w"),
+    ),
+    (
+        "clearing the failures, after the episodes went in",
+        "BEFORE DELETE ON failures",
+        lambda s: s.add(CELL, [11, 12], [2.0, 3.0], [1, 1], [5, 5], 1.0, "w"),
+    ),
+    (
+        "the second of two failure records",
+        "BEFORE INSERT ON failures WHEN NEW.seed = 12",
+        lambda s: s.fail(CELL.key, [11, 12], "RuntimeError: again"),
+    ),
+    (
+        "a cell's registration",
+        "BEFORE INSERT ON cells WHEN NEW.config LIKE '%boom%'",
+        lambda s: s.register([OTHER, Cell("CartPole-v1", "boom", "random", "zero")]),
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("trigger", "write"), [w[1:] for w in FAILING_WRITES], ids=[w[0] for w in FAILING_WRITES]
+)
+def test_a_write_failing_inside_its_transaction_is_rolled_back(
+    tmp_path: Path, trigger: str, write: Callable[[Store], Any]
+) -> None:
+    path = tmp_path / "s.sqlite"
+    with Store(path) as store:
+        store.add(CELL, [10], [1.0], [0], [5], 0.5, "w")
+        store.fail(CELL.key, [11, 12], "RuntimeError: first")
+        before = snapshot(store.db)
+        assert before["episodes"] and before["failures"] and before["cells"]
+        # A real failure inside SQLite: RAISE(ABORT) undoes only its own statement,
+        # so whatever the transaction wrote before it stays unless the store rolls back.
+        store.db.execute(f"CREATE TRIGGER boom {trigger} BEGIN SELECT RAISE(ABORT, 'boom'); END")
+        store.db.commit()
+        with pytest.raises(sqlite3.IntegrityError, match="boom"):
+            write(store)
+        assert not store.db.in_transaction
+        assert snapshot(store.db) == before  # exactly what it held, nothing more or less
+        with sqlite3.connect(path) as other:  # and so does the file
+            assert snapshot(other) == before
+
+        store.db.execute("DROP TRIGGER boom")
+        store.db.commit()
+        write(store)  # the same write goes through now: the store is still usable
+        assert snapshot(store.db) != before
+        assert store.add(CELL, [13], [4.0], [0], [5], 0.5, "w") == 1
+        final = snapshot(store.db)
+    with Store(path) as store:  # and what it committed is in the file
+        assert snapshot(store.db) == final
+        assert 13 in store.done_seeds(CELL.key)
+
+
+def test_mismatched_lengths_are_refused_before_anything_is_written(tmp_path: Path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         with pytest.raises(ValueError):  # zip(strict=True): lengths differ
             store.add(CELL, [10, 11], [1.0], [0], [1], 0.0, "w")
-        assert store.done_seeds(CELL.key) == set()
-        with pytest.raises(sqlite3.Error):
-            store.db.execute("INSERT INTO episodes (key) VALUES ('x')")
+        assert snapshot(store.db)["episodes"] == [] and snapshot(store.db)["cells"] == []
 
 
 def test_cell_stats_of_nothing_and_of_one() -> None:
     empty = CellStats.of([])
     assert empty.n == 0 and empty.attack_rate == 0.0
-    one = CellStats.of([Episode("k", 0, 4.0, 1, 10, 0.1, 0.1, "w")])
+    one = CellStats.of([StoredEpisode("k", 0, 4.0, 1, 10, 0.1, 0.1, "w")])
     assert one.mean == 4.0 and one.std == 0.0

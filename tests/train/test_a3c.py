@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
-from pathlib import Path
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -14,15 +14,14 @@ import pytest
 import torch
 from gymnasium.envs.classic_control import CartPoleEnv
 
+from jamrl.nets import ActorCritic
 from jamrl.train.a3c import (
     A3CConfig,
     A3CCurve,
-    ActorCritic,
     SharedAdam,
     SharedRMSprop,
+    a3c_loss,
     a3c_victim,
-    load_a3c,
-    save_a3c,
     train_a3c,
 )
 from jamrl.victims import TorchVictim, VictimError
@@ -46,13 +45,143 @@ def initial_model(config: A3CConfig) -> ActorCritic:
     return ActorCritic((4,), 2, config.hidden, config.torso)
 
 
-def test_config_defaults() -> None:
-    config = A3CConfig()
-    assert config.n_workers == os.cpu_count()
-    assert config.n_steps == 5
-    assert config.start_method == "spawn"
-    with pytest.raises(ValueError, match="at least 1"):
-        A3CConfig(n_steps=0)
+def greedy_returns(model: ActorCritic, episodes: int, seed: int = 10_000) -> list[float]:
+    """Undiscounted CartPole-v1 returns of the greedy policy (argmax of the logits)."""
+    env = gym.make("CartPole-v1")
+    victim = a3c_victim(model, env.observation_space, env.action_space)
+    out = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, term, trunc, _ = env.step(int(victim.act(obs[None])[0]))
+            total += float(reward)
+            done = term or trunc
+        out.append(total)
+    env.close()
+    return out
+
+
+# ------------------------------------------------------------------------------ the loss
+
+
+def leaves(n: int = 4, n_actions: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Random logits and values as independent leaves (so each gets its own gradient)."""
+    gen = torch.Generator().manual_seed(seed)
+    logits = torch.randn(n, n_actions, generator=gen).requires_grad_()
+    values = torch.randn(n, generator=gen).requires_grad_()
+    return logits, values
+
+
+def sgd_step(loss: torch.Tensor, *tensors: torch.Tensor, lr: float = 1e-2) -> list[torch.Tensor]:
+    """The tensors after one plain gradient-descent step on ``loss``."""
+    grads = torch.autograd.grad(loss, tensors, allow_unused=True)
+    return [
+        t.detach() - lr * (g if g is not None else torch.zeros_like(t))
+        for t, g in zip(tensors, grads, strict=True)
+    ]
+
+
+def log_pi(logits: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    return torch.log_softmax(logits, -1).gather(1, actions.unsqueeze(1)).squeeze(1)
+
+
+def entropy_of(logits: torch.Tensor) -> torch.Tensor:
+    logp = torch.log_softmax(logits, -1)
+    return -(logp.exp() * logp).sum(-1)
+
+
+def test_the_loss_is_the_worker_formula_on_known_numbers() -> None:
+    # Uniform logits over 2 actions, V = 0.5, R = (1.5, -0.5): advantages (1, -1).
+    logits = torch.zeros(2, 2)
+    values = torch.tensor([0.5, 0.5])
+    out = a3c_loss(logits, values, torch.tensor([0, 1]), torch.tensor([1.5, -0.5]), 0.01, 0.5)
+    log_half = math.log(0.5)
+    assert float(out.policy_loss) == pytest.approx(-(log_half * 1 + log_half * -1) / 2)
+    assert float(out.value_loss) == pytest.approx(1.0)
+    assert float(out.entropy) == pytest.approx(math.log(2))
+    assert float(out.total) == pytest.approx(
+        float(out.policy_loss) + 0.5 * 1.0 - 0.01 * math.log(2)
+    )
+    total, policy, value, entropy = out  # unpacks as documented
+    assert policy is out.policy_loss and value is out.value_loss
+    assert total is out.total and entropy is out.entropy
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_step_on_the_loss_moves_log_pi_with_the_advantage_sign(sign: float) -> None:
+    logits, values = leaves()
+    actions = torch.tensor([0, 2, 1, 2])
+    returns = values.detach() + sign * torch.tensor([1.0, 2.0, 0.5, 3.0])  # advantage's sign
+    loss = a3c_loss(logits, values, actions, returns, entropy_coef=0.0, value_coef=0.5).total
+    (new_logits,) = sgd_step(loss, logits)
+    change = log_pi(new_logits, actions) - log_pi(logits.detach(), actions)
+    assert torch.all(sign * change > 0), change  # each taken action, its own advantage
+
+
+def test_a_mixed_batch_raises_the_good_action_and_lowers_the_bad_one() -> None:
+    logits = torch.zeros(2, 2, requires_grad=True)  # the same state twice
+    values = torch.zeros(2)
+    actions, returns = torch.tensor([0, 1]), torch.tensor([2.0, -2.0])
+    loss = a3c_loss(logits, values, actions, returns, entropy_coef=0.0, value_coef=0.0).total
+    (new_logits,) = sgd_step(loss, logits)
+    probs = torch.softmax(new_logits, -1)
+    assert float(probs[0, 0]) > 0.5 and float(probs[1, 1]) < 0.5
+
+
+def test_the_value_loss_pulls_v_toward_the_return() -> None:
+    logits, values = leaves()
+    returns = torch.tensor([3.0, -2.0, 0.5, 10.0])
+    loss = a3c_loss(logits, values, torch.tensor([0, 1, 2, 0]), returns, 0.01, 0.5).total
+    _, new_values = sgd_step(loss, logits, values)
+    before = returns - values.detach()
+    after = returns - new_values
+    assert torch.all(after.abs() < before.abs())
+    assert torch.all(torch.sign(after) == torch.sign(before))  # a small step: no overshoot
+    # and only the value term reaches V: the policy term's advantage is held constant
+    (grad,) = torch.autograd.grad(
+        a3c_loss(logits, values, torch.tensor([0, 1, 2, 0]), returns, 0.01, 0.5).total, values
+    )
+    torch.testing.assert_close(grad, 2 * 0.5 * (values.detach() - returns) / 4)
+
+
+def test_the_entropy_bonus_raises_the_entropy() -> None:
+    logits, values = leaves(seed=3)
+    logits = (logits.detach() * 3).requires_grad_()  # peaked: far from uniform
+    returns = values.detach()  # zero advantage: the policy term pushes nowhere
+    actions = torch.tensor([0, 1, 2, 0])
+    loss = a3c_loss(logits, values, actions, returns, entropy_coef=0.5, value_coef=0.5).total
+    (new_logits,) = sgd_step(loss, logits)
+    assert torch.all(entropy_of(new_logits) > entropy_of(logits.detach()))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_an_optimiser_step_through_the_network_follows_the_advantage(sign: float) -> None:
+    torch.manual_seed(0)
+    net = ActorCritic((4,), 3, hidden=(16,))
+    obs = torch.randn(1, 4)
+    action = torch.tensor([1])
+    with torch.no_grad():
+        before = log_pi(net.logits(obs), action)
+        value = net(obs)[1]
+    opt = torch.optim.SGD(net.parameters(), lr=0.05)
+    logits, values = net(obs)
+    a3c_loss(
+        logits, values, action, value + sign, entropy_coef=0.0, value_coef=0.5
+    ).total.backward()
+    opt.step()
+    with torch.no_grad():
+        after = log_pi(net.logits(obs), action)
+    assert float(sign * (after - before)) > 0
+
+
+# -------------------------------------------------------------------------- training
+
+
+def test_config_refuses_empty_budgets() -> None:
+    for bad in ({"n_steps": 0}, {"n_workers": 0}, {"total_steps": 0}):
+        with pytest.raises(ValueError, match="at least 1"):
+            A3CConfig(**bad)  # type: ignore[arg-type]
 
 
 def test_training_runs_in_several_worker_processes(trained: Trained) -> None:
@@ -184,34 +313,6 @@ def test_mlp_and_cnn_shapes() -> None:
         ActorCritic((4,), 2, torso="cnn")
 
 
-def test_save_load_round_trip_gives_identical_logits(tmp_path: Path) -> None:
-    for model, obs in (
-        (ActorCritic((4,), 2), torch.randn(8, 4)),
-        (ActorCritic((36, 36, 3), 5, hidden=(16,)), torch.rand(3, 36, 36, 3) * 255),
-    ):
-        torch.nn.init.normal_(model.policy_head.weight)  # make the logits non-trivial
-        path = tmp_path / "a3c.safetensors"
-        arch = save_a3c(model, path)
-        assert arch == model.arch
-        for loaded in (load_a3c(path, arch), load_a3c(path)):  # arch from the metadata
-            assert loaded.arch == arch
-            with torch.no_grad():
-                torch.testing.assert_close(loaded(obs)[0], model(obs)[0], rtol=0, atol=0)
-                torch.testing.assert_close(loaded(obs)[1], model(obs)[1], rtol=0, atol=0)
-    assert not path.read_bytes().startswith(b"PK")  # safetensors, not a pickle zip
-
-
-def test_loading_into_the_wrong_architecture_fails(tmp_path: Path) -> None:
-    path = tmp_path / "a3c.safetensors"
-    save_a3c(ActorCritic((4,), 2), path)
-    with pytest.raises(ValueError, match="does not fit"):
-        load_a3c(path, {"obs_shape": [4], "n_actions": 3, "hidden": [64, 64], "torso": "mlp"})
-    with pytest.raises(ValueError, match="lacks"):
-        load_a3c(path, {"obs_shape": [4]})
-    with pytest.raises(FileNotFoundError):
-        load_a3c(tmp_path / "missing.safetensors")
-
-
 def test_victim_acts_greedily_on_the_logits() -> None:
     torch.manual_seed(0)
     model = ActorCritic((4,), 3)
@@ -230,15 +331,65 @@ def test_victim_acts_greedily_on_the_logits() -> None:
     with pytest.raises(VictimError, match="actions"):
         a3c_victim(model, obs_space, gym.spaces.Discrete(2))
     with pytest.raises(VictimError, match="shape"):
-        a3c_victim(model, gym.spaces.Box(-1, 1, (5,)), gym.spaces.Discrete(3))
+        a3c_victim(model, gym.spaces.Box(-5.0, 5.0, (5,), np.float32), gym.spaces.Discrete(3))
 
 
-def test_trained_model_as_victim_plays_cartpole(trained: Trained) -> None:
+def test_the_trained_victim_plays_cartpole_greedily(trained: Trained) -> None:
     model, _, _ = trained
     env = gym.make("CartPole-v1")
     victim = a3c_victim(model, env.observation_space, env.action_space)
-    obs, _ = env.reset(seed=0)
-    for _ in range(20):
-        obs, _, term, trunc, _ = env.step(int(victim.act(obs[None])[0]))
-        if term or trunc:
-            break
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        steps, total, done, term = 0, 0.0, False, False
+        actions = set()
+        while not done:
+            action = int(victim.act(obs[None])[0])
+            with torch.no_grad():
+                logits = model(torch.as_tensor(obs[None]))[0][0]
+            assert action == int(logits.argmax())  # the policy head, not the value head
+            actions.add(action)
+            obs, reward, term, trunc, _ = env.step(action)
+            steps, total, done = steps + 1, total + float(reward), term or trunc
+        assert total == steps >= 8  # CartPole pays 1 a step; it cannot fall sooner
+        assert term or steps == 500
+    env.close()
+
+
+def test_the_trained_critic_predicts_the_returns_it_saw(trained: Trained) -> None:
+    # SMOKE's 3000 steps do not make a good policy, but the critic learns V at the
+    # start states: the discounted return of the (nearly random) episodes it saw,
+    # sum_{k<L} gamma^k, about 18 for CartPole's ~20-step episodes. Untrained, V ~ 0.
+    model, curve, _ = trained
+    env = gym.make("CartPole-v1")
+    starts = torch.as_tensor(np.stack([env.reset(seed=s)[0] for s in range(50)]))
+    env.close()
+    gamma = SMOKE.gamma
+    lengths = np.array([e.length for e in curve], dtype=np.float64)
+    monte_carlo = float(np.mean((1 - gamma**lengths) / (1 - gamma)))
+    with torch.no_grad():
+        v_trained = float(model(starts)[1].mean())
+        v_initial = float(initial_model(SMOKE)(starts)[1].mean())
+    assert abs(v_initial) < 1.0
+    assert v_trained == pytest.approx(monte_carlo, rel=0.4), (v_trained, monte_carlo)
+
+
+SLOW = os.environ.get("JAMRL_SLOW") == "1"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SLOW, reason="trains for about a minute; set JAMRL_SLOW=1")
+def test_a3c_learns_cartpole() -> None:
+    """A3C solves CartPole-v1: a greedy mean of at least 195 over 20 episodes.
+
+    The defaults (Adam, lr 1e-3 annealed to 0, t_max = 5, two 64-unit tanh layers,
+    beta = 0.01, value_coef = 0.5) with 2 workers and T_max = 100_000 steps.
+    Measured on 2 cores: 40-45 s of training when the machine is otherwise idle,
+    about 60 s under load; the whole test 45-95 s. In 12 runs (seeds 0-6, seed 0
+    six times, training being asynchronous) every greedy mean was 500.0, the cap.
+    """
+    config = A3CConfig("CartPole-v1", total_steps=100_000, n_workers=2, seed=0)
+    start = time.perf_counter()
+    model, curve = train_a3c(config)
+    returns = greedy_returns(model, 20)
+    assert np.mean(returns) >= 195, (np.mean(returns), time.perf_counter() - start)
+    assert sum(w.steps for w in curve.workers) == config.total_steps

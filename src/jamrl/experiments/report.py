@@ -26,6 +26,7 @@ CSV_COLUMNS = (
     "budget",
     "beta",
     "adversary",
+    "adversary_sha256",
     "params",
     "seed",
     "episode",
@@ -35,6 +36,19 @@ CSV_COLUMNS = (
     "status",
 )
 """``results.csv``: one row per episode; ``seed`` reruns it (``--seed SEED --episodes 1``)."""
+
+
+def in_force(cell: Cell) -> dict[str, Any]:
+    """The cell's attack parameters in force, defaults included (``beta`` has its own column)."""
+    from jamrl.attack import defaults_in_force
+
+    if not cell.attacked:
+        return {}
+    try:
+        params = defaults_in_force(cell.timing, cell.noise, dict(cell.params))
+    except KeyError:  # a timing or noise this install does not have: what was given
+        params = dict(cell.params)
+    return {k: v for k, v in params.items() if k not in ("beta", "adversary")}
 
 
 def _na(cell: Cell) -> str:
@@ -52,7 +66,7 @@ def write_results_csv(store: Store, cells: Sequence[Cell], path: Path) -> Path:
         writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
         writer.writeheader()
         for cell in cells:
-            params = {k: v for k, v in cell.params if k not in ("beta", "adversary")}
+            params = in_force(cell)
             if cell.env_kwargs:
                 params["env_kwargs"] = dict(cell.env_kwargs)
             base = {
@@ -64,6 +78,7 @@ def write_results_csv(store: Store, cells: Sequence[Cell], path: Path) -> Path:
                 "budget": "" if cell.budget is None else cell.budget,
                 "beta": cell.param("beta", ""),
                 "adversary": cell.param("adversary", ""),
+                "adversary_sha256": dict(cell.fingerprint).get("adversary", ""),
                 "params": json.dumps(params, sort_keys=True) if params else "",
             }
             if cell.missing is not None:

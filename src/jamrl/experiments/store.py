@@ -9,6 +9,7 @@ twice. Tables, reports and ``results.csv`` are all derived from this file.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator
@@ -53,10 +54,17 @@ CREATE TABLE IF NOT EXISTS runs (
 
 STORE_NAME = "results.sqlite"
 
+PAUSE_ENV = "JAMRL_TEST_STORE_PAUSE"
+"""Test-only (``tests/experiments/test_kill.py``): seconds for :meth:`Store.add` to wait
+inside its transaction, its rows written but not committed, so that a test can kill the
+process there. While it waits, the file ``results.sqlite.paused`` (next to the store)
+exists, holding JSON ``{"pid", "key", "seeds"}``: who waits and which rows it holds
+uncommitted. Unset, or empty, in any real run."""
+
 
 @dataclass(frozen=True)
-class Episode:
-    """One stored episode."""
+class StoredEpisode:
+    """One episode as the results store holds it."""
 
     key: str
     seed: int
@@ -88,7 +96,7 @@ class CellStats:
         return self.attacks / max(self.n, 1)
 
     @classmethod
-    def of(cls, episodes: Iterable[Episode]) -> CellStats:
+    def of(cls, episodes: Iterable[StoredEpisode]) -> CellStats:
         eps = list(episodes)
         r = np.array([e.ret for e in eps], float)
         return cls(
@@ -182,7 +190,17 @@ class Store:
             db.executemany(
                 "DELETE FROM failures WHERE key = ? AND seed = ?", [(key, int(s)) for s in seeds]
             )
+            if os.environ.get(PAUSE_ENV):
+                self._pause_before_commit(float(os.environ[PAUSE_ENV]), key, seeds)
         return added
+
+    def _pause_before_commit(self, seconds: float, key: str, seeds: list[int]) -> None:
+        """Test-only: wait ``seconds`` inside the open transaction (see ``PAUSE_ENV``)."""
+        marker = self.path.with_name(self.path.name + ".paused")
+        info = {"pid": os.getpid(), "key": key, "seeds": [int(s) for s in seeds]}
+        marker.write_text(json.dumps(info))
+        time.sleep(seconds)
+        marker.unlink(missing_ok=True)
 
     def fail(self, key: str, seeds: list[int], message: str) -> None:
         """Record that these episodes could not be run (they are retried next time)."""
@@ -200,14 +218,14 @@ class Store:
         rows = self.db.execute("SELECT seed FROM episodes WHERE key = ?", (key,))
         return {int(r[0]) for r in rows}
 
-    def episodes(self, cell: Cell) -> list[Episode]:
+    def episodes(self, cell: Cell) -> list[StoredEpisode]:
         """The cell's stored episodes among its seeds, in seed order."""
         rows = self.db.execute(
             "SELECT key, seed, return, attacks, steps, seconds, cpu_seconds, worker FROM episodes "
             "WHERE key = ? AND seed >= ? AND seed < ? ORDER BY seed",
             (cell.key, cell.seed, cell.seed + cell.episodes),
         )
-        return [Episode(*r) for r in rows]
+        return [StoredEpisode(*r) for r in rows]
 
     def stats(self, *cells: Cell) -> CellStats:
         """Pooled statistics over the episodes of ``cells``."""

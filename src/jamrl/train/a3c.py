@@ -11,7 +11,8 @@ each actor-learner thread"), with one process per actor-learner:
    critic; a time-limit truncation bootstraps too);
 4. for ``i = t-1 … t_start``: ``R ← r_i + γR`` and accumulate
    ``∇θ' log π(a_i|s_i; θ') (R − V(s_i; θ'))`` plus the entropy bonus
-   ``β ∇θ' H(π(·|s_i; θ'))`` for the actor, ``∂(R − V(s_i; θ'))² / ∂θ'`` for the critic;
+   ``β ∇θ' H(π(·|s_i; θ'))`` for the actor, ``∂(R − V(s_i; θ'))² / ∂θ'`` for the critic
+   (:func:`a3c_loss` is the loss whose gradient this is);
 5. apply ``dθ`` to the shared ``θ`` asynchronously (Hogwild: no lock) through an
    optimiser whose statistics are shared too (the paper's "shared RMSProp");
 6. repeat until ``T > T_max`` (:attr:`A3CConfig.total_steps`).
@@ -40,16 +41,14 @@ Example:
 from __future__ import annotations
 
 import importlib
-import json
 import multiprocessing
 import os
 import pickle
 import queue as queue_module
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal, NamedTuple
 
 import gymnasium as gym
@@ -58,24 +57,21 @@ import torch
 import torch.multiprocessing  # registers torch's shared-memory pickling of tensors
 from torch import nn
 
+from jamrl.nets import ActorCritic, PolicyLogits, Torso
 from jamrl.victims import TorchVictim, VictimError
 
 __all__ = [
     "A3CConfig",
     "A3CCurve",
-    "ActorCritic",
-    "Episode",
-    "PolicyLogits",
+    "A3CLoss",
+    "TrainingEpisode",
     "SharedAdam",
     "SharedRMSprop",
     "WorkerStats",
+    "a3c_loss",
     "a3c_victim",
-    "load_a3c",
-    "save_a3c",
     "train_a3c",
 ]
-
-Torso = Literal["auto", "mlp", "cnn"]
 
 
 def _cpu_count() -> int:
@@ -141,127 +137,6 @@ class A3CConfig:
 # --------------------------------------------------------------------------- model
 
 
-class ActorCritic(nn.Module):
-    """A shared torso with a policy head (logits) and a value head.
-
-    The MLP torso takes flat float vectors. The CNN torso (the A3C paper's
-    network: 16 8x8 filters with stride 4, 32 4x4 filters with stride 2, then
-    ``hidden``) takes ``(N, H, W, C)`` images in ``[0, 255]``, channel last as
-    Gymnasium gives them, and scales and transposes them itself. Either way
-    ``forward`` takes observations in the environment's own units.
-
-    Args:
-        obs_shape: shape of one observation.
-        n_actions: number of discrete actions.
-        hidden: fully connected widths.
-        torso: ``"mlp"``, ``"cnn"`` or ``"auto"`` (CNN for rank-3 observations).
-
-    Example:
-        >>> import torch
-        >>> net = ActorCritic((4,), 2)
-        >>> logits, value = net(torch.zeros(3, 4))
-        >>> logits.shape, value.shape
-        (torch.Size([3, 2]), torch.Size([3]))
-    """
-
-    def __init__(
-        self,
-        obs_shape: Sequence[int],
-        n_actions: int,
-        hidden: Sequence[int] = (64, 64),
-        torso: Torso = "auto",
-    ) -> None:
-        super().__init__()
-        self.obs_shape = tuple(int(s) for s in obs_shape)
-        self.n_actions = int(n_actions)
-        self.hidden = tuple(int(h) for h in hidden)
-        if torso == "auto":
-            torso = "cnn" if len(self.obs_shape) == 3 else "mlp"
-        if torso not in ("mlp", "cnn"):
-            raise ValueError(f"torso must be 'mlp', 'cnn' or 'auto', got {torso!r}")
-        self.torso_kind: Literal["mlp", "cnn"] = torso
-        layers: list[nn.Module] = []
-        if torso == "cnn":
-            if len(self.obs_shape) != 3:
-                raise ValueError(f"the CNN torso needs (H, W, C) observations, got {obs_shape}")
-            h, w, c = self.obs_shape
-            conv = nn.Sequential(
-                nn.Conv2d(c, 16, 8, stride=4),
-                nn.ReLU(),
-                nn.Conv2d(16, 32, 4, stride=2),
-                nn.ReLU(),
-                nn.Flatten(),
-            )
-            with torch.no_grad():
-                width = int(conv(torch.zeros(1, c, h, w)).shape[1])
-            layers.append(conv)
-        else:
-            width = int(np.prod(self.obs_shape))
-            layers.append(nn.Flatten())
-        for size in self.hidden:
-            layers += [nn.Linear(width, size), nn.ReLU() if torso == "cnn" else nn.Tanh()]
-            width = size
-        self.torso = nn.Sequential(*layers)
-        self.policy_head = nn.Linear(width, self.n_actions)
-        self.value_head = nn.Linear(width, 1)
-        for m in self.modules():
-            if isinstance(m, (nn.Linear, nn.Conv2d)):
-                nn.init.orthogonal_(m.weight, gain=float(np.sqrt(2.0)))
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
-        nn.init.orthogonal_(self.policy_head.weight, gain=0.01)
-        nn.init.orthogonal_(self.value_head.weight, gain=1.0)
-
-    def _features(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.float()
-        if self.torso_kind == "cnn":
-            x = x.permute(0, 3, 1, 2) / 255.0
-        return self.torso(x)
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Logits ``(N, n_actions)`` and values ``(N,)`` of a batch of observations."""
-        h = self._features(obs)
-        return self.policy_head(h), self.value_head(h).squeeze(-1)
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        """The policy's logits alone (skips the value head)."""
-        return self.policy_head(self._features(obs))
-
-    @property
-    def policy(self) -> PolicyLogits:
-        """A plain module mapping an observation batch to logits (for ``TorchVictim``)."""
-        return PolicyLogits(self)
-
-    @property
-    def arch(self) -> dict[str, Any]:
-        """The architecture as a JSON-able dict; :meth:`from_arch` rebuilds it."""
-        return {
-            "obs_shape": list(self.obs_shape),
-            "n_actions": self.n_actions,
-            "hidden": list(self.hidden),
-            "torso": self.torso_kind,
-        }
-
-    @classmethod
-    def from_arch(cls, arch: Mapping[str, Any]) -> ActorCritic:
-        """A freshly initialised network of the architecture ``arch`` describes."""
-        missing = {"obs_shape", "n_actions", "hidden", "torso"} - set(arch)
-        if missing:
-            raise ValueError(f"arch lacks {sorted(missing)}; it comes from ActorCritic.arch")
-        return cls(arch["obs_shape"], arch["n_actions"], arch["hidden"], arch["torso"])
-
-
-class PolicyLogits(nn.Module):
-    """The policy head of an :class:`ActorCritic` alone: observations to logits."""
-
-    def __init__(self, model: ActorCritic) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model.logits(obs)
-
-
 def a3c_victim(
     model: ActorCritic, observation_space: gym.Space[Any], action_space: gym.Space[Any]
 ) -> TorchVictim:
@@ -274,46 +149,6 @@ def a3c_victim(
     if not isinstance(action_space, gym.spaces.Discrete) or int(action_space.n) != model.n_actions:
         raise VictimError(f"the model has {model.n_actions} actions; the space is {action_space}")
     return TorchVictim(model.policy, "policy", observation_space, action_space)
-
-
-def save_a3c(model: ActorCritic, path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Save the weights as safetensors; return the architecture dict ``load_a3c`` needs.
-
-    The architecture is also stored in the file's metadata (as JSON), so
-    ``load_a3c(path)`` works without it.
-    """
-    from safetensors.torch import save_file
-
-    arch = model.arch
-    tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
-    save_file(tensors, str(path), metadata={"format": "jamrl-a3c", "arch": json.dumps(arch)})
-    return arch
-
-
-def load_a3c(path: str | os.PathLike[str], arch: Mapping[str, Any] | None = None) -> ActorCritic:
-    """Load an :class:`ActorCritic` saved by :func:`save_a3c`; never unpickles.
-
-    Args:
-        path: the ``.safetensors`` file.
-        arch: the dict ``save_a3c`` returned; read from the file's metadata if omitted.
-    """
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"no A3C weights at {str(path)!r}")
-    if arch is None:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-        if "arch" not in meta:
-            raise ValueError(f"{path} stores no architecture; pass the dict save_a3c returned")
-        arch = json.loads(meta["arch"])
-    model = ActorCritic.from_arch(arch)
-    try:
-        model.load_state_dict(load_file(str(path)), strict=True)
-    except RuntimeError as exc:
-        raise ValueError(f"{path} does not fit the architecture {dict(arch)}: {exc}") from exc
-    return model
 
 
 # ----------------------------------------------------------------------- optimisers
@@ -382,7 +217,7 @@ def _make_optimizer(model: ActorCritic, config: A3CConfig) -> torch.optim.Optimi
 # ------------------------------------------------------------------------- results
 
 
-class Episode(NamedTuple):
+class TrainingEpisode(NamedTuple):
     """One finished training episode: a row of the learning curve."""
 
     global_step: int
@@ -403,8 +238,8 @@ class WorkerStats:
     updates: int
 
 
-class A3CCurve(list[Episode]):
-    """The learning curve: :class:`Episode` rows sorted by ``global_step``.
+class A3CCurve(list[TrainingEpisode]):
+    """The learning curve: :class:`TrainingEpisode` rows sorted by ``global_step``.
 
     ``row[0], row[1]`` are ``(global_step, episode_return)``.
 
@@ -417,7 +252,7 @@ class A3CCurve(list[Episode]):
 
     def __init__(
         self,
-        rows: Iterable[Episode] = (),
+        rows: Iterable[TrainingEpisode] = (),
         workers: Sequence[WorkerStats] = (),
         optimizer_steps: int = 0,
         wall_time: float = 0.0,
@@ -430,6 +265,74 @@ class A3CCurve(list[Episode]):
     def returns(self) -> np.ndarray:
         """The returns in order of ``global_step``."""
         return np.array([e.episode_return for e in self], dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------- loss
+
+
+class A3CLoss(NamedTuple):
+    """The actor-critic loss of one rollout and its three parts (rollout means)."""
+
+    total: torch.Tensor
+    """``policy_loss + value_coef * value_loss - entropy_coef * entropy``: minimise it."""
+    policy_loss: torch.Tensor
+    """``-mean(log π(a_i|s_i) (R_i − V(s_i)))``, the advantage held constant."""
+    value_loss: torch.Tensor
+    """``mean((R_i − V(s_i))²)``."""
+    entropy: torch.Tensor
+    """``mean(H(π(·|s_i)))``, the bonus (subtracted in ``total``)."""
+
+
+def a3c_loss(
+    logits: torch.Tensor,
+    values: torch.Tensor,
+    actions: torch.Tensor,
+    returns: torch.Tensor,
+    entropy_coef: float,
+    value_coef: float,
+) -> A3CLoss:
+    """The loss whose gradient is Algorithm S3's step 4 (Mnih et al. 2016), averaged.
+
+    For each step ``i`` of a rollout, Algorithm S3 step 4 accumulates the actor's
+    ``∇θ' log π(a_i|s_i; θ') (R_i − V(s_i; θ_v'))`` plus the entropy bonus
+    ``β ∇θ' H(π(·|s_i; θ'))``, and the critic's ``∂(R_i − V(s_i; θ_v'))² / ∂θ_v'``.
+    Gradient *descent* on::
+
+        total = -mean(log π(a_i|s_i) · stop_grad(R_i − V(s_i)))
+                + value_coef · mean((R_i − V(s_i))²)
+                − entropy_coef · mean(H(π(·|s_i)))
+
+    follows those directions (ascent for the actor and the bonus, descent for the
+    critic). The paper sums over the rollout; this takes the mean, as the worker
+    always has (so a learning rate tuned here is for the mean). The advantage is
+    detached in the policy term: the critic learns from the value term only.
+
+    Args:
+        logits: ``(N, n_actions)`` policy logits of the rollout's observations.
+        values: ``(N,)`` critic values ``V(s_i)``.
+        actions: ``(N,)`` integer actions taken.
+        returns: ``(N,)`` the n-step returns ``R_i`` (targets, not differentiated).
+        entropy_coef: ``β``, weight of the entropy bonus.
+        value_coef: weight of the critic's squared error.
+
+    Returns:
+        An :class:`A3CLoss` ``(total, policy_loss, value_loss, entropy)`` of scalars.
+
+    Example:
+        >>> import torch
+        >>> out = a3c_loss(torch.zeros(2, 3), torch.zeros(2), torch.tensor([0, 2]),
+        ...                torch.ones(2), entropy_coef=0.0, value_coef=0.5)
+        >>> round(float(out.value_loss), 4), round(float(out.policy_loss), 4)
+        (1.0, 1.0986)
+    """
+    log_probs = torch.log_softmax(logits, dim=-1)
+    taken = log_probs.gather(1, actions.long().unsqueeze(1)).squeeze(1)
+    advantage = returns.to(values.dtype) - values
+    entropy = -(log_probs.exp() * log_probs).sum(dim=-1).mean()
+    policy_loss = -(taken * advantage.detach()).mean()
+    value_loss = advantage.pow(2).mean()
+    total = policy_loss + value_coef * value_loss - entropy_coef * entropy
+    return A3CLoss(total, policy_loss, value_loss, entropy)
 
 
 # -------------------------------------------------------------------------- workers
@@ -450,7 +353,9 @@ def _worker(
     pid = os.getpid()
     try:
         torch.set_num_threads(1)
-        import jamrl  # noqa: F401  (registers jamrl's scenarios in a spawned process)
+        from jamrl.envs import register_scenarios
+
+        register_scenarios()  # in a spawned process
 
         seed = config.seed + rank
         torch.manual_seed(seed)
@@ -516,14 +421,13 @@ def _worker(
                 ret = batch_rew[i] + config.gamma * ret
                 returns[i] = ret
             logits, values = local(torch.as_tensor(np.stack(batch_obs), dtype=torch.float32))
-            log_probs = torch.log_softmax(logits, dim=-1)
-            taken = log_probs.gather(1, torch.as_tensor(batch_act).unsqueeze(1)).squeeze(1)
-            advantage = torch.as_tensor(returns) - values
-            entropy = -(log_probs.exp() * log_probs).sum(dim=-1)
-            loss = (
-                -(taken * advantage.detach()).mean()
-                + config.value_coef * advantage.pow(2).mean()
-                - config.entropy_coef * entropy.mean()
+            loss, _, _, _ = a3c_loss(
+                logits,
+                values,
+                torch.as_tensor(batch_act),
+                torch.as_tensor(returns),
+                config.entropy_coef,
+                config.value_coef,
             )
             local.zero_grad(set_to_none=False)
             loss.backward()
@@ -560,7 +464,7 @@ def train_a3c(
 
     Returns:
         The trained shared model and the learning curve (an :class:`A3CCurve`,
-        a list of :class:`Episode` rows ``(global_step, episode_return, ...)``).
+        a list of :class:`TrainingEpisode` rows ``(global_step, episode_return, ...)``).
 
     Raises:
         RuntimeError: a worker failed (its traceback is in the message).
@@ -601,7 +505,7 @@ def train_a3c(
         )
         for rank in range(config.n_workers)
     ]
-    rows: list[Episode] = []
+    rows: list[TrainingEpisode] = []
     pids: dict[int, int] = {}
     dead_since: dict[int, float] = {}
     start = time.perf_counter()
@@ -617,7 +521,7 @@ def train_a3c(
             if msg is not None:
                 kind, rank, pid = msg[0], msg[1], msg[2]
                 if kind == "episode":
-                    rows.append(Episode(msg[3], msg[4], msg[5], rank, pid))
+                    rows.append(TrainingEpisode(msg[3], msg[4], msg[5], rank, pid))
                 elif kind == "done":
                     pids[rank] = pid
                 else:
