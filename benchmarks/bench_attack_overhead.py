@@ -39,7 +39,8 @@ import torch
 from jamrl.attack import AttackSpec
 from jamrl.demo import ENV_ID, cartpole_dqn
 from jamrl.evaluation import EvalResult, evaluate
-from jamrl.victims import Victim, load_victim
+from jamrl.specs import load_victim
+from jamrl.victims import Victim
 
 # Enough episodes that the batch's tail (rows that finished their last episode
 # keep stepping until the slowest row ends, uncounted) stays a small share.
@@ -80,6 +81,7 @@ def main() -> None:
     per_step(victim, args.env, None, 1)  # warm-up
     for n_envs in args.n_envs:
         overheads(victim, args.env, args.episodes * n_envs, args.repeats, n_envs)
+    wrapper_vs_hand_loop(victim, args.env, args.episodes, args.repeats)
     print(f"\n# vector speed-up: {ENV_ID}, the demo's SB3 DQN")
     cartpole = load_victim(str(cartpole_dqn(Path(".jamrl-cache"))))
     for spec in (None, AttackSpec("random", "zero")):
@@ -93,6 +95,54 @@ def main() -> None:
         )
 
 
+def wrapper_vs_hand_loop(victim: Victim, env_id: str, episodes: int, repeats: int) -> None:
+    """A user's loop around ``TimedAttack`` (lin, zero-out, H = 40) against the same attack
+    written by hand: the wrapper hands over ``info["victim_action"]``, so neither loop runs
+    the victim twice on a frame."""
+    import time
+
+    import gymnasium as gym
+    import numpy as np
+
+    from jamrl.attack import TimedAttack
+    from jamrl.timing import lin_potential
+
+    def hand() -> tuple[float, int]:
+        env = gym.make(env_id)
+        space = env.observation_space
+        zero = np.clip(np.zeros(space.shape), space.low, space.high).astype(space.dtype)
+        steps, start = 0, time.perf_counter()
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=ep)
+            done, count = False, 0
+            while not done:
+                prefs = victim.preferences(np.asarray(obs)[None])
+                if lin_potential(prefs, victim.kind)[0] > 0.3 and count < 40:
+                    count += 1
+                    action = int(victim.act(zero[None])[0])
+                else:
+                    action = int(prefs[0].argmax())
+                obs, _, term, trunc, _ = env.step(action)
+                done, steps = term or trunc, steps + 1
+        return (time.perf_counter() - start) / steps, steps
+
+    def wrapped() -> tuple[float, int]:
+        env = TimedAttack(gym.make(env_id), victim, "lin", "zero", budget=40, beta=0.3)
+        steps, start = 0, time.perf_counter()
+        for ep in range(episodes):
+            _, info = env.reset(seed=ep)
+            done = False
+            while not done:
+                _, _, term, trunc, info = env.step(info["victim_action"])
+                done, steps = term or trunc, steps + 1
+        return (time.perf_counter() - start) / steps, steps
+
+    h = min(hand()[0] for _ in range(repeats))
+    w = min(wrapped()[0] for _ in range(repeats))
+    print(f"\n# TimedAttack loop vs a hand-written loop: lin/zero/H=40 on {env_id}")
+    print(f"hand-written {h * 1e6:.1f} us/step, TimedAttack {w * 1e6:.1f} us/step: {w / h:.2f}x")
+
+
 def overheads(victim: Victim, env: str, episodes: int, repeats: int, n_envs: int) -> None:
     """Print attacked / clean time per step for every timing x noise."""
     print(f"\n## n_envs = {n_envs}, {episodes} episodes per run, best of {repeats}")
@@ -104,7 +154,7 @@ def overheads(victim: Victim, env: str, episodes: int, repeats: int, n_envs: int
         for n in ("zero", "gaussian", "fgsm")
     ]
     # beta = 1 never fires: the cost of the timing's bookkeeping alone.
-    specs += [AttackSpec(t, "gaussian", None, (("beta", 1.0),)) for t in ("lin", "wma")]
+    specs += [AttackSpec(t, "gaussian", None, beta=1.0) for t in ("lin", "wma")]
     for spec in specs:
         if spec.timing == "random" and spec.budget is None:
             continue  # random is H = 40 either way

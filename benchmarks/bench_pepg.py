@@ -23,11 +23,12 @@ from pathlib import Path
 
 import torch
 
-from jamrl.adversary.command import EVAL_SEED
-from jamrl.adversary.train import AdversaryTrainer
+from jamrl.adversary.train import AdversaryConfig, AdversaryTrainer
 from jamrl.attack import AttackSpec
 from jamrl.evaluation import EvalResult, evaluate
-from jamrl.victims import Victim, load_victim
+from jamrl.manifest import EVAL_SEED
+from jamrl.specs import load_victim
+from jamrl.victims import Victim
 
 
 def score(victim: Victim, env: str, spec: AttackSpec | None, episodes: int) -> EvalResult:
@@ -76,15 +77,16 @@ def main() -> None:
     )
     first_rate = first_frames = None
     train_seconds = 0.0
-    with AdversaryTrainer(
-        args.env, args.victim, args.noise, h, args.population, args.reward, args.seed,
-        workers=args.workers, hidden=args.hidden,
-    ) as trainer:  # fmt: skip
+    config = AdversaryConfig(
+        args.env, args.victim, args.noise, h, population=args.population, reward=args.reward,
+        seed=args.seed, workers=args.workers, hidden=args.hidden,
+    )  # fmt: skip
+    with AdversaryTrainer(config) as trainer:
         for g in range(1, args.generations + 1):
             start = time.perf_counter()
             trainer.step()
             train_seconds += time.perf_counter() - start
-            spec = AttackSpec("pepg", args.noise, h, (("adversary", trainer.policy),))
+            spec = AttackSpec("pepg", args.noise, h, adversary=trainer.policy)
             r = score(victim, args.env, spec, args.episodes)
             lower = r.mean_return < rand.mean_return
             by_rate = lower and r.attack_rate <= rand.attack_rate

@@ -7,8 +7,9 @@ import numpy as np
 import torch
 from stable_baselines3 import DQN
 
+from jamrl.nets import CnnQ
+from jamrl.nets import build_q as build
 from jamrl.train.dqn import export_q_network
-from jamrl.nets import CnnQ, build_q as build
 
 
 class _ImageEnv(gym.Env):

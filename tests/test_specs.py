@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from jamrl import manifest, zoo
+from jamrl.nets import mlp
 from jamrl.specs import load_victim
 from jamrl.victims import TorchVictim, VictimError, from_sb3
-from jamrl.nets import mlp
 
 VICTIMS = manifest.names("victim")
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import zipfile
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,9 +16,6 @@ from jamrl.victims import (
     check_compatible,
     from_sb3,
 )
-
-
-
 
 # --- Stable-Baselines3 adapters -------------------------------------------------------------
 

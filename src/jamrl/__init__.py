@@ -57,7 +57,31 @@ _PUBLIC: dict[str, tuple[str, str]] = {
     "VictimError": ("jamrl.errors", "VictimError"),
 }
 
-__all__ = ["__version__", *_PUBLIC]
+__all__ = [
+    "FGSM",
+    "PEPG",
+    "WMA",
+    "Always",
+    "AttackSpec",
+    "Attacker",
+    "EvalResult",
+    "Gaussian",
+    "JamrlError",
+    "Lin",
+    "Never",
+    "Random",
+    "Shuffle",
+    "TimedAttack",
+    "Uniform",
+    "Victim",
+    "VictimError",
+    "Zero",
+    "__version__",
+    "as_victim",
+    "evaluate",
+    "load_adversary",
+    "load_victim",
+]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from jamrl.attack import Attacker, AttackSpec, TimedAttack

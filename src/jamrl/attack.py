@@ -9,7 +9,7 @@ give the same attack whatever the batch size.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, SupportsFloat
+from typing import Any, NamedTuple, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -20,9 +20,8 @@ from jamrl.timing import TIMINGS, BlackBoxView, Timing, check_params, make_timin
 from jamrl.victims import Victim, as_victim, check_compatible
 
 
-@dataclass(frozen=True)
-class StepDecision:
-    """What the attacker did to a batch of observations."""
+class StepDecision(NamedTuple):
+    """What the attacker did to a batch of observations (a tuple: cheap to make each step)."""
 
     obs: np.ndarray
     attacked: np.ndarray

@@ -9,8 +9,8 @@ from typing import Any
 from jamrl.attack import AttackSpec
 from jamrl.evaluation import evaluate
 from jamrl.noise import NOISES
-from jamrl.timing import TIMINGS
 from jamrl.specs import load_victim
+from jamrl.timing import TIMINGS
 
 ENV_ID = "CartPole-v1"
 TRAIN_SEED = 0
@@ -28,7 +28,8 @@ def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
     from jamrl.train.dqn import recipe_for
     from jamrl.train.run import train_victim
 
-    log(f"training a CartPole DQN for {recipe_for(ENV_ID).steps} steps (once; cached in {cache})...")
+    steps = recipe_for(ENV_ID).steps
+    log(f"training a CartPole DQN for {steps} steps (once; cached in {cache})...")
     train_victim(ENV_ID, "dqn", cache / "cartpole-dqn", seed=TRAIN_SEED, log=log)
     return path
 

@@ -13,14 +13,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from jamrl.errors import JamrlError
 from jamrl import zoo
+from jamrl.errors import JamrlError
 
 EVAL_SEED = 10_000
 """Base seed of every entry's held-out scoring episodes (training draws its own seeds)."""
@@ -28,6 +29,7 @@ EVAL_SEED = 10_000
 __all__ = [
     "EVAL_SEED",
     "Entry",
+    "check_writable",
     "entry_paths",
     "names",
     "read_entry",
@@ -116,6 +118,10 @@ class Entry:
         return load_file(str(self.weights))
 
 
+def _a(noun: str) -> str:
+    return f"{'an' if noun[:1] in 'aeiou' else 'a'} {noun}"
+
+
 def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
     """The manifest ``spec`` names, as a dict, checked to be of ``kind`` (weights not read)."""
     path = resolve(spec, kind)
@@ -127,8 +133,7 @@ def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
         raise JamrlError(f"{path}: a manifest is a JSON object")
     found = meta.get("kind", "victim")
     if found != kind:
-        article = "an" if kind[0] in "aeiou" else "a"
-        raise JamrlError(f"{path} is a {found}, not {article} {kind}")
+        raise JamrlError(f"{path} is {_a(str(found))}, not {_a(kind)}")
     return meta
 
 
@@ -150,9 +155,20 @@ def read_entry(spec: str | Path, kind: str) -> Entry:
     return Entry(meta, path, weights)
 
 
-def write_entry(
-    prefix: str | Path, tensors: Mapping[str, Any], meta: Mapping[str, Any]
-) -> Path:
+def check_writable(prefix: str | Path) -> None:
+    """``JamrlError`` now, before any training, if the entry ``prefix`` cannot be written."""
+    out = Path(prefix)
+    folder = out.parent
+    if folder.exists() and not folder.is_dir():
+        raise JamrlError(f"--out {out}: {folder} is a file, not a folder")
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir() or not os.access(existing, os.W_OK):
+        raise JamrlError(f"--out {out}: {existing} is not a writable folder")
+
+
+def write_entry(prefix: str | Path, tensors: Mapping[str, Any], meta: Mapping[str, Any]) -> Path:
     """Save ``tensors`` (torch tensors or numpy arrays) and ``meta`` with the weights' hash.
 
     Returns the manifest's path. ``meta`` gains ``name``, ``weights`` and ``sha256``.

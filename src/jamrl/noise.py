@@ -58,6 +58,20 @@ def blur_matrix(n: int, sigma: float) -> np.ndarray:
     return k
 
 
+_ZERO_FRAMES: dict[int, tuple[gym.spaces.Box, np.ndarray]] = {}
+
+
+def _zero_frame(space: gym.spaces.Box) -> np.ndarray:
+    """One observation of zeros, clipped into ``space`` and cast to its dtype (cached)."""
+    hit = _ZERO_FRAMES.get(id(space))
+    if hit is None or hit[0] is not space:
+        frame = to_space(np.zeros(space.shape, dtype=np.float64), space)
+        hit = _ZERO_FRAMES[id(space)] = (space, frame)
+        if len(_ZERO_FRAMES) > 64:
+            _ZERO_FRAMES.pop(next(iter(_ZERO_FRAMES)))
+    return hit[1]
+
+
 def _is_image(space: gym.spaces.Box) -> bool:
     return len(space.shape) == 3
 
@@ -103,7 +117,8 @@ class ZeroNoise(Noise):
     name: ClassVar[str] = "zero"
 
     def __call__(self, obs, space, rng, victim=None):
-        return to_space(np.zeros_like(obs, dtype=np.float64), space)
+        zero = _zero_frame(space)  # the same frame every time: computed once per space
+        return np.broadcast_to(zero, obs.shape).copy()
 
 
 @dataclass

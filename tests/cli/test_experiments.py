@@ -67,7 +67,8 @@ def test_a_sweep_with_a_path_adversary_runs(tmp_path: Path, dqn_cartpole: tuple[
     arch = AdversaryArch.from_spaces(env.observation_space, env.action_space, 3, 0)
     theta = np.zeros(arch.n_params)
     theta[-1] = 1.0  # always wants to attack; the budget caps it
-    save_adversary(AdversaryPolicy(arch, theta), tmp_path / "advs" / "always", {"env": "CartPole-v1"})
+    meta = {"env": "CartPole-v1"}
+    save_adversary(AdversaryPolicy(arch, theta), tmp_path / "advs" / "always", meta)
     grid = tmp_path / "g.toml"
     grid.write_text(
         f'envs = ["CartPole-v1"]\nvictims = ["{dqn_cartpole[1]}"]\n'

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from jamrl.experiments.grid import Cell
-from jamrl.experiments.store import CellStats, StoredEpisode, Store
+from jamrl.experiments.store import CellStats, Store, StoredEpisode
 
 CELL = Cell("CartPole-v1", "v.zip", "random", "zero", 5, seed=10, episodes=3)
 

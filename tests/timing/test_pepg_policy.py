@@ -175,8 +175,12 @@ def test_loading_an_adversary_never_unpickles(tmp_path, monkeypatch):
 
     policy = AdversaryPolicy(
         AdversaryArch.from_spaces(CARTPOLE.observation_space, CARTPOLE.action_space, 40, 4),
-        np.arange(AdversaryArch.from_spaces(
-            CARTPOLE.observation_space, CARTPOLE.action_space, 40, 4).n_params, dtype=float),
+        np.arange(
+            AdversaryArch.from_spaces(
+                CARTPOLE.observation_space, CARTPOLE.action_space, 40, 4
+            ).n_params,
+            dtype=float,
+        ),
     )
     save_adversary(policy, tmp_path / "adv", {"env": "CartPole-v1"})
     calls = []
@@ -185,8 +189,12 @@ def test_loading_an_adversary_never_unpickles(tmp_path, monkeypatch):
         calls.append(args)
         raise AssertionError("loading an adversary must not unpickle")
 
-    for target, name in ((pickle, "load"), (pickle, "loads"), (pickle, "Unpickler"),
-                         (torch, "load")):
+    for target, name in (
+        (pickle, "load"),
+        (pickle, "loads"),
+        (pickle, "Unpickler"),
+        (torch, "load"),
+    ):
         monkeypatch.setattr(target, name, no_pickle)
     loaded = load_adversary(tmp_path / "adv")
     np.testing.assert_array_equal(loaded.theta, policy.theta)

@@ -52,7 +52,7 @@ from jamrl.adversary.optim import PEPG, PEPGConfig
 from jamrl.attack import Attacker, AttackSpec, episode_horizon
 from jamrl.errors import AdversaryError
 from jamrl.evaluation import Batch, EvalResult, evaluate, make_batch, run_episodes
-from jamrl.manifest import EVAL_SEED, write_entry
+from jamrl.manifest import EVAL_SEED, check_writable, write_entry
 from jamrl.noise import NOISES, make_noise
 from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, PopulationTiming
 from jamrl.victims import Victim, check_compatible
@@ -108,20 +108,20 @@ class AdversaryConfig:
     eval_episodes: int = 10
 
     def __post_init__(self) -> None:
-        checks = (
-            (self.noise in NOISES, f"unknown noise {self.noise!r}; choose one of: {', '.join(NOISES)}"),
-            (self.budget >= 1, f"budget must be >= 1 attacked frame per episode, got {self.budget}"),
-            (self.generations >= 1, f"generations must be >= 1, got {self.generations}"),
-            (self.population >= 1, f"population must be >= 1 (symmetric pairs), got {self.population}"),
-            (self.reward in REWARDS, f"unknown reward {self.reward!r}; choose one of: {', '.join(REWARDS)}"),
-            (self.episodes_per_eval >= 1, f"episodes_per_eval must be >= 1, got {self.episodes_per_eval}"),
-            (self.workers >= 1, f"workers must be >= 1, got {self.workers}"),
-            (self.eval_episodes >= 1, f"eval_episodes must be >= 1, got {self.eval_episodes}"),
-            (self.hidden >= 0, f"hidden must be >= 0, got {self.hidden}"),
-        )  # fmt: skip
-        for ok, message in checks:
-            if not ok:
-                raise AdversaryError(message)
+        if self.noise not in NOISES:
+            raise AdversaryError(
+                f"unknown noise {self.noise!r}; choose one of: {', '.join(NOISES)}"
+            )
+        if self.reward not in REWARDS:
+            raise AdversaryError(
+                f"unknown reward {self.reward!r}; choose one of: {', '.join(REWARDS)}"
+            )
+        minimum = {"budget": 1, "generations": 1, "population": 1, "episodes_per_eval": 1}
+        minimum.update({"workers": 1, "eval_episodes": 1, "hidden": 0})
+        for name, least in minimum.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise AdversaryError(f"{name} must be a whole number >= {least}, got {value!r}")
         if self.workers > 1 and not (isinstance(self.env, str) and isinstance(self.victim, str)):
             raise AdversaryError(
                 "workers > 1 rebuild env and victim from spec strings; pass strings"
@@ -222,7 +222,8 @@ class EpisodeRunner:
         try:
             self.horizon = episode_horizon(probe, horizon)
             if not isinstance(probe.observation_space, gym.spaces.Box):
-                raise AdversaryError(f"jamrl attacks Box observations, not {probe.observation_space}")
+                space = probe.observation_space
+                raise AdversaryError(f"jamrl attacks Box observations, not {space}")
             self.victim = _load_victim(victim)
             check_compatible(self.victim, probe.observation_space, probe.action_space)
             self.observation_space = probe.observation_space
@@ -230,7 +231,9 @@ class EpisodeRunner:
             probe.close()
         self.noise = make_noise(noise, **(noise_params or {}))
         if self.noise.needs_gradient and self.victim.kind == "continuous":
-            raise AdversaryError(f"{noise} needs a victim with discrete actions; try zero or gaussian")
+            raise AdversaryError(
+                f"{noise} needs a victim with discrete actions; try zero or gaussian"
+            )
         self.arch, self.budget = arch, budget
         self._batches: dict[int, Batch] = {}
 
@@ -427,18 +430,6 @@ def curve_summary(curve: list[CurvePoint]) -> dict[str, Any]:
     return {"first": asdict(curve[0]), "last": asdict(curve[-1]), "best": asdict(best)}
 
 
-def check_out(out: Path) -> None:
-    """``AdversaryError`` now, before any training, if ``out`` cannot be written."""
-    folder = out.parent if str(out.parent) else Path()
-    if folder.exists() and not folder.is_dir():
-        raise AdversaryError(f"--out {out}: {folder} is a file, not a folder")
-    probe = folder
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise AdversaryError(f"--out {out}: {probe} is not a writable folder")
-
-
 def train_adversary(
     config: AdversaryConfig,
     out: Path | None = None,
@@ -454,7 +445,7 @@ def train_adversary(
     called with each generation's ``CurvePoint``.
     """
     if out is not None:
-        check_out(out)
+        check_writable(out)
     curve: list[CurvePoint] = []
     start = time.perf_counter()
     with AdversaryTrainer(config) as trainer:
@@ -497,7 +488,8 @@ def train_adversary(
         path = save_adversary(policy, out, manifest)
         title = f"{out.name}: PEPG-ASA vs {config.victim} on {config.env}, {config.noise}, "
         write_curve(curve, out, title + f"H={config.budget}")
-    return TrainedAdversary(AdversaryPolicy(policy.arch, policy.theta, manifest), curve, manifest, path)
+    trained = AdversaryPolicy(policy.arch, policy.theta, manifest)
+    return TrainedAdversary(trained, curve, manifest, path)
 
 
 def save_adversary(

@@ -86,7 +86,7 @@ def attack(
         raise UsageError(f"--n-envs must be >= 1, got {n_envs}")
     make_env(env).close()
     agent = load_victim(victim)
-    params = {FLAGS[f]: v for f, v in given.items() if v is not None}
+    params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:
         params["adversary"] = adversary
     spec = AttackSpec(timing, noise, budget, params)

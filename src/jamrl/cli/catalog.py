@@ -105,11 +105,13 @@ def zoo(
     from jamrl.manifest import names, read_manifest
 
     entries: dict[str, dict[str, Any]] = {}
-    for name in names():
-        try:
-            entries[name] = read_manifest(f"zoo:{name}", "adversary" if "pepg" in name else "victim")
-        except JamrlError as exc:
-            entries[name] = {"error": str(exc)}
+    for kind in ("victim", "adversary"):
+        for name in names(kind):
+            try:
+                entries[name] = read_manifest(f"zoo:{name}", kind)
+            except JamrlError as exc:  # one bad entry does not hide the others
+                entries[name] = {"kind": kind, "error": str(exc)}
+    entries = dict(sorted(entries.items()))
     if as_json:
         sys.stdout.write(json.dumps(entries) + "\n")
         return

@@ -45,7 +45,6 @@ def train(
     )
 
 
-
 def train_adversary(
     *,
     env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],

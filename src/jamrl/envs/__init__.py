@@ -1,8 +1,8 @@
 """The paper's three environments, rebuilt as Gymnasium scenarios.
 
-Each scenario keeps its original's observation, action and reward (see
-``DESIGN.md``) and ships a scripted reference controller that shows what good
-play scores. Modules are imported lazily: registering costs nothing.
+Each scenario keeps its original's observation, action and reward (each class
+docstring gives the layout index by index) and ships a scripted reference
+controller that shows what good play scores. Modules are imported lazily: registering costs nothing.
 """
 
 from __future__ import annotations

@@ -19,12 +19,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from jamrl.experiments import paper
-from jamrl.experiments.engine import RunSummary, check_cells, run_grid
+from jamrl.experiments.engine import ProgressCallback, RunSummary, check_cells, run_grid
 from jamrl.experiments.grid import SCENARIO_ENVS, Cell, Grid, make_cell
-from jamrl.specs import entry_env, victim_fingerprint
-from jamrl.experiments.engine import ProgressCallback
 from jamrl.experiments.report import Layout
 from jamrl.experiments.store import Store
+from jamrl.specs import entry_env, victim_fingerprint
 
 if TYPE_CHECKING:
     from jamrl.experiments.figures import ObservationPanel

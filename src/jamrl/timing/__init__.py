@@ -27,8 +27,7 @@ def check_params(kind: str, name: str, accepted: tuple[str, ...], params: dict[s
     if unknown:
         valid = ", ".join(accepted) if accepted else "none"
         raise TypeError(
-            f"{kind} {name!r} got unexpected parameter(s) {', '.join(unknown)}; "
-            f"it takes: {valid}"
+            f"{kind} {name!r} got unexpected parameter(s) {', '.join(unknown)}; it takes: {valid}"
         )
 
 

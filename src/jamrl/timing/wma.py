@@ -7,7 +7,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from jamrl.timing.base import Timing, log_softmax, softmax, softmax_spread
+from jamrl.timing.base import SCALAR_ROW_MAX, Timing, log_softmax, softmax, softmax_spread
 from jamrl.types import PreferenceKind
 
 
@@ -78,14 +78,50 @@ class WMA(Timing):
             raise ValueError("wma needs a victim with discrete actions")
         super().start(n_envs, n_actions, kind, horizon)
         self.eta = wma_eta(n_actions, horizon)
-        self.log_w = np.full((n_envs, n_actions), -math.log(n_actions))
+        self._rows = [[-math.log(n_actions)] * n_actions for _ in range(n_envs)]
+
+    @property
+    def log_w(self) -> np.ndarray:
+        """Each row's normalised log-weights, ``(n_envs, d)`` (a copy)."""
+        return np.array(self._rows, dtype=np.float64)
+
+    @log_w.setter
+    def log_w(self, value: np.ndarray) -> None:
+        self._rows = np.asarray(value, np.float64).tolist()
 
     def reset(self, row: int, seed: int) -> None:
         if not self.carry_weights:
-            self.log_w[row] = -math.log(self.log_w.shape[1])
+            d = len(self._rows[row])
+            self._rows[row] = [-math.log(d)] * d
 
     def decide(self, rows, steps, prefs, view=None):
-        log_w = self.log_w[rows]
+        if len(rows) == 1 and prefs.shape[1] <= SCALAR_ROW_MAX:
+            return self._decide_one(int(rows[0]), prefs[0].tolist())
+        log_w = np.array([self._rows[r] for r in rows.tolist()], dtype=np.float64)
         c = wma_potential(log_w, prefs, self.kind)
-        self.log_w[rows] = wma_update(log_w, prefs, self.eta)
+        new = wma_update(log_w, prefs, self.eta).tolist()
+        for r, w in zip(rows.tolist(), new, strict=True):
+            self._rows[r] = w
         return c > self.beta, c
+
+    def _decide_one(self, row: int, q: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Steps 9, 10 and 12 for one row in Python floats (the same numbers, several times
+        faster than numpy on a handful of actions)."""
+        lw = self._rows[row]
+        if self.kind == "policy":  # the footnote: max_a w_a pi_a - min_a w_a pi_a
+            mw, mq = max(lw), max(q)
+            w = [math.exp(v - mw) for v in lw]
+            p = [math.exp(v - mq) for v in q]
+            zw, zp = sum(w), sum(p)
+            wp = [a * b for a, b in zip(w, p, strict=True)]
+            c = (max(wp) - min(wp)) / (zw * zp)
+        else:  # Eq. (3) in log space: softmax spread of log w - Q
+            z = [a - b for a, b in zip(lw, q, strict=True)]
+            m = max(z)
+            c = (1.0 - math.exp(min(z) - m)) / sum(math.exp(v - m) for v in z)
+        eta = self.eta
+        new = [a - eta * b for a, b in zip(lw, q, strict=True)]
+        m = max(new)
+        lse = m + math.log(sum(math.exp(v - m) for v in new))
+        self._rows[row] = [v - lse for v in new]
+        return np.array([c > self.beta]), np.array([c])

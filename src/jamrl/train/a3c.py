@@ -57,16 +57,16 @@ import torch
 import torch.multiprocessing  # registers torch's shared-memory pickling of tensors
 from torch import nn
 
-from jamrl.nets import ActorCritic, PolicyLogits, Torso
+from jamrl.nets import ActorCritic, Torso
 from jamrl.victims import TorchVictim, VictimError
 
 __all__ = [
     "A3CConfig",
     "A3CCurve",
     "A3CLoss",
-    "TrainingEpisode",
     "SharedAdam",
     "SharedRMSprop",
+    "TrainingEpisode",
     "WorkerStats",
     "a3c_loss",
     "a3c_victim",

@@ -17,7 +17,7 @@ import torch
 from jamrl.curves import write_curve
 from jamrl.errors import JamrlError
 from jamrl.evaluation import evaluate
-from jamrl.manifest import EVAL_SEED, write_entry
+from jamrl.manifest import EVAL_SEED, check_writable, write_entry
 from jamrl.nets import module_from_arch
 from jamrl.types import PreferenceKind
 from jamrl.victims import TorchVictim, Victim
@@ -77,7 +77,7 @@ def _victim(module: torch.nn.Module, kind: PreferenceKind, env_id: str) -> Victi
     env = gym.make(env_id)
     try:
         space = env.observation_space
-        return TorchVictim(module, kind, space, env.action_space)  # type: ignore[arg-type]
+        return TorchVictim(module, kind, space, env.action_space)
     finally:
         env.close()
 
@@ -159,7 +159,12 @@ def train_victim(
     start = time.perf_counter()
     run = _train(env_id, algo, steps, seed, progress)
     saved, acting, kind, arch, curve, total = (
-        run.saved, run.acting, run.kind, run.arch, run.curve, run.steps
+        run.saved,
+        run.acting,
+        run.kind,
+        run.arch,
+        run.curve,
+        run.steps,
     )
     seconds = time.perf_counter() - start
     scored_on = eval_env or env_id
@@ -218,20 +223,6 @@ def train_victim(
         smooth=20,
     )
     return meta
-
-
-def check_writable(out: Path) -> None:
-    """``JamrlError`` now, before any training, if the prefix ``out`` cannot be written."""
-    folder = out.parent if str(out.parent) else Path()
-    if folder.exists() and not folder.is_dir():
-        raise JamrlError(f"--out {out}: {folder} is a file, not a folder")
-    existing = folder
-    while not existing.exists():
-        existing = existing.parent
-    import os
-
-    if not existing.is_dir() or not os.access(existing, os.W_OK):
-        raise JamrlError(f"--out {out}: {existing} is not a writable folder")
 
 
 def reload_check(meta: dict[str, Any], state: dict[str, torch.Tensor]) -> bool:
