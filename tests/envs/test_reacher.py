@@ -115,15 +115,80 @@ def test_observations_stay_inside_the_space() -> None:
         assert obs[32] == np.float32(env.goal_speed)
 
 
-def test_reference_controller_scores_far_above_random() -> None:
-    # Measured at the time of writing: reference 34.6 +- 5.8, random 0.0 +- 0.0
-    # over 50 full episodes (seeds 1000-1049); the ten below give the same picture.
-    env = ReacherEnv()
+@pytest.mark.parametrize(("deviation", "low", "high"), [(0.0, 80.0, 98.0), (0.3, 28.0, 42.0)])
+def test_reference_controller_scores_far_above_random(
+    deviation: float, low: float, high: float
+) -> None:
+    # Measured at the time of writing over seeds 1000-1009: reference 89.8 +- 4.1 with
+    # the default deviation=0, 36.6 +- 6.3 with deviation=0.3; random 0.0 either way.
+    env = ReacherEnv(deviation=deviation)
     ref = [_episode_return(env, reference_action, s, 1000) for s in range(10)]
     rnd = [_episode_return(env, _random_policy(s), s, 1000) for s in range(10)]
-    assert 28.0 <= np.mean(ref) <= 42.0, ref
+    assert low <= np.mean(ref) <= high, ref
     assert np.mean(rnd) <= 1.0, rnd
     assert min(ref) > 10.0 * max(max(rnd), 0.1)
+
+
+def test_deviation_03_is_the_old_bobbing_goal() -> None:
+    env = ReacherEnv(deviation=0.3)
+    assert env.bob_amplitude_range == (0.28, 0.32)  # exactly the pre-deviation range
+    space = env.observation_space
+    assert space.low[28] == np.float32(-0.15 - 0.32 - 1e-4)
+    assert space.high[28] == np.float32(0.15 + 0.32 + 1e-4)
+    amplitudes = []
+    for seed in range(50):
+        env.reset(seed=seed)
+        amplitudes.append(env.bob_amplitude)
+        assert 0.28 <= env.bob_amplitude <= 0.32
+        # the amplitude is the 9th number the reset draws (after 4 joint angles,
+        # radius, height, speed, direction, phase)
+        rng = np.random.default_rng(seed)
+        rng.uniform(size=9)
+        assert env.bob_amplitude == 0.28 + (0.32 - 0.28) * rng.uniform()
+    assert max(amplitudes) - min(amplitudes) > 0.03  # it is drawn, not fixed
+    zs = []
+    for _ in range(100):
+        obs, *_ = env.step(np.zeros(4, np.float32))
+        zs.append(obs[28])
+    assert max(zs) - min(zs) > 0.4  # it bobs
+
+
+def test_deviation_0_keeps_the_goal_height_constant() -> None:
+    env = gym.make("jamrl/Reacher-v0")  # the default
+    assert env.unwrapped.deviation == 0.0
+    bobbing = gym.make("jamrl/Reacher-v0", deviation=0.3)
+    space = env.observation_space
+    assert space.high[28] == np.float32(0.15 + 1e-4)
+    assert space.low[28] == np.float32(-0.15 - 1e-4)
+    env.action_space.seed(0)
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        other, _ = bobbing.reset(seed=seed)
+        z0 = obs[28]
+        assert env.unwrapped.bob_amplitude == 0.0
+        # the same draws otherwise: same arm, same orbit, same bob frequency and phase
+        np.testing.assert_array_equal(obs[:26], other[:26])
+        np.testing.assert_array_equal(obs[26:28], other[26:28])
+        assert env.unwrapped.bob_frequency == bobbing.unwrapped.bob_frequency
+        assert env.unwrapped.bob_phase == bobbing.unwrapped.bob_phase
+        assert z0 == np.float32(env.unwrapped.goal_height)
+        for _ in range(200):
+            obs, *_ = env.step(env.action_space.sample())
+            assert obs[28] == z0
+            assert space.contains(obs)
+
+
+def test_deviation_through_the_discrete_registry() -> None:
+    env = gym.make("jamrl/ReacherDiscrete-v0", deviation=0.3)
+    assert env.unwrapped.deviation == 0.3
+    assert env.unwrapped.bob_amplitude_range == (0.28, 0.32)
+    assert gym.make("jamrl/ReacherDiscrete-v0").unwrapped.deviation == 0.0
+
+
+@pytest.mark.parametrize("deviation", [-0.1, float("nan"), float("inf")])
+def test_deviation_must_be_non_negative(deviation: float) -> None:
+    with pytest.raises(ValueError, match="deviation"):
+        ReacherEnv(deviation=deviation)
 
 
 def test_reference_policy_through_the_registry() -> None:

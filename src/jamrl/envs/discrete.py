@@ -45,8 +45,9 @@ REACHER_ACTIONS: NDArray[np.float32] = np.array(
 Row ``i`` is the base-3 expansion of ``i`` (most significant joint first) with
 digits 0, 1, 2 standing for torques -1, 0, +1, so row 40 is all zeros. The
 Reacher's joints are heavily damped, so bang-zero-bang torques steer it well: the
-scripted reference controller rounded to this set scores 33.0 ± 4.7 per
-1000-step episode, against 34.6 with continuous torques.
+scripted reference controller rounded to this set scores 89.6 ± 4.3 per
+1000-step episode, against 89.8 with continuous torques (seeds 1000-1009; with
+the bobbing goal of ``deviation=0.3``, 34.6 against 36.6).
 """
 
 DONKEY_STEERING: NDArray[np.float32] = np.linspace(-1.0, 1.0, 9, dtype=np.float32)[:, None]

@@ -57,19 +57,24 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     Gravity is off and the joints are heavily damped (a held full torque settles
     to a joint speed of about 0.5 rad/s within a few tenths of a second), so
     coarse, discrete torques are enough to steer it: rounding
-    :func:`reference_action` to {-1, 0, 1} per joint loses only ~5% of its score.
+    :func:`reference_action` to {-1, 0, 1} per joint loses under 1% of its score
+    (~5% with the bobbing goal of ``deviation=0.3``).
     Nothing collides.
 
     The goal, a sphere of radius :attr:`goal_radius` = 0.1 m, orbits the vertical
     axis through the shoulder at radius ``r``, angular speed ``w`` (either sign)
-    and mean height ``h``, and bobs up and down as in Unity's ``deviation`` reset
-    parameter: at time ``t`` (seconds) its centre is
+    and mean height ``h``, and may bob up and down as with Unity's ``deviation``
+    reset parameter: at time ``t`` (seconds) its centre is
     ``(r cos(p0 + w t), r sin(p0 + w t), h + A sin(nu t + p1))``. ``r``, ``h``,
     ``w``, ``A``, ``nu``, ``p0``, ``p1`` are drawn per episode from
-    ``self.np_random`` within the class attributes' ranges. The bobbing
-    (peak vertical speed ~1.2 m/s) outruns the arm, so even good play is in the
-    goal only part of the time: :func:`reference_action` scores about 35 per
-    1000-step episode (Unity's "solved" is 30), a uniformly random policy ~0.
+    ``self.np_random`` within the class attributes' ranges, ``A`` from
+    ``U(deviation * 14 / 15, deviation * 16 / 15)`` (every reset draws all seven,
+    whatever ``deviation`` is). By default ``deviation`` is 0, as in Unity: the
+    goal circles at a fixed height and :func:`reference_action` scores about 90
+    per 1000-step episode (Unity's "solved" is 30), a uniformly random policy ~0.
+    With ``deviation=0.3`` (``gym.make("jamrl/Reacher-v0", deviation=0.3)``) the
+    bobbing (peak vertical speed ~1.2 m/s) outruns the arm, so even good play is
+    in the goal only part of the time: the reference then scores about 36.
 
     Observation (``Box``, float32, shape ``(33,)``; world frame, metres, m/s, rad/s):
 
@@ -84,7 +89,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     16-19  forearm rotation, unit quaternion ``(w, x, y, z)`` (within ±1)
     20-22  forearm centre of mass, linear velocity (within ±5.4)
     23-25  forearm angular velocity (within ±9.0)
-    26-28  goal centre, position (x, y within ±0.75; z within ±0.47)
+    26-28  goal centre, position (x, y within ±0.75; z within ±(0.15 + 16/15 deviation))
     29-31  hand (tip of the forearm), position (within ±1.0)
     32     goal's orbital angular speed ``w``, signed (within ±0.25, fixed per episode)
     ====== ====================================================================
@@ -117,7 +122,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         ...     obs, reward, terminated, truncated, info = env.step(act(env))
         ...     total += reward
         >>> round(total, 1)
-        32.9
+        90.9
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 25}  # noqa: RUF012
@@ -128,7 +133,13 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     orbit_radius_range: ClassVar[tuple[float, float]] = (0.55, 0.75)
     height_range: ClassVar[tuple[float, float]] = (-0.15, 0.15)
     speed_range: ClassVar[tuple[float, float]] = (0.1, 0.25)
-    bob_amplitude_range: ClassVar[tuple[float, float]] = (0.28, 0.32)
+    bob_spread: ClassVar[tuple[int, int, int]] = (14, 16, 15)
+    """Per-episode bob amplitude ~ U(deviation * 14 / 15, deviation * 16 / 15).
+
+    Fractions rather than 0.93 and 1.07 so that ``deviation=0.3`` gives exactly the
+    (0.28, 0.32) of the releases before ``deviation`` existed (0.3 * 14 / 15 == 0.28
+    in floating point), and with it bit-identical episodes for the same seed.
+    """
     bob_frequency_range: ClassVar[tuple[float, float]] = (3.6, 4.2)
 
     def __init__(
@@ -137,6 +148,7 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         width: int = 128,
         height: int = 128,
         distance_shaping: float = 0.0,
+        deviation: float = 0.0,
     ) -> None:
         """Build the simulator.
 
@@ -146,8 +158,18 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             height: rendered image height in pixels.
             distance_shaping: for training only: subtract this times the hand-goal
                 distance (m) from every reward. 0 (the default) is Unity's reward.
+            deviation: amplitude (m) of the goal's vertical bobbing, as Unity's
+                ``deviation`` reset parameter; each episode draws its amplitude from
+                ``U(deviation * 14 / 15, deviation * 16 / 15)``. 0 (the default, as
+                in Unity) keeps the goal at its episode's height; 0.3 reproduces the
+                bobbing goal this scenario had before the parameter existed.
         """
         self.distance_shaping = float(distance_shaping)
+        if not (math.isfinite(deviation) and deviation >= 0.0):
+            raise ValueError(f"deviation must be a finite number >= 0, got {deviation!r}")
+        self.deviation = float(deviation)
+        lo, hi, den = self.bob_spread
+        self.bob_amplitude_range = (self.deviation * lo / den, self.deviation * hi / den)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode={render_mode!r} is not supported; pass one of "
