@@ -60,6 +60,14 @@ def reproduce(
     backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "local",
     workers: Annotated[int | None, typer.Option(help=WORKERS_HELP)] = None,
     address: Annotated[str | None, typer.Option(help=ADDRESS_HELP)] = None,
+    curves: Annotated[
+        bool,
+        typer.Option(
+            "--curves",
+            help="Also every timing's damage at matched attack rates (1-50%), with 95% "
+            "intervals: curves.csv, curves.png, curves.md. --quick writes a small version.",
+        ),
+    ] = False,
 ) -> None:
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
     from jamrl.experiments.table1 import reproduce as run
@@ -67,7 +75,9 @@ def reproduce(
     _check(backend, workers, address)
     try:
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
-            result = run(out, quick, backend, workers, address, progress=_grid(update))
+            result = run(
+                out, quick, backend, workers, address, progress=_grid(update), curves=curves
+            )
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     _print_files(result.files, result.run.wall_seconds, result.run.failures)

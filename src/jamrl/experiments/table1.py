@@ -159,6 +159,7 @@ def reproduce(
     victims: Mapping[tuple[str, str], str] | None = None,
     adversaries: Mapping[tuple[str, str, str], str] | None = None,
     env_kwargs: Mapping[str, Mapping[str, object]] | None = None,
+    curves: bool = False,
 ) -> ReproduceResult:
     """Run Table 1's grid into ``out_dir`` and write the tables, figures and report.
 
@@ -166,6 +167,9 @@ def reproduce(
     ``table1.md``, ``fig1.png``, ``fig3.png`` and ``report.md``. Cells whose
     victim or adversary is not in the zoo (or cannot be built) are reported as
     n/a with the reason. ``quick`` runs 3 episodes per noise instead of 10.
+    ``curves`` adds the damage-vs-rate curves (``jamrl.experiments.damage_curves``:
+    ``curves.csv``, ``curves.png``, ``curves.md``); ``quick`` always writes a small
+    version of them (the Banana victims, zero-out, 5% and 10%).
 
     The local backend spawns worker processes: from a script, call this under
     ``if __name__ == "__main__":``.
@@ -201,6 +205,11 @@ def reproduce(
         files["report"] = _write_report(
             store, grid, summary, layouts, tables, curve, out / "report.md", quick, seconds
         )
+    if curves or quick:
+        from jamrl.experiments.damage_curves import QUICK_JOB, CurvesJob, run_curves
+
+        job = QUICK_JOB if quick else CurvesJob()
+        files.update(run_curves(out, job, SEED, backend, workers, address, progress))
     return ReproduceResult(summary, files, layouts)
 
 
