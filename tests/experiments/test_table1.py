@@ -85,14 +85,20 @@ def banana_victims(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, 
 def test_reproduce_writes_every_file_with_every_row_and_column(
     tmp_path: Path, banana_victims: dict[tuple[str, str], str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from jamrl.experiments import damage_curves
+
     monkeypatch.setattr(table1, "QUICK_EPISODES", 1)
+    tiny = damage_curves.CurvesJob(("banana-dqn",), ("zero",), (0.05,), 3, 1)
+    monkeypatch.setattr(damage_curves, "QUICK_JOB", tiny)
     adversaries = {
         (s, a, n): "zoo:no-pepg-for-tests" for s, a, _ in paper.ROWS for n in paper.NOISES
     }
     result = reproduce(
         tmp_path, quick=True, backend="serial", victims=banana_victims, adversaries=adversaries
     )
-    for name in ("table1.md", "results.csv", "fig1.png", "fig3.png", "report.md"):
+    curves = (tmp_path / "curves.csv").read_text().splitlines()
+    assert len(curves) == 1 + 1 + 3  # header, always, random / lin / wma at 5%
+    for name in ("table1.md", "results.csv", "fig1.png", "fig3.png", "report.md", "curves.png"):
         assert (tmp_path / name).is_file(), name
     text = (tmp_path / "table1.md").read_text()
     for _, heading in paper.COLUMNS:

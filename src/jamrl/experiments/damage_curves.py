@@ -407,6 +407,7 @@ def run_curves(
     out_dir: str | Path,
     job: CurvesJob,
     seed: int,
+    victims: Mapping[str, tuple[str, str]] | None = None,
     backend: str = "local",
     workers: int | None = None,
     address: str | None = None,
@@ -415,8 +416,10 @@ def run_curves(
 ) -> dict[str, Path]:
     """Calibrate, run and write ``curves.csv``, ``curves.png`` and ``curves.md`` into ``out_dir``.
 
-    The clean cells are Table 1's baseline cells (same victim, seeds and episodes), so a
-    ``reproduce`` run shares them. Returns the files written.
+    ``victims`` maps the job's labels to (victim spec, env); by default the zoo's
+    ``zoo:<label>`` on the env its manifest names. The clean cells are Table 1's
+    baseline cells (same victim, seeds and episodes), so a ``reproduce`` run shares
+    them. Returns the files written.
     """
     import functools
     import os
@@ -428,10 +431,10 @@ def run_curves(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    victims = {}
-    for name in job.victims:
-        meta = read_manifest(f"zoo:{name}", "victim")
-        victims[name] = (f"zoo:{name}", str(meta["env"]))
+    if victims is None:
+        victims = {}
+        for name in job.victims:
+            victims[name] = (f"zoo:{name}", str(read_manifest(f"zoo:{name}", "victim")["env"]))
     cache = CalibrationCache(
         out / "calibration.json", lambda *r: calibrate_one(r, job.calibration_episodes)
     )

@@ -209,7 +209,13 @@ def reproduce(
         from jamrl.experiments.damage_curves import QUICK_JOB, CurvesJob, run_curves
 
         job = QUICK_JOB if quick else CurvesJob()
-        files.update(run_curves(out, job, SEED, backend, workers, address, progress))
+        chosen = {}
+        for label in job.victims:
+            scenario, algo = label.split("-")
+            spec = (victims or {}).get((scenario, algo), victim_spec(scenario, algo))
+            if victim_fingerprint(spec) is not None:  # a missing victim has no curves
+                chosen[label] = (spec, entry_env(spec) or SCENARIO_ENVS[scenario])
+        files.update(run_curves(out, job, SEED, chosen, backend, workers, address, progress))
     return ReproduceResult(summary, files, layouts)
 
 
