@@ -28,6 +28,10 @@ class DQNRecipe:
     hidden: tuple[int, ...] = (64, 64)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     sb3: dict[str, Any] = field(default_factory=dict)
+    prefill_reference: int = 0
+    """Put this many transitions of the scenario's scripted reference controller
+    (on the training env, so with its shaped reward) into the replay buffer before
+    learning starts (0: none). They do not count as training steps."""
 
 
 DQN_RECIPES: dict[str, DQNRecipe] = {
@@ -54,15 +58,20 @@ DQN_RECIPES: dict[str, DQNRecipe] = {
         # The in-goal reward alone is too sparse to learn from (random play: 0.00 per
         # episode); training adds a distance penalty, scoring uses Unity's reward.
         env_kwargs={"distance_shaping": 0.3},
+        # Plain DQN stalled on Reacher (4.36 after 1M steps on the bobbing goal): seed
+        # the buffer with 200 episodes of the reference controller (rounded to the 81
+        # actions), kept for the whole run by a 1M buffer.
+        prefill_reference=200_000,
         sb3={
-            "learning_rate": 5e-4,
-            "buffer_size": 300_000,
-            "learning_starts": 10_000,
+            "learning_rate": 2.5e-4,
+            "buffer_size": 1_000_000,
+            "learning_starts": 1_000,
             "batch_size": 128,
             "gamma": 0.95,
             "train_freq": 4,
             "target_update_interval": 2_000,
-            "exploration_fraction": 0.3,
+            "exploration_fraction": 0.1,
+            "exploration_initial_eps": 0.5,
             "exploration_final_eps": 0.02,
         },
     ),
@@ -141,6 +150,8 @@ def train_dqn(
     sb3 = dict(recipe.sb3)
     sb3["learning_starts"] = min(sb3.get("learning_starts", 100), max(total // 10, 1))
     model = DQN(recipe.policy, env, seed=seed, device="cpu", policy_kwargs=policy_kwargs, **sb3)
+    if recipe.prefill_reference:
+        prefill_with_reference(model, env_id, recipe.env_kwargs, recipe.prefill_reference, seed)
     curve: list[tuple[int, float]] = []
 
     class _Curve(BaseCallback):
@@ -156,6 +167,43 @@ def train_dqn(
     module, arch = export_q_network(model)
     env.close()
     return module, arch, curve
+
+
+def prefill_with_reference(
+    model: Any, env_id: str, env_kwargs: dict[str, Any], n: int, seed: int
+) -> None:
+    """Add ``n`` transitions of ``env_id``'s reference controller to ``model``'s buffer.
+
+    The controller plays its own copy of the training env (episodes seeded from
+    ``seed + 1_000_000`` on, apart from training's and scoring's); time-limit ends
+    are stored as truncations, so SB3 still bootstraps through them.
+    """
+    import jamrl  # noqa: F401 - registers the scenarios
+    from jamrl.envs import reference_policy
+
+    act = reference_policy(env_id)
+    env = gym.make(env_id, **env_kwargs)
+    buffer = model.replay_buffer
+    episode = 0
+    obs, _ = env.reset(seed=seed + 1_000_000)
+    for _ in range(n):
+        action = int(act(env))
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+        info = {"TimeLimit.truncated": truncated and not terminated}
+        buffer.add(
+            np.asarray(obs)[None],
+            np.asarray(next_obs)[None],
+            np.array([action]),
+            np.array([reward], dtype=np.float32),
+            np.array([done]),
+            [info],
+        )
+        obs = next_obs
+        if done:
+            episode += 1
+            obs, _ = env.reset(seed=seed + 1_000_000 + episode)
+    env.close()
 
 
 def export_q_network(model: Any) -> tuple[torch.nn.Module, dict[str, Any]]:
