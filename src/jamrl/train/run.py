@@ -43,7 +43,8 @@ A3C_RECIPES: dict[str, dict[str, Any]] = {
         "gamma": 0.99,
     },
     "jamrl/ReacherDiscrete-v0": {
-        "total_steps": 2_000_000,
+        "total_steps": 4_000_000,
+        "n_workers": 1,  # one core: the machine is shared
         "hidden": (256, 256),
         "lr": 5e-4,
         "entropy_coef": 0.01,
