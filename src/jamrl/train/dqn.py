@@ -53,7 +53,7 @@ DQN_RECIPES: dict[str, DQNRecipe] = {
     ),
     "jamrl/ReacherDiscrete-v0": DQNRecipe(
         "jamrl/ReacherDiscrete-v0",
-        steps=1_000_000,
+        steps=800_000,
         hidden=(256, 256),
         # The in-goal reward alone is too sparse to learn from (random play: 0.00 per
         # episode); training adds a distance penalty, scoring uses Unity's reward.
