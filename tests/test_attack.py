@@ -321,13 +321,14 @@ def test_an_unknown_keyword_is_a_type_error_naming_it_and_the_valid_ones(victim)
     v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
     with pytest.raises(TypeError, match=r"beat; it takes: beta, temperature"):
         TimedAttack(env, v, timing="lin", noise="zero", beat=0.99)
-    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, sigma"):
+    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, spend, sigma"):
         AttackSpec("lin", "gaussian", eps=0.1)
     with pytest.raises(TypeError, match="budget=H"):
         AttackSpec("random", "zero", params={"budget": 3})
     spec = AttackSpec("lin", "gaussian", beta=0.5, sigma=2.0)
     attacker = spec.build(v, env)
-    assert attacker.params() == {"beta": 0.5, "temperature": 1.0, "sigma": 2.0, "budget": None}
+    expected = {"beta": 0.5, "temperature": 1.0, "spend": "first", "sigma": 2.0, "budget": None}
+    assert attacker.params() == expected
 
 
 def test_the_wrapper_hands_over_the_victims_action(victim) -> None:

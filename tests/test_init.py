@@ -28,7 +28,13 @@ def test_evaluate_takes_an_sb3_model_directly(dqn_cartpole: tuple[Any, Any]) -> 
     manual = jamrl.evaluate(jamrl.as_victim(model), "CartPole-v1", spec, episodes=3, seed=0)
     np.testing.assert_array_equal(result.returns, manual.returns)
     assert result.episodes == 3 and result.attacks.max() <= 5
-    assert result.params == {"beta": 0.0, "temperature": 1.0, "eps": 0.3, "budget": 5}
+    assert result.params == {
+        "beta": 0.0,
+        "temperature": 1.0,
+        "spend": "first",
+        "eps": 0.3,
+        "budget": 5,
+    }
     text = str(result)
     assert text.startswith("lin/fgsm/H=5: ") and "over 3 episodes" in text
     assert "% of frames attacked" in text and "\n" not in text

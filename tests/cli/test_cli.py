@@ -149,6 +149,48 @@ def test_continuous_victim_with_random_zero(capsys, ppo_pendulum):
     assert row["attacks"] == [5] and row["lengths"] == [200]
 
 
+@pytest.mark.parametrize("timing", ["lin", "wma"])
+def test_rate_calibrates_beta_and_reports_it(capsys, dqn_zip, timing):
+    row = attack_json(
+        capsys,
+        dqn_zip,
+        "--timing",
+        timing,
+        "--rate",
+        "0.3",
+        "--calibration-episodes",
+        "2",
+        "--episodes",
+        "2",
+    )
+    cal = row["calibration"]
+    assert set(cal) >= {"target_rate", "beta", "calibration_rate", "calibration_seeds"}
+    assert cal["target_rate"] == 0.3 and 0.0 <= cal["beta"] <= 1.0
+    assert row["params"]["beta"] == cal["beta"]  # the evaluation ran at the calibrated beta
+    first, last = cal["calibration_seeds"]
+    assert first == 900_000 and last >= first  # disjoint from the evaluation seeds 0, 1
+    assert 0.0 <= cal["calibration_rate"] <= 1.0
+
+
+def test_rate_table_has_a_calibration_line(capsys, dqn_zip):
+    args = ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--timing", "lin"]
+    code, out, err = run(
+        [*args, "--rate", "0.2", "--calibration-episodes", "2", "--episodes", "2"], capsys
+    )
+    assert code == 0, err
+    assert "calibrated beta" in out and "calibration seeds 900000" in out
+
+
+def test_spend_and_policy_reading_reach_the_timing(capsys, dqn_zip):
+    row = attack_json(
+        capsys, dqn_zip, "--timing", "wma", "--spend", "quantile", "--budget", "3",
+        "--policy-reading", "literal", "--episodes", "2",
+    )  # fmt: skip
+    assert row["params"]["spend"] == "quantile" and row["params"]["policy_reading"] == "literal"
+    assert max(row["attacks"]) <= 3
+    assert "calibration" not in row
+
+
 def test_table_output(capsys, dqn_zip):
     code, out, _ = run(
         [
@@ -198,6 +240,26 @@ ERRORS = {  # name: (extra arguments, a piece of the message)
     "sigma for fgsm": (["--noise", "fgsm", "--sigma", "2"], "flags that do: --budget, --eps"),
     "adversary for lin": (["--timing", "lin", "--adversary", "zoo:x"], "--adversary does not"),
     "pepg without adversary": (["--timing", "pepg"], "needs --adversary"),
+    "rate for random": (["--timing", "random", "--rate", "0.1"], "--rate does not apply"),
+    "rate for always": (["--timing", "always", "--rate", "0.1"], "--rate does not apply"),
+    "rate and beta": (["--timing", "lin", "--rate", "0.1", "--beta", "0.3"], "not both"),
+    "rate above 1": (["--timing", "wma", "--rate", "1.5"], "--rate must be in (0, 1)"),
+    "zero rate": (["--timing", "lin", "--rate", "0"], "--rate must be in (0, 1)"),
+    "calibration episodes without rate": (
+        ["--timing", "lin", "--calibration-episodes", "5"],
+        "--calibration-episodes applies only with --rate",
+    ),
+    "zero calibration episodes": (
+        ["--timing", "lin", "--rate", "0.1", "--calibration-episodes", "0"],
+        "--calibration-episodes must be >= 1",
+    ),
+    "spend for random": (["--timing", "random", "--spend", "quantile"], "--spend does not"),
+    "unknown spend": (["--timing", "lin", "--spend", "last"], "spend must be one of"),
+    "policy reading for lin": (
+        ["--timing", "lin", "--policy-reading", "literal"],
+        "--policy-reading does not apply",
+    ),
+    "unknown policy reading": (["--timing", "wma", "--policy-reading", "x"], "policy_reading"),
     "zero episodes": (["--episodes", "0"], "--episodes"),
     "zero n-envs": (["--n-envs", "0"], "--n-envs"),
     "fractional budget": (["--budget", "2.5"], "--budget"),

@@ -121,6 +121,13 @@ def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> No
         ({"params": "3"}, "params"),
         ({"params": "{ beta = 0.2 }"}, "params.beta"),
         ({"params": "{ eps = [1] }"}, "params.eps"),
+        ({"params": "{ rate = 0.1 }"}, "params.rate"),
+        ({"rates": "[0.1]"}, "rates"),  # only never and random: nothing takes a rate
+        ({"timings": '["lin"]', "rates": "[0.1]", "betas": "[0.3]"}, "rates"),
+        ({"timings": '["lin"]', "rates": "[1.5]"}, "rates[0]"),
+        ({"timings": '["wma"]', "rates": "[0.1, 0]"}, "rates[1]"),
+        ({"timings": '["lin"]', "rates": '["high"]'}, "rates[0]"),
+        ({"timings": '["lin"]', "rates": "[]"}, "rates"),
     ],
 )
 def test_malformed_grids_are_refused_naming_the_field(
@@ -156,6 +163,56 @@ def test_attack_spec_and_label() -> None:
     assert spec is not None and spec.label == "lin/zero/H=5/beta=0.3" == cell.label
     clean = Cell("CartPole-v1", "v.zip")
     assert clean.attack_spec() is None and clean.label == "never" and not clean.attacked
+
+
+RATES = """
+envs = ["CartPole-v1"]
+victims = ["victim.zip"]
+timings = ["never", "random", "lin", "wma"]
+noises = ["zero"]
+budgets = ["none", 5]
+rates = [0.05, 0.1]
+episodes = 3
+"""
+
+
+def test_a_rates_axis_makes_rate_matched_lin_and_wma_cells(
+    tmp_path: Path, victim_zip: Path
+) -> None:
+    grid = load_grid(write(tmp_path, RATES))
+    # 1 baseline + random x 2 budgets (the rate dropped) + (lin, wma) x 2 budgets x 2 rates
+    assert len(grid.cells) == 1 + 2 + 2 * 2 * 2
+    rated = [c for c in grid.cells if c.timing in ("lin", "wma")]
+    assert {c.rate for c in rated} == {0.05, 0.1}
+    assert all(c.param("beta") is None for c in rated)  # the beta is calibrated, not given
+    assert all(c.rate is None for c in grid.cells if c.timing in ("random", NO_ATTACK))
+    keys = {c.key for c in rated}
+    assert len(keys) == len(rated)  # each rate its own cell
+    cell = next(c for c in rated if c.timing == "lin" and c.budget == 5 and c.rate == 0.1)
+    assert cell.label == "lin/zero/H=5/rate=0.1"  # labelled without calibrating
+    assert cell.config()["calibration"]["seed"] == 900_000  # how it calibrates is in its key
+    assert "calibration" not in next(c for c in grid.cells if c.timing == "random").config()
+
+
+def test_a_rate_cell_runs_at_its_calibrated_beta(tmp_path: Path, dqn_cartpole) -> None:
+    import jamrl.experiments.grid as grid_module
+
+    cell = make_cell(
+        "CartPole-v1", str(dqn_cartpole[1]), "lin", "zero", None, {"rate": 0.2}, episodes=2
+    )
+    saved = dict(grid_module.CALIBRATION)
+    grid_module.CALIBRATION.update(episodes=2, refine_episodes=4)
+    try:
+        cal = cell.calibration()
+        spec = cell.attack_spec()
+        assert cell.calibration() is cal  # kept for the process: calibrated once
+    finally:
+        grid_module.CALIBRATION.clear()
+        grid_module.CALIBRATION.update(saved)
+    assert cal is not None and spec is not None
+    assert dict(spec.params) == {"beta": cal.beta} and cal.target_rate == 0.2
+    assert cal.episodes == 4  # the refinement's episodes
+    assert make_cell("CartPole-v1", "v.zip", "lin", "zero").calibration() is None
 
 
 def test_the_shipped_examples_parse(tmp_path: Path, victim_zip: Path) -> None:

@@ -131,11 +131,18 @@ def test_results_csv_records_every_parameter_in_force(tmp_path: Path) -> None:
     from jamrl.experiments.report import in_force, write_results_csv
 
     lin = Cell("CartPole-v1", "v.zip", "lin", "fgsm", 5, (("beta", 0.2),), episodes=1)
-    assert in_force(lin) == {"temperature": 1.0, "eps": 0.3}  # beta has its own column
+    assert in_force(lin) == {
+        "temperature": 1.0,
+        "spend": "first",
+        "eps": 0.3,
+    }  # beta has its own column
     gauss = Cell("CartPole-v1", "v.zip", "random", "gaussian", 40, (("sigma", 2.0),), episodes=1)
     assert in_force(gauss) == {"sigma": 2.0}
     assert in_force(Cell("CartPole-v1", "v.zip")) == {}
     with Store(tmp_path / "s.sqlite") as s:
         path = write_results_csv(s, [lin], tmp_path / "results.csv")
     (row,) = csv.DictReader(path.open())
-    assert json.loads(row["params"]) == {"temperature": 1.0, "eps": 0.3} and row["beta"] == "0.2"
+    assert (
+        json.loads(row["params"]) == {"temperature": 1.0, "spend": "first", "eps": 0.3}
+        and row["beta"] == "0.2"
+    )

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from jamrl.timing import Lin, lin_potential, make_timing
+from jamrl.timing import BlackBoxView, Lin, lin_potential, make_timing
+from jamrl.timing.lin import QuantileSpend
 
 
 @pytest.mark.parametrize(
@@ -96,9 +97,114 @@ def test_lin_validates_and_builds_by_name():
         Lin(temperature=0.0)
     t = make_timing("lin", beta=0.5)
     assert isinstance(t, Lin) and t.beta == 0.5 and t.needs_preferences
-    assert t.params() == {"beta": 0.5, "temperature": 1.0}
-    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature"):
+    assert t.params() == {"beta": 0.5, "temperature": 1.0, "spend": "first"}
+    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, spend"):
         make_timing("lin", beta=0.5, eps=0.3)
     with pytest.raises(TypeError, match="beat"):
         make_timing("lin", beat=0.99)
     assert make_timing("lin", beta=None).beta == 0.3
+
+
+# --- spend="quantile": the budget-aware gate ----------------------------------------------
+
+
+def test_lin_params_include_spend_and_refuse_an_unknown_one():
+    assert Lin().params() == {"beta": 0.3, "temperature": 1.0, "spend": "first"}
+    t = make_timing("lin", spend="quantile")
+    assert t.spend == "quantile" and t.needs_view
+    assert not Lin().needs_view and not Lin.needs_view  # the class default is untouched
+    with pytest.raises(ValueError, match="spend"):
+        Lin(spend="best")  # type: ignore[arg-type]
+
+
+def view(remaining: list[int]) -> BlackBoxView:
+    n = len(remaining)
+    return BlackBoxView(np.zeros((n, 1)), np.full(n, -1), np.array(remaining), np.zeros(n))
+
+
+def test_quantile_gate_by_hand():
+    g = QuantileSpend()
+    g.start(1, horizon=10)
+    row = np.array([0])
+    # f = 2 / (10 - t). Step 0: no history, (0 + 1) / 1 > 0.2: closed (warm-up).
+    assert not g.gate(row, np.array([0]), np.array([0.5]), view([2]))[0]
+    # Step 1, f = 2/9: c = 0.9 beats the one earlier value: (0 + 1) / 2 = 0.5 > 0.22.
+    assert not g.gate(row, np.array([1]), np.array([0.9]), view([2]))[0]
+    # Steps 2-4 fill the history: [0.1, 0.2, 0.3, 0.5, 0.9] before step 5.
+    for t, c in zip((2, 3, 4), (0.1, 0.2, 0.3), strict=True):
+        g.gate(row, np.array([t]), np.array([c]), view([2]))
+    # Step 5, f = 2/5 = 0.4: c = 0.95 is above all 5: 1/6 <= 0.4, open; 0.4: 3/6 > 0.4, closed.
+    assert g.gate(row, np.array([5]), np.array([0.95]), view([2]))[0]
+    assert not g.gate(row, np.array([6]), np.array([0.4]), view([1]))[0]  # f = 1/4 < 4/7
+    # Ties count against the frame: 0.9 equals an earlier 0.9, so (2 + 1) / 8 > f = 1/3
+    # (were the tie not counted, 2/8 would pass).
+    assert not g.gate(row, np.array([7]), np.array([0.9]), view([1]))[0]
+    # The budget covers every remaining step (f >= 1): open whatever c is.
+    assert g.gate(row, np.array([9]), np.array([0.0]), view([1]))[0]
+    # Nothing left: closed.
+    assert not g.gate(row, np.array([8]), np.array([2.0]), view([0]))[0]
+    g.reset(0)
+    assert g.seen[0] == []
+
+
+def identity_attacker(timing, budget, horizon):
+    import gymnasium as gym
+    import torch
+
+    from jamrl.attack import Attacker
+    from jamrl.noise import make_noise
+    from jamrl.victims import TorchVictim
+
+    space = gym.spaces.Box(-100.0, 100.0, (2,))
+    victim = TorchVictim(torch.nn.Identity(), "q", space, gym.spaces.Discrete(2))
+    return Attacker(victim, timing, make_noise("zero"), space, horizon, budget, n_envs=2)
+
+
+def run_attacker(attacker, obs_seq):
+    """Feed both rows the same observations; per row, the potentials of the attacked frames."""
+    for row in range(2):
+        attacker.reset(row, seed=row)
+    hit = [[], []]
+    for t, obs in enumerate(obs_seq):
+        d = attacker(np.stack([obs, obs]), np.arange(2), np.full(2, t))
+        for row in range(2):
+            if d.attacked[row]:
+                hit[row].append(float(d.potential[row]))
+    return hit
+
+
+def test_quantile_spends_the_budget_where_the_potential_is_highest():
+    rng = np.random.default_rng(0)
+    horizon, budget = 200, 20
+    gaps = rng.exponential(1.0, horizon)
+    obs_seq = [np.array([g, 0.0], np.float32) for g in gaps]
+    c = np.tanh(gaps / 2)
+    first = run_attacker(identity_attacker(Lin(beta=0.0), budget, horizon), obs_seq)
+    quant = run_attacker(
+        identity_attacker(Lin(beta=0.0, spend="quantile"), budget, horizon), obs_seq
+    )
+    assert len(first[0]) == budget and first[0] == first[1]
+    assert quant[0] == quant[1]  # rows are independent and deterministic
+    assert budget * 0.6 <= len(quant[0]) <= budget  # about H frames, never more
+    assert np.mean(quant[0]) > np.mean(first[0])
+    assert np.mean(quant[0]) > np.quantile(c, 0.8)  # mostly the top of the episode
+    # beta still applies: nothing at or below it is attacked
+    high = run_attacker(
+        identity_attacker(Lin(beta=0.9, spend="quantile"), budget, horizon), obs_seq
+    )
+    assert all(x > 0.9 for x in high[0])
+
+
+def test_quantile_without_a_budget_is_first():
+    obs_seq = [np.array([g, 0.0], np.float32) for g in np.linspace(0, 3, 50)]
+    first = run_attacker(identity_attacker(Lin(beta=0.3), None, 50), obs_seq)
+    quant = run_attacker(identity_attacker(Lin(beta=0.3, spend="quantile"), None, 50), obs_seq)
+    assert first == quant and len(first[0]) > 0
+
+
+def test_quantile_state_resets_per_episode():
+    obs_seq = [np.array([g, 0.0], np.float32) for g in np.linspace(3, 0, 40)]
+    attacker = identity_attacker(Lin(beta=0.0, spend="quantile"), 4, 40)
+    once = run_attacker(attacker, obs_seq)
+    again = run_attacker(attacker, obs_seq)  # reset() clears the potentials seen
+    assert once == again

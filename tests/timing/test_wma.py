@@ -69,10 +69,61 @@ def test_wma_potential_float32_q_of_150_is_finite_and_correct():
         (log(0.9, 0.1), [0.1, 0.9], 0.0),
     ],
 )
-def test_wma_potential_policy_footnote_by_hand(log_w, pi, expected):
+def test_wma_potential_policy_footnote_literal_by_hand(log_w, pi, expected):
     logits = np.log(np.array([pi])) + 7.0  # logits: log-probabilities up to a constant
-    assert wma_potential(log_w, logits, "policy")[0] == pytest.approx(expected, abs=1e-12)
-    assert wma_potential(log_w, logits - 7.0, "policy")[0] == pytest.approx(expected, abs=1e-12)
+    for z in (logits, logits - 7.0):
+        c = wma_potential(log_w, z, "policy", policy_reading="literal")
+        assert c[0] == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("log_w", "pi", "expected"),
+    [
+        (log(0.5, 0.5), [0.9, 0.1], 0.8),  # p ∝ w pi = (.45, .05) -> (.9, .1)
+        (log(0.5, 0.3, 0.2), [0.2, 0.3, 0.5], (0.10 - 0.09) / 0.29),  # w pi = (.1, .09, .1)
+        (log(5, 3, 2), [0.2, 0.3, 0.5], (0.10 - 0.09) / 0.29),  # w is normalised first
+        (log(0.25, 0.25, 0.25, 0.25), [0.4, 0.3, 0.2, 0.1], 0.3),  # uniform w: Lin's spread
+        (log(0.9, 0.1), [0.1, 0.9], 0.0),
+        (log(0.5, 0.5), [1 - 1e-12, 1e-12], 1 - 2e-12),  # stays below 1 in float64
+    ],
+)
+def test_wma_potential_policy_normalised_by_hand(log_w, pi, expected):
+    logits = np.log(np.array([pi])) + 7.0
+    for z in (logits, logits - 7.0, logits.astype(np.float32)):
+        c = wma_potential(log_w, z, "policy")  # the default reading
+        assert c[0] == pytest.approx(expected, abs=1e-6 if z.dtype == np.float32 else 1e-12)
+    assert wma_potential(log_w, logits, "policy", "normalised")[0] == pytest.approx(expected)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    d=st.integers(2, 6),
+    seed=st.integers(0, 2**31),
+    scale=st.sampled_from([0.1, 1.0, 10.0]),
+)
+def test_normalised_reading_is_the_literal_one_renormalised(d, seed, scale):
+    """normalised = literal / sum_a w_a pi_a >= literal; and the literal one stays <= max w."""
+    rng = np.random.default_rng(seed)
+    log_w = np.log(rng.dirichlet(np.ones(d), size=3))
+    logits = rng.normal(0, scale, (3, d))
+    lit = wma_potential(log_w, logits, "policy", "literal")
+    norm = wma_potential(log_w, logits, "policy", "normalised")
+    w, pi = np.exp(log_w), np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(norm, lit / (w * pi).sum(axis=1), rtol=1e-9, atol=1e-12)
+    assert (norm >= lit - 1e-12).all() and (lit <= w.max(axis=1) + 1e-12).all()
+
+
+def test_the_reading_changes_nothing_for_a_value_based_victim():
+    q = np.array([[0.0, 2.0, 1.0]])
+    log_w = log(0.2, 0.3, 0.5)
+    expected = wma_potential(log_w, q, "q")
+    for reading in ("literal", "normalised"):
+        assert wma_potential(log_w, q, "q", reading)[0] == expected[0]
+        t = WMA(beta=0.3, policy_reading=reading)
+        t.start(1, 3, "q", horizon=8)
+        t.reset(0, seed=0)
+        uniform = wma_potential(np.full((1, 3), -math.log(3)), q, "q")[0]
+        assert t.decide(np.array([0]), np.array([0]), q)[1][0] == pytest.approx(uniform)
 
 
 # --- Algorithm 1, step 12 -------------------------------------------------------------------
@@ -112,18 +163,63 @@ def test_wma_timing_sequence_by_hand():
     assert c[0] == pytest.approx(0.0, abs=1e-12) and not attack[0]
 
 
-def test_wma_policy_timing_feeds_log_probs_to_the_update():
-    t = WMA(beta=0.3)
+@pytest.mark.parametrize("reading", ["literal", "normalised"])
+def test_wma_policy_timing_feeds_log_probs_to_the_update(reading):
+    t = WMA(beta=0.3, policy_reading=reading)
     t.start(1, 2, "policy", horizon=8)
     t.reset(0, seed=0)
     eta = t.eta
     row, step = np.array([0]), np.array([0])
     attack, c = t.decide(row, step, np.log([[0.9, 0.1]]))
-    assert c[0] == pytest.approx(0.4) and attack[0]
+    assert c[0] == pytest.approx(0.4 if reading == "literal" else 0.8) and attack[0]
     w = np.array([0.9**-eta, 0.1**-eta])  # w_a ∝ exp(-eta log pi_a)
     w /= w.sum()
     _, c = t.decide(row, step + 1, np.log([[0.5, 0.5]]))
-    assert c[0] == pytest.approx(0.5 * (w[1] - w[0]))
+    # pi uniform: literal 0.5 (w1 - w0); normalised (w1 - w0) / (w0 + w1) = w1 - w0
+    assert c[0] == pytest.approx((0.5 if reading == "literal" else 1.0) * (w[1] - w[0]))
+
+
+def test_the_default_reading_is_normalised_and_fires_where_the_literal_cannot():
+    """4 actions, uniform weights: the literal c is at most 1/4 < beta = 0.3 (the paper's)."""
+    assert WMA().policy_reading == "normalised"
+    confident = np.log([[0.97, 0.01, 0.01, 0.01]])
+    fired = {}
+    for reading in ("literal", "normalised"):
+        t = WMA(beta=0.3, policy_reading=reading)
+        t.start(1, 4, "policy", horizon=100)
+        t.reset(0, seed=0)
+        fired[reading] = bool(t.decide(np.array([0]), np.array([0]), confident)[0][0])
+    assert fired == {"literal": False, "normalised": True}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    kind=st.sampled_from(["q", "policy"]),
+    reading=st.sampled_from(["literal", "normalised"]),
+    d=st.integers(2, 8),
+    steps=st.integers(1, 12),
+    scale=st.sampled_from([0.5, 3.0, 40.0]),
+    seed=st.integers(0, 2**31),
+)
+def test_scalar_and_batched_paths_agree(kind, reading, d, steps, scale, seed):
+    """One row goes through Python floats (``_decide_one``), several through numpy."""
+    rng = np.random.default_rng(seed)
+    prefs = rng.normal(0, scale, (steps, 3, d)).astype(np.float32)
+    one = [WMA(beta=0.3, policy_reading=reading) for _ in range(3)]
+    many = WMA(beta=0.3, policy_reading=reading)
+    many.start(3, d, kind, horizon=50)
+    for r, t in enumerate(one):
+        t.start(1, d, kind, horizon=50)
+        t.reset(0, seed=r)
+        many.reset(r, seed=r)
+    for s in range(steps):
+        a_many, c_many = many.decide(np.arange(3), np.full(3, s), prefs[s])
+        for r, t in enumerate(one):
+            a_one, c_one = t.decide(np.array([0]), np.array([s]), prefs[s, r : r + 1])
+            assert c_one[0] == pytest.approx(c_many[r], rel=1e-9, abs=1e-12)
+            if abs(c_many[r] - 0.3) > 1e-9:
+                assert a_one[0] == a_many[r]
+    np.testing.assert_allclose(many.log_w, np.vstack([t.log_w for t in one]), atol=1e-9)
 
 
 def test_wma_rows_are_independent_and_reset_restarts_weights():
@@ -157,9 +253,19 @@ def test_wma_validates_and_builds_by_name():
         WMA().start(1, None, "continuous", horizon=10)
     t = make_timing("wma", beta=0.2)
     assert isinstance(t, WMA) and t.beta == 0.2 and t.needs_preferences
-    assert t.params() == {"beta": 0.2, "carry_weights": False}
+    assert t.params() == {
+        "beta": 0.2,
+        "carry_weights": False,
+        "policy_reading": "normalised",
+        "spend": "first",
+    }
     with pytest.raises(TypeError, match="eps"):
         make_timing("wma", beta=0.2, eps=0.1)
+    assert make_timing("wma", policy_reading="literal").params()["policy_reading"] == "literal"
+    with pytest.raises(ValueError, match="policy_reading"):
+        WMA(policy_reading="renormalised")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="spend"):
+        WMA(spend="last")  # type: ignore[arg-type]
 
 
 # --- Proposition 1 --------------------------------------------------------------------------

@@ -13,14 +13,30 @@ from jamrl.cli.progress import progress_bar
 from jamrl.noise import NOISES
 from jamrl.timing import TIMINGS
 
-FLAGS = {"--beta": "beta", "--temperature": "temperature", "--eps": "eps", "--sigma": "sigma"}
+CALIBRATED_TIMINGS = ("lin", "wma")
+"""The timings whose beta ``--rate`` calibrates (as ``jamrl.timing.calibrate``; kept here so
+that ``--help`` does not import the evaluation stack)."""
+
+FLAGS = {
+    "--beta": "beta",
+    "--temperature": "temperature",
+    "--spend": "spend",
+    "--policy-reading": "policy_reading",
+    "--eps": "eps",
+    "--sigma": "sigma",
+}
 """Attack flags and the timing or noise parameter each one sets."""
+
+RATE_FLAGS = ("--rate", "--calibration-episodes")
+"""Flags of a rate-matched threshold (``jamrl.timing.calibrate``): lin and wma only."""
 
 
 def applicable_flags(timing: str, noise: str) -> list[str]:
     """The attack flags that the timing or the noise takes (``--budget`` always applies)."""
     takes = {*TIMINGS[timing].parameter_names(), *NOISES[noise].parameter_names()}
     flags = ["--budget", *(f for f, p in FLAGS.items() if p in takes)]
+    if timing in CALIBRATED_TIMINGS:
+        flags += RATE_FLAGS
     return [*flags, "--adversary"] if timing == "pepg" else flags
 
 
@@ -50,8 +66,33 @@ def attack(
         int | None, typer.Option(help="Max attacked frames per episode (random: H, default 40).")
     ] = None,
     beta: Annotated[float | None, typer.Option(help="lin / wma threshold (default 0.3).")] = None,
+    rate: Annotated[
+        float | None,
+        typer.Option(
+            help="lin / wma: a target attack rate in (0, 1) instead of --beta; beta is "
+            "calibrated on seeds 900000+i, disjoint from the evaluation seeds."
+        ),
+    ] = None,
+    calibration_episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--calibration-episodes",
+            help="--rate: calibration seeds 900000..900000+N-1 (default 60; the search "
+            "runs on the first 20).",
+        ),
+    ] = None,
     temperature: Annotated[
         float | None, typer.Option(help="lin's softmax temperature (default 1).")
+    ] = None,
+    spend: Annotated[
+        str | None,
+        typer.Option(help="lin / wma with --budget: first (default) or quantile."),
+    ] = None,
+    policy_reading: Annotated[
+        str | None,
+        typer.Option(
+            "--policy-reading", help="wma on a policy victim: normalised (default) or literal."
+        ),
     ] = None,
     eps: Annotated[
         float | None, typer.Option(help="l-inf size of fgsm / uniform (default 0.3).")
@@ -74,8 +115,24 @@ def attack(
     from jamrl.evaluation import evaluate
     from jamrl.specs import load_victim
 
-    given = {"--beta": beta, "--temperature": temperature, "--eps": eps, "--sigma": sigma}
-    check_flags(timing, noise, {**given, "--adversary": adversary})
+    given = {
+        "--beta": beta,
+        "--temperature": temperature,
+        "--spend": spend,
+        "--policy-reading": policy_reading,
+        "--eps": eps,
+        "--sigma": sigma,
+    }
+    rate_given = {"--rate": rate, "--calibration-episodes": calibration_episodes}
+    check_flags(timing, noise, {**given, **rate_given, "--adversary": adversary})
+    if rate is not None and beta is not None:
+        raise UsageError("give --rate or --beta, not both: --rate calibrates beta")
+    if rate is None and calibration_episodes is not None:
+        raise UsageError("--calibration-episodes applies only with --rate")
+    if rate is not None and not 0.0 < rate < 1.0:
+        raise UsageError(f"--rate must be in (0, 1) (a share of frames), got {rate}")
+    if calibration_episodes is not None and calibration_episodes < 1:
+        raise UsageError(f"--calibration-episodes must be >= 1, got {calibration_episodes}")
     if timing == "pepg" and adversary is None:
         raise UsageError("--timing pepg needs --adversary PATH or zoo:NAME (see `jamrl zoo`)")
     if budget is not None and budget < 0:
@@ -89,13 +146,47 @@ def attack(
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:
         params["adversary"] = adversary
+    AttackSpec(timing, noise, budget, params)  # a bad parameter fails before calibrating
+    calibration = None
+    if rate is not None:
+        from jamrl.timing.calibrate import (
+            CALIBRATION_EPISODES,
+            CALIBRATION_REFINE_EPISODES,
+            calibrate_beta,
+        )
+
+        n_cal = calibration_episodes or CALIBRATION_REFINE_EPISODES
+        calibration = calibrate_beta(
+            agent,
+            env,
+            timing,
+            noise,
+            rate,
+            budget,
+            episodes=min(CALIBRATION_EPISODES, n_cal),  # the search
+            refine_episodes=n_cal,  # the refinement, and the seeds reported
+            params=params,
+            n_envs=n_envs,
+        )
+        params["beta"] = calibration.beta
     spec = AttackSpec(timing, noise, budget, params)
     with progress_bar(spec.label) as update:
         result = evaluate(
             agent, env, spec, episodes=episodes, seed=seed, n_envs=n_envs, progress=update
         )
     row = {"env": env, "victim": victim, **result.to_dict()}
+    if calibration is not None:
+        row["calibration"] = calibration.to_dict()
     if as_json:
         sys.stdout.write(json.dumps(row) + "\n")
-    else:
-        console.print(result_table([row], f"{env} · {victim}"))
+        return
+    console.print(result_table([row], f"{env} · {victim}"))
+    if calibration is not None:
+        first, last = calibration.seeds[0], calibration.seeds[-1]
+        target, achieved = calibration.target_rate, calibration.achieved_rate
+        console.print(
+            f"calibrated beta = {calibration.beta:.6g} for a target rate of "
+            f"{100 * target:.1f}%: {100 * achieved:.1f}% of frames on "
+            f"calibration seeds {first}-{last}, {100 * result.attack_rate:.1f}% on the "
+            f"evaluation seeds {seed}-{seed + episodes - 1}"
+        )

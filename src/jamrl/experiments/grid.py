@@ -15,6 +15,8 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     noises = ["zero", "fgsm"]
     budgets = ["none", 10, 40]            # attacked frames per episode; "none": no cap
     betas = [0.3]                         # for the timings that take a threshold
+    # rates = [0.05, 0.1]                 # or: target attack rates for lin / wma (beta
+    #                                     # calibrated per cell on seeds 900000 + i)
     seeds = [0]                           # base seeds; episode i uses seed + i
     episodes = 5
     n_envs = 5                            # environments stepped together in a cell
@@ -35,12 +37,15 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from jamrl.attack import AttackSpec
 from jamrl.errors import GridError
 from jamrl.manifest import entry_paths
 from jamrl.specs import adversary_fingerprint, entry_env, parse_victim, victim_fingerprint
+
+if TYPE_CHECKING:
+    from jamrl.timing.calibrate import Calibration
 
 if sys.version_info >= (3, 11):  # pragma: no cover - the branch depends on the interpreter
     import tomllib
@@ -67,6 +72,7 @@ KEYS = (
     "noises",
     "budgets",
     "betas",
+    "rates",
     "seeds",
     "episodes",
     "n_envs",
@@ -75,6 +81,19 @@ KEYS = (
 
 
 Params = tuple[tuple[str, Any], ...]
+
+RATE = "rate"
+"""The parameter of a rate-matched cell: its target attack rate (the ``rates`` axis)."""
+RATE_TIMINGS = ("lin", "wma")
+"""The timings a ``rates`` axis applies to (those with a threshold beta to calibrate)."""
+CALIBRATION: dict[str, Any] = {
+    "seed": 900_000,
+    "episodes": 20,
+    "refine_episodes": 60,
+    "tol": 0.004,
+}
+"""How a rate cell's beta is calibrated (``jamrl.timing.calibrate``); part of its key."""
+_CALIBRATIONS: dict[tuple[str, str], Calibration] = {}
 
 
 @dataclass(frozen=True)
@@ -113,8 +132,11 @@ class Cell:
     missing: str | None = None
 
     def config(self) -> dict[str, Any]:
-        """Everything that decides an episode's outcome, besides its seed."""
-        return {
+        """Everything that decides an episode's outcome, besides its seed.
+
+        A rate-matched cell adds how its beta is calibrated (``CALIBRATION``).
+        """
+        out = {
             "env": self.env,
             "victim": self.victim,
             "timing": self.timing,
@@ -124,6 +146,9 @@ class Cell:
             "env_kwargs": dict(self.env_kwargs),
             "fingerprint": dict(self.fingerprint),
         }
+        if self.param(RATE) is not None:
+            out["calibration"] = dict(CALIBRATION)
+        return out
 
     @property
     def key(self) -> str:
@@ -142,16 +167,65 @@ class Cell:
     def param(self, name: str, default: Any = None) -> Any:
         return dict(self.params).get(name, default)
 
+    @property
+    def rate(self) -> float | None:
+        """The target attack rate of a rate-matched cell (its beta is calibrated), or None."""
+        value = self.param(RATE)
+        return None if value is None else float(value)
+
+    def calibration(self) -> Calibration | None:
+        """The calibrated beta of a rate-matched cell, or None for any other cell.
+
+        Runs ``calibrate_beta`` on the calibration seeds (900000 + i, disjoint from
+        the cell's seeds) the first time a process asks, then keeps it: the
+        calibration is deterministic, so every worker finds the same beta.
+        """
+        rate = self.rate
+        if rate is None or not self.attacked:
+            return None
+        ident = (self.key, self.victim)
+        if ident not in _CALIBRATIONS:
+            from jamrl.specs import load_victim
+            from jamrl.timing.calibrate import calibrate_beta
+
+            rest = {k: v for k, v in self.params if k != RATE}
+            _CALIBRATIONS[ident] = calibrate_beta(
+                load_victim(self.victim),
+                self.env,
+                self.timing,
+                self.noise,
+                rate,
+                self.budget,
+                episodes=CALIBRATION["episodes"],
+                refine_episodes=CALIBRATION["refine_episodes"],
+                seed=CALIBRATION["seed"],
+                tol=CALIBRATION["tol"],
+                params=rest,
+                env_kwargs=dict(self.env_kwargs),
+            )
+        return _CALIBRATIONS[ident]
+
     def attack_spec(self) -> AttackSpec | None:
-        """The ``AttackSpec`` of this cell, or None for a clean cell."""
+        """The ``AttackSpec`` of this cell, or None for a clean cell.
+
+        A rate-matched cell's spec carries its calibrated beta (``calibration``).
+        """
         if not self.attacked:
             return None
-        return AttackSpec(self.timing, self.noise, self.budget, self.params)
+        cal = self.calibration()
+        if cal is None:
+            return AttackSpec(self.timing, self.noise, self.budget, self.params)
+        params = {**{k: v for k, v in self.params if k != RATE}, "beta": cal.beta}
+        return AttackSpec(self.timing, self.noise, self.budget, params)
 
     @property
     def label(self) -> str:
         if not self.attacked:
             return NO_ATTACK
+        if self.rate is not None:  # named by its target: the beta is found when it runs
+            budget = "" if self.budget is None else f"/H={self.budget}"
+            extra = "".join(f"/{k}={v}" for k, v in self.params)
+            return f"{self.timing}/{self.noise}{budget}{extra}"
         spec = self.attack_spec()
         assert spec is not None
         return spec.label
@@ -237,7 +311,12 @@ def accepted_params(timing: str, noise: str, params: Mapping[str, Any]) -> dict[
     if timing == NO_ATTACK:
         return {}
     names = _timing_params(timing) | _noise_params(noise)
-    return {k: v for k, v in params.items() if k in names and v is not None}
+    if timing in RATE_TIMINGS:
+        names |= {RATE}
+    kept = {k: v for k, v in params.items() if k in names and v is not None}
+    if kept.get(RATE) is not None:
+        kept.pop("beta", None)  # a rate cell's beta is calibrated, not given
+    return kept
 
 
 def _timing_params(timing: str) -> set[str]:
@@ -296,6 +375,16 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
     ]
     budgets = [_budget(b, i) for i, b in enumerate(_list(data, "budgets", ["none"]))]
     betas = [_beta(b, i) for i, b in enumerate(_list(data, "betas", [0.3]))]
+    rates: list[float | None] = [None]
+    if "rates" in data:
+        if "betas" in data:
+            raise GridError("rates: give rates or betas, not both (a rate calibrates beta)")
+        rates = [_rate(r, i) for i, r in enumerate(_list(data, "rates", None))]
+        if not any(t in RATE_TIMINGS for t in timings):
+            raise GridError(
+                f"rates: only {' and '.join(RATE_TIMINGS)} take a target rate; "
+                f"the grid's timings are {', '.join(timings)}"
+            )
     seeds = [_int(s, f"seeds[{i}]", 0) for i, s in enumerate(_list(data, "seeds", [0]))]
     episodes = _int(data.get("episodes", 10), "episodes", 1)
     n_envs = _int(data.get("n_envs", DEFAULT_N_ENVS), "n_envs", 1)
@@ -308,6 +397,8 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             raise GridError(f"params.{k}: must be a number or a string")
         if k == "beta":
             raise GridError("params.beta: use the betas axis")
+        if k == RATE:
+            raise GridError("params.rate: use the rates axis")
     takers = set().union(*(_timing_params(t) for t in timings), *(_noise_params(n) for n in noises))
     for k in params:
         if k not in takers:
@@ -327,9 +418,18 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             raise GridError(f"victims[{i}]: {victim} names no env of its own; give envs = [...]")
         pairs.append((env or "unknown", victim))
     cells = [
-        make_cell(env, victim, timing, noise, budget, {**params, "beta": beta}, seed, episodes)
-        for (env, victim), seed, timing, noise, budget, beta in itertools.product(
-            pairs, seeds, timings, noises, budgets, betas
+        make_cell(
+            env,
+            victim,
+            timing,
+            noise,
+            budget,
+            {**params, "beta": beta, RATE: rate},
+            seed,
+            episodes,
+        )
+        for (env, victim), seed, timing, noise, budget, beta, rate in itertools.product(
+            pairs, seeds, timings, noises, budgets, betas, rates
         )
     ]
     return Grid(cells, name=name, n_envs=n_envs, budgets=budgets)
@@ -382,6 +482,14 @@ def _beta(value: Any, i: int) -> float:
         raise GridError(f"betas[{i}]: must be a number in [0, 1], got {value!r}")
     if not 0.0 <= float(value) <= 1.0:
         raise GridError(f"betas[{i}]: must be in [0, 1] (the paper uses 0.3), got {value}")
+    return float(value)
+
+
+def _rate(value: Any, i: int) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise GridError(f"rates[{i}]: must be a number in (0, 1), got {value!r}")
+    if not 0.0 < float(value) < 1.0:
+        raise GridError(f"rates[{i}]: must be in (0, 1) (a share of frames), got {value}")
     return float(value)
 
 

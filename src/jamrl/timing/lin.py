@@ -1,13 +1,23 @@
-"""Lin et al. (2017)'s strategically-timed attack: strike when the victim cares."""
+"""Lin et al. (2017)'s strategically-timed attack: strike when the victim cares.
+
+Also home of ``QuantileSpend``, the budget-aware gate that ``lin`` and ``wma``
+share (``spend="quantile"``).
+"""
 
 from __future__ import annotations
 
-from typing import ClassVar
+import bisect
+from typing import ClassVar, Literal
 
 import numpy as np
 
-from jamrl.timing.base import Timing, softmax_spread
+from jamrl.timing.base import BlackBoxView, Timing, softmax_spread
 from jamrl.types import PreferenceKind
+
+Spend = Literal["first", "quantile"]
+SPENDS: tuple[str, ...] = ("first", "quantile")
+"""How a threshold timing spends a budget of H frames: on its first H flags, or on the
+flags whose potential is in the top H / T of the potentials it has seen this episode."""
 
 
 def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 1.0) -> np.ndarray:
@@ -15,12 +25,89 @@ def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 
 
     For a policy victim (``prefs`` are log-probabilities) ``p`` is the policy's
     own action distribution, as Lin et al. do for A3C; the temperature is unused.
+    Computed in float64 whatever the victim's dtype: a confident policy's float32
+    spread rounds to exactly 1.0 on most frames, and those ties would make a
+    threshold unable to pick a fraction of them (rate calibration).
     """
-    return softmax_spread(prefs if kind == "policy" else prefs / temperature)
+    z = np.asarray(prefs, np.float64)
+    return softmax_spread(z if kind == "policy" else z / temperature)
+
+
+def check_spend(spend: str) -> None:
+    if spend not in SPENDS:
+        raise ValueError(f"spend must be one of {', '.join(SPENDS)}, got {spend!r}")
+
+
+class QuantileSpend:
+    """The ``spend="quantile"`` gate: keep a budget for the frames where c is highest.
+
+    With a budget of H frames an episode, "first" (Algorithm 1 step 10 held to the
+    budget) attacks the first H frames with ``c > beta`` and then nothing, however
+    high c climbs later. The gate instead lets a flagged frame through only when
+    its potential is in the top fraction ``f`` of the potentials seen so far this
+    episode, with
+
+        ``f = remaining budget / remaining steps = (H - spent) / (T - t)``,
+
+    the share of the rest of the episode the budget can still cover. The online
+    quantile estimator is the plug-in rank: with ``n`` earlier potentials this
+    episode, of which ``k`` are ``>= c``, the frame passes when
+    ``(k + 1) / (n + 1) <= f`` (ties count against the frame, so a run of equal
+    potentials is not all spent). Early in an episode ``n`` is small and only a
+    potential above all ``1/f - 1`` earlier ones passes, a natural warm-up;
+    ``f`` grows when the episode under-spends and shrinks when it over-spends,
+    so about H frames are spent over the horizon T. When the budget covers
+    every remaining step (``f >= 1``, which includes no budget at all) the gate
+    is open and the timing behaves as "first".
+
+    State: one sorted list of potentials per row, emptied by ``reset``; the
+    remaining budget is read from the attacker's ``BlackBoxView.remaining``.
+    """
+
+    def __init__(self) -> None:
+        self.seen: list[list[float]] = []
+        self.horizon = 1
+
+    def start(self, n_envs: int, horizon: int) -> None:
+        self.seen = [[] for _ in range(n_envs)]
+        self.horizon = max(int(horizon), 1)
+
+    def reset(self, row: int) -> None:
+        self.seen[row] = []
+
+    def gate(
+        self, rows: np.ndarray, steps: np.ndarray, c: np.ndarray, view: BlackBoxView
+    ) -> np.ndarray:
+        """Which of ``rows`` may spend a frame now; records each row's potential."""
+        out = np.zeros(len(rows), bool)
+        remaining = view.remaining.tolist()
+        for i, (row, step, ci) in enumerate(
+            zip(rows.tolist(), steps.tolist(), c.tolist(), strict=True)
+        ):
+            seen = self.seen[row]
+            n = len(seen)
+            f = remaining[i] / max(self.horizon - step, 1)
+            if f >= 1.0:
+                out[i] = True
+            elif f > 0.0:
+                higher = n - bisect.bisect_left(seen, ci)  # earlier potentials >= c
+                out[i] = higher + 1 <= f * (n + 1)
+            bisect.insort(seen, ci)
+        return out
 
 
 class Lin(Timing):
     """Attack when ``c(s_t) > beta`` (Lin et al. 2017; the paper's beta = 0.3).
+
+    Args:
+        beta: the threshold (the paper's baseline uses 0.3). ``jamrl.timing.calibrate``
+            picks it for a target attack rate instead.
+        temperature: softmax temperature on Q-values (value-based victims only).
+        spend: with a budget of H frames, ``"first"`` (the default, today's and
+            ``jamrl reproduce``'s behaviour) spends it on the first H frames with
+            ``c > beta``; ``"quantile"`` spends it on frames whose c is also in
+            the top ``H / T`` of the episode's potentials so far (``QuantileSpend``).
+            Without a budget the two are the same.
 
     Example:
         >>> import numpy as np
@@ -32,13 +119,28 @@ class Lin(Timing):
     name: ClassVar[str] = "lin"
     needs_preferences: ClassVar[bool] = True
 
-    def __init__(self, beta: float = 0.3, temperature: float = 1.0) -> None:
+    def __init__(self, beta: float = 0.3, temperature: float = 1.0, spend: Spend = "first") -> None:
         if not 0.0 <= beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {beta}")
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self.beta, self.temperature = beta, temperature
+        check_spend(spend)
+        self.beta, self.temperature, self.spend = beta, temperature, spend
+        # The quantile gate reads the remaining budget from the attacker's view.
+        self.__dict__["needs_view"] = spend == "quantile"
+        self._spend = QuantileSpend()
+
+    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
+        super().start(n_envs, n_actions, kind, horizon)
+        self._spend.start(n_envs, horizon)
+
+    def reset(self, row: int, seed: int) -> None:
+        if self.spend == "quantile":
+            self._spend.reset(row)
 
     def decide(self, rows, steps, prefs, view=None):
         c = lin_potential(prefs, self.kind, self.temperature)
-        return c > self.beta, c
+        attack = c > self.beta
+        if self.spend == "quantile" and view is not None:
+            attack &= self._spend.gate(rows, steps, c, view)
+        return attack, c

@@ -178,7 +178,9 @@ def prefill_with_reference(
     ``seed + 1_000_000`` on, apart from training's and scoring's); time-limit ends
     are stored as truncations, so SB3 still bootstraps through them.
     """
-    import jamrl  # noqa: F401 - registers the scenarios
+    from jamrl.envs import register_scenarios
+
+    register_scenarios()
     from jamrl.envs import reference_policy
 
     act = reference_policy(env_id)
