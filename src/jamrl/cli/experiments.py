@@ -52,7 +52,7 @@ def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) ->
 
 def reproduce(
     quick: Annotated[
-        bool, typer.Option("--quick", help="3 episodes per cell and noise instead of 10.")
+        bool, typer.Option("--quick", help="3 episodes per cell and noise instead of 30.")
     ] = False,
     out: Annotated[Path, typer.Option(help="Experiment folder; a rerun into it resumes.")] = Path(
         "reproduce"

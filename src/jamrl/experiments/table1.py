@@ -1,13 +1,13 @@
 """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims.
 
 The grid: 3 scenarios x {DQN, A3C} x {Baseline, Random (H = 40), WMA,
-PEPG-ASA, Lin et al. (beta = 0.3)} x {zero, gaussian, fgsm} x 10 episodes
-(the baseline: 30 clean episodes), plus a second table that holds every timing
+PEPG-ASA, Lin et al. (beta = 0.3)} x {zero, gaussian, fgsm} x 30 episodes
+(the baseline: 90 clean episodes), plus a second table that holds every timing
 to the same budget H = 40 (the paper caps only Random and never reports how
 many frames WMA or Lin attacked). The baseline's episode i is seeded
 ``SEED + i``; the zero, gaussian and fgsm cells take the seed blocks that
-follow one another from ``SEED`` (``noise_seed``), so each timing's 30
-attacked episodes are the baseline's 30 episodes, jammed.
+follow one another from ``SEED`` (``noise_seed``), so each timing's 90
+attacked episodes are the baseline's 90 episodes, jammed.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 SEED = 2020
 """The baseline's episode i runs on seed ``SEED + i``; see ``noise_seed``."""
-FULL_EPISODES = 10
+FULL_EPISODES = 30
 QUICK_EPISODES = 3
 N_ENVS = 10
 """Environments stepped together inside a cell (batched victim inference)."""
@@ -166,7 +166,7 @@ def reproduce(
     Writes ``results.sqlite`` (the store; a rerun resumes it), ``results.csv``,
     ``table1.md``, ``fig1.png``, ``fig3.png`` and ``report.md``. Cells whose
     victim or adversary is not in the zoo (or cannot be built) are reported as
-    n/a with the reason. ``quick`` runs 3 episodes per noise instead of 10.
+    n/a with the reason. ``quick`` runs 3 episodes per noise instead of 30.
     ``curves`` adds the damage-vs-rate curves (``jamrl.experiments.damage_curves``:
     ``curves.csv``, ``curves.png``, ``curves.md``); ``quick`` always writes a small
     version of them (the Banana victims, zero-out, 5% and 10%).
