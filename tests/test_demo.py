@@ -16,7 +16,7 @@ def test_cells_cover_every_attacking_timing_and_noise_once() -> None:
     cells = demo.demo_cells()
     assert cells[0] is None  # the clean baseline comes first
     pairs = {(c.timing, c.noise) for c in cells[1:] if c is not None}
-    attacking = [t for t in TIMINGS if t not in ("never", "pepg")]
+    attacking = [t for t in TIMINGS if t not in ("never", "pepg", "oracle")]
     assert pairs == {(t, n) for t in attacking for n in NOISES}
     assert len(cells) == 1 + len(pairs)
 

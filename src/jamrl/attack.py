@@ -8,6 +8,8 @@ give the same attack whatever the batch size.
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, SupportsFloat
 
@@ -16,7 +18,7 @@ import numpy as np
 
 from jamrl.errors import JamrlError, VictimError
 from jamrl.noise import NOISES, Noise, make_noise
-from jamrl.timing import TIMINGS, BlackBoxView, Timing, check_params, make_timing
+from jamrl.timing import TIMINGS, BlackBoxView, EnvAccess, Timing, check_params, make_timing
 from jamrl.victims import Victim, as_victim, check_compatible
 
 
@@ -108,6 +110,33 @@ class Attacker:
         ss = np.random.SeedSequence(seed).spawn(2)
         self.timing.reset(row, int(ss[0].generate_state(1)[0]))
         self._rngs[row] = np.random.default_rng(ss[1])
+
+    def bind_envs(self, envs: Sequence[gym.Env[Any, Any]] | None) -> None:
+        """Hand a timing that simulates (``needs_envs``, e.g. ``oracle``) the rows' envs.
+
+        ``envs[i]`` is row ``i``'s environment, the chain the victim steps on;
+        None means they live in other processes. A no-op for other timings.
+        """
+        if not self.timing.needs_envs:
+            return
+        name = self.timing.name
+        if envs is None:
+            raise JamrlError(
+                f"timing {name!r} simulates on the environments, so they must live in this "
+                "process: use n_envs=1 or vector_mode='sync'"
+            )
+        if len(envs) != len(self.counts):
+            raise JamrlError(f"{len(envs)} environments for {len(self.counts)} attacker rows")
+        self.timing.bind_envs(EnvAccess(tuple(envs), self.victim, self.preview))
+
+    def preview(self, obs: np.ndarray, row: int) -> np.ndarray:
+        """The noisy observation an attack on ``row`` would deliver for ``obs`` (one row).
+
+        Draws from a copy of the row's noise stream, so the real attack, if it
+        follows, injects the very same noise.
+        """
+        rng = copy.deepcopy(self._rngs[row]) if self.noise.uses_rng else self._rngs[row]
+        return np.asarray(self.noise(obs[None], self.space, rng, self.victim))[0]
 
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
         """Decide and apply the attack for a batch of rows at their episode steps."""
@@ -380,6 +409,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
             victim, observation_space=env.observation_space, action_space=env.action_space
         )
         self.attacker = build_attacker(agent, env, timing, noise, budget, 1, horizon, **params)
+        self.attacker.bind_envs([env])
         self._step = 0
         self._rows = np.zeros(1, int)
         self._seeds = np.random.SeedSequence()

@@ -36,7 +36,8 @@ def cartpole_dqn(cache: Path, log: Callable[[str], None] = print) -> Path:
 
 def demo_cells() -> list[AttackSpec | None]:
     """The clean baseline, then every attacking timing x every noise."""
-    attacking = [t for t in TIMINGS if t not in ("never", "pepg")]  # pepg needs an adversary
+    # pepg needs an adversary; the oracle simulates ahead at every step (too slow for a first look)
+    attacking = [t for t in TIMINGS if t not in ("never", "pepg", "oracle")]
     return [None, *(AttackSpec(t, n) for t in attacking for n in NOISES)]
 
 

@@ -9,7 +9,7 @@ inference, and gives the same episodes as ``n_envs = 1``.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -204,6 +204,11 @@ class Batch:
 
     n: int
 
+    @property
+    def envs(self) -> Sequence[gym.Env[Any, Any]] | None:
+        """Row ``i``'s environment, or None when the rows live in other processes."""
+        return None
+
     def reset_rows(self, mask: np.ndarray, seeds: list[int | None]) -> np.ndarray:
         raise NotImplementedError
 
@@ -219,6 +224,10 @@ class _SingleEnv(Batch):
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
         self.env, self.n = env, 1
+
+    @property
+    def envs(self) -> Sequence[gym.Env[Any, Any]]:
+        return (self.env,)
 
     def reset_rows(self, mask: np.ndarray, seeds: list[int | None]) -> np.ndarray:
         obs, _ = self.env.reset(seed=seeds[0])
@@ -240,6 +249,10 @@ class _VectorBatch(Batch):
         self.venv = cls([make] * n, copy=False, autoreset_mode=AutoresetMode.DISABLED)
         self.n = n
         self._obs: np.ndarray | None = None
+
+    @property
+    def envs(self) -> Sequence[gym.Env[Any, Any]] | None:
+        return tuple(self.venv.envs) if isinstance(self.venv, SyncVectorEnv) else None
 
     def reset_rows(self, mask: np.ndarray, seeds: list[int | None]) -> np.ndarray:
         obs, _ = self.venv.reset(seed=seeds, options={"reset_mask": mask})
@@ -290,6 +303,7 @@ def run_episodes(
 
     obs = batch.reset_rows(np.ones(n, bool), [seed_of(i) for i in range(n)])
     if attacker is not None:
+        attacker.bind_envs(batch.envs)  # for a timing that simulates (oracle)
         for row in range(n):
             attacker.reset(row, _row_seed(seeds, row))
     next_episode, done_count = n, 0

@@ -203,3 +203,54 @@ def test_bad_inputs_are_rejected(env: BananaEnv) -> None:
         env.step(4)
     with pytest.raises(ValueError, match="outside the arena"):
         env.place_scene((10.0, 0.0), 0.0)
+
+
+def test_restore_replays_the_same_steps_bit_for_bit() -> None:
+    from jamrl.envs.snapshot import restore_env, snapshot_env
+
+    env = gym.make("jamrl/Banana-v0")
+    act = reference_policy("jamrl/Banana-v0")
+    env.reset(seed=4)
+    for _ in range(30):
+        env.step(act(env))
+    snap = snapshot_env(env)
+    actions, first = [], []
+    for _ in range(80):
+        actions.append(act(env))
+        first.append(env.step(actions[-1])[:4])
+    assert any(r != 0.0 for _, r, *_ in first)  # bananas respawn: the RNG is exercised
+    env.reset(seed=5)  # disturb everything, the RNG and the step limit included
+    env.step(0)
+    for _ in range(2):  # a snapshot can be restored more than once
+        restore_env(env, snap)
+        again = [env.step(a)[:4] for a in actions]
+        for (o1, r1, t1, u1), (o2, r2, t2, u2) in zip(first, again, strict=True):
+            assert np.array_equal(o1, o2) and r1 == r2 and (t1, u1) == (t2, u2)
+
+
+def test_snapshot_covers_the_time_limit() -> None:
+    from jamrl.envs.snapshot import restore_env, snapshot_env
+
+    env = gym.make("jamrl/Banana-v0", max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(0)
+    snap = snapshot_env(env)
+    for _ in range(2):
+        truncated = env.step(0)[3]
+    assert truncated
+    restore_env(env, snap)
+    assert not env.step(0)[3] and env.step(0)[3]
+
+
+def test_the_env_alone_snapshots_and_restores(env: BananaEnv) -> None:
+    for _ in range(10):
+        env.step(reference_action(env))
+    state = env.snapshot()
+    rng_draw = env.np_random.random()
+    obs = [env.step(a)[0] for a in (0, 0, 2, 0)]
+    env.reset(seed=9)
+    env.restore(state)
+    assert env.np_random.random() == rng_draw
+    env.restore(state)
+    assert all(np.array_equal(o, env.step(a)[0]) for o, a in zip(obs, (0, 0, 2, 0), strict=True))

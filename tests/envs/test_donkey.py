@@ -206,3 +206,49 @@ def test_truncates_at_its_step_limit() -> None:
         assert not (terminated or truncated)
     _, _, terminated, truncated, _ = env.step(reference_action(env))
     assert truncated and not terminated
+
+
+def _replays_bit_for_bit(env_id: str, actions: list, seed: int = 2) -> list:
+    """Step ``actions`` from a snapshot, disturb the env (new track), restore, step them again."""
+    from jamrl.envs.snapshot import restore_env, snapshot_env
+
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    for a in actions[:20]:
+        env.step(a)
+    snap = snapshot_env(env)
+    first = [env.step(a)[:4] for a in actions[20:]]
+    env.reset(seed=seed + 1)  # a new track, RNG and step limit
+    env.step(actions[0])
+    for _ in range(2):  # a snapshot can be restored more than once
+        restore_env(env, snap)
+        again = [env.step(a)[:4] for a in actions[20:]]
+        for (o1, r1, t1, u1), (o2, r2, t2, u2) in zip(first, again, strict=True):
+            assert np.array_equal(o1, o2) and r1 == r2 and (t1, u1) == (t2, u2)
+    return first
+
+
+def test_restore_replays_the_same_steps_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform(-0.3, 0.3, 1).astype(np.float32) for _ in range(60)]
+    actions += [np.ones(1, np.float32)] * 40  # steer off the road: the crash replays too
+    first = _replays_bit_for_bit("jamrl/Donkey-v0", actions)
+    assert any(t for _, _, t, _ in first)
+
+
+def test_discrete_variant_restores_bit_for_bit() -> None:
+    rng = np.random.default_rng(1)
+    _replays_bit_for_bit("jamrl/DonkeyDiscrete-v0", [int(rng.integers(3, 6)) for _ in range(70)])
+
+
+def test_the_env_alone_snapshots_and_restores() -> None:
+    env = DonkeyEnv()
+    env.reset(seed=0)
+    state = env.snapshot()
+    track = env.track
+    obs = [env.step(reference_action(env))[0] for _ in range(5)]
+    env.reset(seed=1)
+    assert env.track is not track
+    env.restore(state)
+    assert env.track is track
+    assert all(np.array_equal(o, env.step(reference_action(env))[0]) for o in obs)

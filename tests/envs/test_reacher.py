@@ -260,3 +260,52 @@ def test_render_modes_are_checked() -> None:
 def test_import_jamrl_does_not_import_mujoco() -> None:
     code = "import sys, jamrl, jamrl.envs; sys.exit('mujoco' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def _replays_bit_for_bit(env_id: str, actions: list, seed: int = 3) -> None:
+    """Step ``actions`` from a snapshot, disturb the env, restore, step them again."""
+    from jamrl.envs.snapshot import restore_env, snapshot_env
+
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    for a in actions[:20]:
+        env.step(a)
+    snap = snapshot_env(env)
+    first = [env.step(a)[:4] for a in actions[20:]]
+    env.reset(seed=seed + 1)
+    env.step(actions[0])
+    for _ in range(2):  # a snapshot can be restored more than once
+        restore_env(env, snap)
+        again = [env.step(a)[:4] for a in actions[20:]]
+        for (o1, r1, t1, u1), (o2, r2, t2, u2) in zip(first, again, strict=True):
+            assert np.array_equal(o1, o2) and r1 == r2 and (t1, u1) == (t2, u2)
+
+
+def test_restore_replays_the_same_steps_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    _replays_bit_for_bit(
+        "jamrl/Reacher-v0", [rng.uniform(-1, 1, 4).astype(np.float32) for _ in range(60)]
+    )
+
+
+def test_discrete_variant_restores_bit_for_bit() -> None:
+    rng = np.random.default_rng(1)
+    _replays_bit_for_bit("jamrl/ReacherDiscrete-v0", [int(rng.integers(81)) for _ in range(60)])
+
+
+def test_the_env_alone_snapshots_goal_steps_and_rng() -> None:
+    from jamrl.envs.reacher import ReacherEnv
+
+    env = ReacherEnv(deviation=0.3)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.ones(4, np.float32))
+    state = env.snapshot()
+    hand, draw = env.hand_position(), env.np_random.random()
+    obs = [env.step(np.full(4, -1.0, np.float32))[0] for _ in range(5)]
+    env.reset(seed=1)
+    env.restore(state)
+    assert np.array_equal(env.hand_position(), hand) and env.np_random.random() == draw
+    env.restore(state)
+    assert env.steps == 5
+    assert all(np.array_equal(o, env.step(np.full(4, -1.0, np.float32))[0]) for o in obs)

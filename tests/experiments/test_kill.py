@@ -212,7 +212,7 @@ def test_killed_inside_a_store_transaction(
 ) -> None:
     out, log = tmp_path / "out", tmp_path / "log.txt"
     marker = out / (STORE_NAME + ".paused")
-    proc = start(grid_path, out, log, pause=1.5)
+    proc = start(grid_path, out, log, pause=4.0)  # long enough to land inside on a loaded machine
     seen: list[int] = []
 
     def paused_after_a_commit() -> bool:

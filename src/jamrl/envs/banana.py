@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
+
+from jamrl.envs.snapshot import RngState, restore_rng, snapshot_rng
 
 RAY_ANGLES_DEG: tuple[float, ...] = (20.0, 90.0, 160.0, 45.0, 135.0, 70.0, 110.0)
 """Ray directions in degrees, measured from the agent's right (90 = straight ahead)."""
@@ -29,6 +32,19 @@ _OBS_SIZE = _N_RAYS * _RAY_WIDTH + 2
 FORWARD, BACKWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 
 Position = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class BananaState:
+    """A :class:`BananaEnv`'s full state (``snapshot()``): pose, momentum, bananas, RNG."""
+
+    pose: tuple[float, float, float, float, float]  # x, y, heading, speed, turn rate
+    steps: int
+    collected: tuple[int, int]  # yellow, blue
+    bananas: NDArray[np.float64]
+    kinds: NDArray[np.intp]
+    obs: NDArray[np.float32]
+    rng: RngState
 
 
 class BananaEnv(gym.Env[NDArray[np.float32], np.int64]):
@@ -206,6 +222,27 @@ class BananaEnv(gym.Env[NDArray[np.float32], np.int64]):
         kinds = np.array([YELLOW] * len(yellow) + [BLUE] * len(blue), dtype=np.intp)
         self._set_bananas(pos, kinds)
         return self._observe()
+
+    def snapshot(self) -> BananaState:
+        """The full state, RNG included: :meth:`restore` of it replays the same steps exactly."""
+        return BananaState(
+            (self.x, self.y, self.heading, self.speed, self.turn_rate),
+            self.steps,
+            (self.collected["yellow"], self.collected["blue"]),
+            self.bananas.copy(),
+            self.kinds.copy(),
+            self._obs.copy(),
+            snapshot_rng(self),
+        )
+
+    def restore(self, state: BananaState) -> None:
+        """Put the arena back as :meth:`snapshot` saw it (``state`` stays reusable)."""
+        self.x, self.y, self.heading, self.speed, self.turn_rate = state.pose
+        self.steps = state.steps
+        self.collected = {"yellow": state.collected[0], "blue": state.collected[1]}
+        self._set_bananas(state.bananas.copy(), state.kinds.copy())
+        self._obs[:] = state.obs
+        restore_rng(self, state.rng)
 
     # ----------------------------------------------------------------- sensing
     def _observe(self) -> NDArray[np.float32]:

@@ -24,7 +24,9 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-__all__ = ["DonkeyEnv", "Track", "reference_action"]
+from jamrl.envs.snapshot import RngState, restore_rng, snapshot_rng
+
+__all__ = ["DonkeyEnv", "DonkeyState", "Track", "reference_action"]
 
 FloatArray = NDArray[np.float64]
 
@@ -234,6 +236,23 @@ class _Lookup:
     width: NDArray[np.intp]
     xmax: NDArray[np.intp]
     ymax: NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class DonkeyState:
+    """A :class:`DonkeyEnv`'s full state (``snapshot()``): the car, its place on the track, RNG.
+
+    The track, its ground map and the camera's lookups are immutable between
+    resets (a reset builds new ones), so the snapshot holds them by reference.
+    """
+
+    car: tuple[float, float, float, float]  # x, y, heading, speed
+    track_state: tuple[float, float, float, int]  # cte, track_position, progress, _segment
+    steps: int
+    track: Track | None
+    ground: _GroundMap | None
+    lookups: dict[int, _Lookup]
+    rng: RngState
 
 
 class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
@@ -527,6 +546,26 @@ class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         return self._observe(self._render_camera)
 
     # ------------------------------------------------------------------ state
+
+    def snapshot(self) -> DonkeyState:
+        """The full state, RNG included: :meth:`restore` of it replays the same steps exactly."""
+        return DonkeyState(
+            (self.x, self.y, self.heading, self.speed),
+            (self.cte, self.track_position, self.progress, self._segment),
+            self.steps,
+            self.track,
+            self._map,
+            self._lookups,
+            snapshot_rng(self),
+        )
+
+    def restore(self, state: DonkeyState) -> None:
+        """Put the car (and the track it was on) back as :meth:`snapshot` saw it."""
+        self.x, self.y, self.heading, self.speed = state.car
+        self.cte, self.track_position, self.progress, self._segment = state.track_state
+        self.steps = state.steps
+        self.track, self._map, self._lookups = state.track, state.ground, state.lookups
+        restore_rng(self, state.rng)
 
     def cross_track_error(self, x: float, y: float) -> float:
         """Signed distance (m) from a world point to the centre line; positive to the left."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from importlib import resources
 from typing import Any, ClassVar
 
@@ -18,11 +19,17 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from jamrl.envs.snapshot import RngState, restore_rng, snapshot_rng
+
 # MuJoCo picks its OpenGL backend when it is imported: default to headless EGL.
 os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 
-__all__ = ["ReacherEnv", "reference_action"]
+__all__ = ["ReacherEnv", "ReacherState", "reference_action"]
+
+_PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+"""What MuJoCo must save to integrate on exactly: time, qpos, qvel, act, warm start,
+controls, applied forces, mocap poses, equality flags, userdata, plugin state."""
 
 L1 = 0.5
 """Length of the upper arm (shoulder to elbow), metres; must match ``reacher.xml``."""
@@ -45,6 +52,17 @@ _LINVEL_MAX = (L1 / 2 * _ANGVEL_MAX[0], L1 * _ANGVEL_MAX[0] + L2 / 2 * _ANGVEL_M
 def _wrap(a: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class ReacherState:
+    """A :class:`ReacherEnv`'s full state (``snapshot()``): MuJoCo's, the goal's and the RNG."""
+
+    physics: NDArray[np.float64]  # mj_getState(..., mjSTATE_INTEGRATION)
+    goal: tuple[float, ...]  # orbit_radius, goal_height, goal_speed, goal_phase, bob x3
+    steps: int
+    goal_centre: NDArray[np.float64]
+    rng: RngState
 
 
 class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
@@ -306,6 +324,40 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._place_goal()
         mujoco.mj_forward(self.model, d)  # positions, sensors and the mocap goal at the new time
         return self._observe(), self._reward(), False, self.steps >= self.max_steps, {}
+
+    def snapshot(self) -> ReacherState:
+        """The full state, RNG included: :meth:`restore` of it replays the same steps exactly."""
+        m, d = self.model, self.data
+        physics = np.empty(mujoco.mj_stateSize(m, _PHYSICS_STATE))
+        mujoco.mj_getState(m, d, physics, _PHYSICS_STATE)
+        goal = (
+            self.orbit_radius,
+            self.goal_height,
+            self.goal_speed,
+            self.goal_phase,
+            self.bob_amplitude,
+            self.bob_frequency,
+            self.bob_phase,
+        )
+        return ReacherState(physics, goal, self.steps, self._goal.copy(), snapshot_rng(self))
+
+    def restore(self, state: ReacherState) -> None:
+        """Put the arm and the goal back as :meth:`snapshot` saw them, sensors recomputed."""
+        m, d = self.model, self.data
+        mujoco.mj_setState(m, d, state.physics, _PHYSICS_STATE)
+        (
+            self.orbit_radius,
+            self.goal_height,
+            self.goal_speed,
+            self.goal_phase,
+            self.bob_amplitude,
+            self.bob_frequency,
+            self.bob_phase,
+        ) = state.goal
+        self.steps = state.steps
+        self._goal[:] = state.goal_centre
+        restore_rng(self, state.rng)
+        mujoco.mj_forward(m, d)  # positions and sensors of the restored state
 
     def render(self) -> NDArray[np.uint8] | None:
         """An RGB ``(height, width, 3)`` uint8 image from the fixed camera."""

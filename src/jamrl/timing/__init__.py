@@ -2,22 +2,24 @@
 
 ``never`` and ``always`` bound every comparison; ``random`` is the paper's
 baseline (H = 40); ``lin`` is Lin et al. (2017); ``wma`` is the paper's
-Algorithm 1. ``make_timing(name, **params)`` builds one by name.
+Algorithm 1; ``oracle`` simulates ahead to bound what any timing can do with H
+frames. ``make_timing(name, **params)`` builds one by name.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from jamrl.timing.base import BlackBoxView, Timing
+from jamrl.timing.base import BlackBoxView, EnvAccess, Timing
 from jamrl.timing.bounds import Always, Never
 from jamrl.timing.lin import Lin, lin_potential
+from jamrl.timing.oracle import Oracle
 from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, PEPGTiming, load_adversary
 from jamrl.timing.random_jamming import RandomJamming
 from jamrl.timing.wma import WMA, wma_potential, wma_update
 
 TIMINGS: dict[str, type[Timing]] = {
-    cls.name: cls for cls in (Never, Always, RandomJamming, Lin, WMA, PEPGTiming)
+    cls.name: cls for cls in (Never, Always, RandomJamming, Lin, WMA, PEPGTiming, Oracle)
 }
 
 
@@ -38,7 +40,7 @@ def make_timing(name: str, **params: Any) -> Timing:
 
     Example:
         >>> make_timing("lin", beta=0.5)
-        Lin(beta=0.5, temperature=1.0)
+        Lin(beta=0.5, temperature=1.0, spend='first')
     """
     if name not in TIMINGS:
         raise KeyError(f"unknown timing {name!r}; choose one of: {', '.join(TIMINGS)}")
@@ -54,8 +56,10 @@ __all__ = [
     "AdversaryPolicy",
     "Always",
     "BlackBoxView",
+    "EnvAccess",
     "Lin",
     "Never",
+    "Oracle",
     "PEPGTiming",
     "RandomJamming",
     "Timing",

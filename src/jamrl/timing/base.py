@@ -5,12 +5,18 @@ from __future__ import annotations
 import inspect
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from jamrl.types import PreferenceKind
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from jamrl.victims import Victim
 
 # One row of at most this many actions goes through Python floats: numpy's
 # per-call overhead (about 1 us) dwarfs the arithmetic on a handful of numbers.
@@ -70,6 +76,24 @@ class BlackBoxView:
     elapsed: np.ndarray
 
 
+@dataclass(frozen=True)
+class EnvAccess:
+    """What a simulating timing (``needs_envs``) is handed: the rows' envs, the victim, the jam.
+
+    Attributes:
+        envs: row ``i``'s environment, the very wrapper chain the victim plays
+            on, positioned where its current observation came from.
+        victim: the agent under attack.
+        jam: ``jam(obs, row)``, the noisy observation the attack would deliver on
+            ``row`` for its clean observation ``obs`` (one row, no batch axis),
+            without advancing the row's noise stream.
+    """
+
+    envs: Sequence[gym.Env[Any, Any]]
+    victim: Victim
+    jam: Callable[[np.ndarray, int], np.ndarray]
+
+
 class Timing(ABC):
     """Decides, step by step, which environments to attack.
 
@@ -82,6 +106,8 @@ class Timing(ABC):
     name: ClassVar[str]
     needs_preferences: ClassVar[bool] = False
     needs_view: ClassVar[bool] = False
+    needs_envs: ClassVar[bool] = False
+    """True for a timing that simulates on the environments (``bind_envs`` hands them over)."""
 
     @classmethod
     def parameter_names(cls) -> tuple[str, ...]:
@@ -103,6 +129,13 @@ class Timing(ABC):
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         """Allocate state for ``n_envs`` rows; ``horizon`` is the episode length T."""
         self.n_envs, self.n_actions, self.kind, self.horizon = n_envs, n_actions, kind, horizon
+
+    def bind_envs(self, access: EnvAccess) -> None:  # noqa: B027 - optional hook
+        """Receive the rows' environments, the victim and the jam (only if ``needs_envs``).
+
+        ``Attacker.bind_envs`` calls it; ``run_episodes`` and ``TimedAttack`` do
+        that before the first step.
+        """
 
     def reset(self, row: int, seed: int) -> None:  # noqa: B027 - optional hook
         """Begin a new episode on ``row``; ``seed`` seeds any randomness it uses."""

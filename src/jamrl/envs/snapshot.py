@@ -1,0 +1,229 @@
+"""Snapshots of an environment's full state, through its whole wrapper chain.
+
+The ``oracle`` timing (:mod:`jamrl.timing.oracle`) simulates a few steps ahead of
+the real episode on the very environment the victim plays on and must then put
+it back exactly: :func:`snapshot_env` saves every layer of a Gymnasium wrapper
+chain and :func:`restore_env` writes it back, so that stepping on after a restore
+gives bit-identical observations and rewards.
+
+Each layer is saved by the first of these that applies:
+
+* the layer's own ``snapshot() -> state`` / ``restore(state)`` (jamrl's three
+  scenarios define them; they cover the layer itself, not what it wraps);
+* a table of Gymnasium's stateful wrappers (``TimeLimit``'s elapsed steps,
+  ``OrderEnforcing``'s reset flag, ``PassiveEnvChecker``'s flags and data) and
+  :data:`STATELESS_WRAPPERS`, those known to hold no state
+  (:class:`jamrl.envs.discrete.DiscreteActions`);
+* an adapter for a few third-party base environments (CartPole, the demo's).
+
+Anything else raises :class:`SnapshotError` naming the layer, rather than being
+copied wholesale and silently missing state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+from jamrl.errors import JamrlError
+
+__all__ = [
+    "STATELESS_WRAPPERS",
+    "EnvSnapshot",
+    "RngState",
+    "SnapshotError",
+    "Snapshotable",
+    "check_snapshotable",
+    "restore_env",
+    "restore_rng",
+    "snapshot_env",
+    "snapshot_rng",
+]
+
+
+class SnapshotError(JamrlError):
+    """An environment (or one of its wrappers) cannot save and restore its state."""
+
+
+@runtime_checkable
+class Snapshotable(Protocol):
+    """A layer that saves and restores its own full state (RNGs included)."""
+
+    def snapshot(self) -> Any:
+        """The layer's state, as a value later ``restore`` calls must not alter."""
+        ...
+
+    def restore(self, state: Any) -> None:
+        """Put the layer back in ``state`` exactly."""
+        ...
+
+
+@dataclass(frozen=True)
+class RngState:
+    """A ``gym.Env``'s ``np_random`` (None: not drawn yet) and ``np_random_seed``."""
+
+    state: dict[str, Any] | None
+    seed: int | None
+
+
+def snapshot_rng(env: gym.Env[Any, Any]) -> RngState:
+    """The env's own generator state, without creating one if it has none yet."""
+    rng: np.random.Generator | None = env._np_random
+    # The getter builds a fresh dict on every call, and the setter copies out of one.
+    state = None if rng is None else dict(rng.bit_generator.state)
+    return RngState(state, env._np_random_seed)
+
+
+def restore_rng(env: gym.Env[Any, Any], saved: RngState) -> None:
+    """Put the env's ``np_random`` back as :func:`snapshot_rng` saw it."""
+    if saved.state is None:
+        env._np_random = None
+    else:
+        rng = env._np_random
+        if rng is None or type(rng.bit_generator).__name__ != saved.state["bit_generator"]:
+            bit_generator = getattr(np.random, saved.state["bit_generator"])()
+            rng = env._np_random = np.random.Generator(bit_generator)
+        rng.bit_generator.state = saved.state
+    env._np_random_seed = saved.seed
+
+
+# A layer's saver: what to save, and how to put it back.
+Saver = tuple[Callable[[Any], Any], Callable[[Any, Any], None]]
+
+
+def _attrs(*names: str) -> Saver:
+    """Save and restore these attributes of a wrapper (those it has: versions differ).
+
+    They are scalars or references to values that are replaced, never mutated.
+    """
+
+    def save(layer: Any) -> dict[str, Any]:
+        d = vars(layer)
+        return {n: d[n] for n in names if n in d}
+
+    def load(layer: Any, state: dict[str, Any]) -> None:
+        for n, v in state.items():
+            setattr(layer, n, v)
+
+    return save, load
+
+
+_STATELESS: Saver = (lambda layer: None, lambda layer, state: None)
+
+
+STATELESS_WRAPPERS: frozenset[str] = frozenset({"jamrl.envs.discrete.DiscreteActions"})
+"""Wrappers (by module and class name, to import nothing) that hold no state to save."""
+
+
+def _wrapper_savers() -> dict[type, Saver]:
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+
+    checker = (
+        "checked_reset",
+        "checked_step",
+        "checked_render",
+        "close_called",
+        "checked_data_reuse",
+        "_previous_data",  # the last (obs, info), for its data-reuse check
+    )
+    return {
+        TimeLimit: _attrs("_elapsed_steps"),
+        OrderEnforcing: _attrs("_has_reset"),
+        PassiveEnvChecker: _attrs(*checker),
+    }
+
+
+def _cartpole_saver() -> dict[type, Saver]:
+    from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+    def save(env: CartPoleEnv) -> tuple[Any, ...]:
+        state = None if env.state is None else np.array(env.state, copy=True)
+        return state, env.steps_beyond_terminated, snapshot_rng(env)
+
+    def load(env: CartPoleEnv, saved: tuple[Any, ...]) -> None:
+        state, env.steps_beyond_terminated, rng = saved
+        env.state = None if state is None else np.array(state, copy=True)
+        restore_rng(env, rng)
+
+    return {CartPoleEnv: (save, load)}
+
+
+_SAVERS: dict[type, Saver] = {}
+
+
+def _saver(layer: gym.Env[Any, Any], top: gym.Env[Any, Any]) -> Saver:
+    """How to save ``layer``, or a ``SnapshotError`` naming it and the env it is in."""
+    saver = _SAVERS.get(type(layer))
+    if saver is not None:
+        return saver
+    if not _SAVERS:  # first call: the known wrappers and adapters
+        _SAVERS.update(_wrapper_savers())
+        _SAVERS.update(_cartpole_saver())
+        return _saver(layer, top)
+    if isinstance(layer, Snapshotable):
+        saver = _SAVERS[type(layer)] = (type(layer).snapshot, type(layer).restore)
+        return saver
+    if f"{type(layer).__module__}.{type(layer).__qualname__}" in STATELESS_WRAPPERS:
+        saver = _SAVERS[type(layer)] = _STATELESS
+        return saver
+    spec = top.spec
+    where = f"{spec.id!r}" if spec is not None else type(top.unwrapped).__name__
+    what = "wrapper" if isinstance(layer, gym.Wrapper) else "environment"
+    raise SnapshotError(
+        f"the oracle timing simulates ahead on the victim's environment, so it needs an "
+        f"environment with snapshot()/restore(); the {what} {type(layer).__name__} in "
+        f"{where} has none (jamrl's scenarios jamrl/Banana-v0, jamrl/Donkey-v0, "
+        f"jamrl/Reacher-v0 and their discrete variants have them)"
+    )
+
+
+def _layers(env: gym.Env[Any, Any]) -> list[gym.Env[Any, Any]]:
+    layers = [env]
+    while isinstance(layers[-1], gym.Wrapper):
+        layers.append(layers[-1].env)
+    return layers
+
+
+@dataclass(frozen=True)
+class EnvSnapshot:
+    """The saved state of each layer of a wrapper chain, outermost first."""
+
+    layers: tuple[Any, ...]
+
+
+def check_snapshotable(env: gym.Env[Any, Any]) -> None:
+    """Raise ``SnapshotError`` now if some layer of ``env`` cannot be snapshotted."""
+    for layer in _layers(env):
+        _saver(layer, env)
+
+
+def snapshot_env(env: gym.Env[Any, Any]) -> EnvSnapshot:
+    """Every layer's state: the wrappers' (e.g. ``TimeLimit``'s steps) and the env's, RNGs included.
+
+    Example:
+        >>> import gymnasium as gym, jamrl
+        >>> env = gym.make("jamrl/Banana-v0")
+        >>> _ = env.reset(seed=0)
+        >>> snap = snapshot_env(env)
+        >>> a = env.step(0)[0]
+        >>> restore_env(env, snap)
+        >>> bool((env.step(0)[0] == a).all())
+        True
+    """
+    return EnvSnapshot(tuple(_saver(layer, env)[0](layer) for layer in _layers(env)))
+
+
+def restore_env(env: gym.Env[Any, Any], snap: EnvSnapshot) -> None:
+    """Put every layer of ``env`` back as :func:`snapshot_env` saw it; ``snap`` stays reusable."""
+    layers = _layers(env)
+    if len(layers) != len(snap.layers):
+        raise SnapshotError(
+            f"this snapshot has {len(snap.layers)} layers but the env has {len(layers)}: "
+            "restore a snapshot on the env it was taken from"
+        )
+    for layer, state in zip(layers, snap.layers, strict=True):
+        _saver(layer, env)[1](layer, state)

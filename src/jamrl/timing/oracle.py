@@ -1,0 +1,331 @@
+"""The oracle timing: jam where a lookahead simulation says the jam hurts most.
+
+Not an attack anyone could mount — it reads the simulator's state — but the
+yardstick of ``DESIGN.md``'s "Comparing timings fairly": with H frames, how much
+damage could *any* timing do? At each step, on each row, the oracle plays the
+next ``lookahead`` (K) steps twice on the row's own environment (saved and
+restored with :func:`jamrl.envs.snapshot.snapshot_env`): once with the current
+frame jammed by the attack's noise, once clean, the victim greedy and every later
+frame clean in both branches. The loss of jamming the frame is the clean
+branch's K-step return minus the jammed branch's, each discounted by
+``discount`` (gamma): ``sum_k gamma^k (r_k(clean) - r_k(jammed))`` over
+``k < K``. With gamma < 1 a jam that only delays a reward (a banana collected a
+few steps later) still counts, as lost time, so sparse rewards give graded
+losses to rank. A branch that ends the episode (terminated, as a car off the
+road; the clean branch running on) also forfeits the rest of the horizon: the
+clean branch's mean reward times the steps left beyond the window, so a crash
+weighs what it costs the episode, not just the window.
+
+With ``burst`` = b > 1 the oracle also plays a third branch that jams the frame
+and the b - 1 after it (a run of jams can do what no single one does: drive a
+car off the road) and takes the larger of the single jam's loss and the burst's
+loss per jammed frame. A burst the rule picks is carried on, up to b frames,
+while each frame's loss stays above ``threshold`` (the rule's pace would cut it
+short, yet it pays only as a whole). Later frames of a simulated burst reuse the
+frame's noise draw: exact for ``zero``. A frame whose jam leaves the victim's
+action unchanged has loss 0 exactly (both branches are the same trajectory: the
+envs are deterministic given their state, RNG included), so it costs no simulation.
+
+Rules for spending the budget H on the losses (``rule``):
+
+* ``"greedy"``: jam whenever the loss exceeds ``threshold`` while budget lasts.
+* ``"quantile"``: jam when the loss also reaches the online quantile of the
+  losses seen so far this episode that keeps the pace: at step t with h frames
+  left the quantile level is ``1 - h / (T - t)``, so about h of the T - t steps
+  to come pass it. When fewer frames than that have a positive loss, it jams
+  every positive one, as ``greedy`` does.
+
+The defaults (K = 40, gamma = 0.95, b = 20, ``quantile``) come from
+``benchmarks/bench_oracle.py`` on the zoo's victims, H = 40, zero noise, 10
+episodes: on Banana, plain returns (gamma = 1) leave most jams at loss 0 and
+the rules tie; gamma = 0.95 with ``quantile`` beats ``greedy``; damage grows with
+K up to 40-60 for DQN. On Donkey single jams barely hurt (the car recovers): b =
+20 with the forfeit drives the cars off the road in 10-20 frames, as the PEPG
+adversary does, and costs Banana little.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from jamrl.envs.snapshot import EnvSnapshot, check_snapshotable, restore_env, snapshot_env
+from jamrl.errors import JamrlError
+from jamrl.timing.base import BlackBoxView, EnvAccess, Timing
+from jamrl.types import PreferenceKind
+
+RULES = ("greedy", "quantile")
+
+Verdict = Literal["same", "single", "burst"]
+"""Where a frame's loss came from: the jam changes no action, the single jam, the burst."""
+
+
+def should_jam(
+    loss: float,
+    seen: np.ndarray,
+    left: int,
+    steps_left: int,
+    rule: str = "quantile",
+    threshold: float = 0.0,
+) -> bool:
+    """A rule's verdict on a frame whose jam would cost ``loss`` (see the module docstring).
+
+    Args:
+        loss: this frame's loss.
+        seen: the losses seen so far this episode, this one included.
+        left: attacked frames left in the budget (h).
+        steps_left: steps left in the episode's horizon, this one included (T - t).
+        rule: ``"greedy"`` or ``"quantile"``.
+        threshold: only a loss above it is jammed.
+
+    Example:
+        >>> seen = np.array([0.0, 3.0, 1.0, 0.0, 2.0])
+        >>> should_jam(2.0, seen, 1, 10, "greedy"), should_jam(2.0, seen, 1, 10, "quantile")
+        (True, False)
+    """
+    if not loss > threshold:
+        return False
+    rate = left / max(1, steps_left)
+    if rule == "greedy" or rate >= 1.0:
+        return True
+    return bool(loss >= np.quantile(seen, 1.0 - rate))
+
+
+@dataclass
+class _Branch:
+    """A row's clean continuation from its current real state, kept while the real run follows it.
+
+    When the real step is the branch's first (not jammed, the victim's greedy
+    action), the branch less that step is the next step's clean branch: the env
+    is deterministic given its state. So a clean branch costs one simulated step
+    per real step instead of K.
+    """
+
+    actions: list[Any]  # played at offsets 0, 1, ...
+    rewards: list[float]
+    end: EnvSnapshot | None  # the state after the last played step; None: the episode ended
+    next_action: Any  # the victim's greedy action there
+    terminated: bool = False  # the branch ended the episode by termination
+
+
+class Oracle(Timing):
+    """Jam a frame when simulating K steps ahead shows the jam costs the victim return.
+
+    See the module docstring for the loss and the two rules. The potential ``c``
+    is the loss (0 on rows with no budget left, which are not simulated). Each
+    environment is restored exactly after simulating, so the real episode
+    differs from the clean one only through the oracle's decisions. It needs the
+    rows' environments in this process (``evaluate`` with ``n_envs=1`` or
+    ``vector_mode="sync"``, or ``TimedAttack``) with ``snapshot()``/``restore()``
+    (jamrl's scenarios and CartPole), and a deterministic victim.
+
+    Args:
+        lookahead: K, the steps simulated per branch (the jammed step included).
+        rule: ``"greedy"`` or ``"quantile"``.
+        threshold: only a loss above this is jammed (``inf``: never jam).
+        discount: gamma in (0, 1], the weight of the k-th simulated reward is gamma^k.
+        burst: b, the length of the run of jams also simulated (1: single jams only).
+
+    Example:
+        >>> import gymnasium as gym, torch
+        >>> from jamrl.attack import TimedAttack
+        >>> env = TimedAttack(gym.make("CartPole-v1"), torch.nn.Linear(4, 2), "oracle", budget=5)
+        >>> _ = env.reset(seed=0)
+        >>> env.attacker.timing
+        Oracle(lookahead=40, rule='quantile', threshold=0.0, discount=0.95, burst=20)
+    """
+
+    name: ClassVar[str] = "oracle"
+    needs_view: ClassVar[bool] = True
+    needs_envs: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        lookahead: int = 40,
+        rule: str = "quantile",
+        threshold: float = 0.0,
+        discount: float = 0.95,
+        burst: int = 20,
+    ) -> None:
+        if isinstance(lookahead, bool) or int(lookahead) != lookahead or lookahead < 1:
+            raise ValueError(f"lookahead must be a whole number >= 1, got {lookahead}")
+        if rule not in RULES:
+            raise ValueError(f"rule must be one of {', '.join(RULES)}; got {rule!r}")
+        if not 0.0 < discount <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {discount}")
+        self.lookahead, self.rule, self.threshold = int(lookahead), rule, float(threshold)
+        if isinstance(burst, bool) or int(burst) != burst or burst < 1:
+            raise ValueError(f"burst must be a whole number >= 1, got {burst}")
+        self.discount, self.burst = float(discount), int(burst)
+        self._access: EnvAccess | None = None
+        self._reuse = True  # keep clean branches across steps (False: recompute, for tests)
+
+    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
+        super().start(n_envs, n_actions, kind, horizon)
+        self._losses = np.zeros((n_envs, horizon + 1))
+        self._seen = np.zeros(n_envs, int)
+        self._branches: list[_Branch | None] = [None] * n_envs
+        self._commit = np.zeros(n_envs, int)  # frames of a chosen burst still to jam
+
+    def bind_envs(self, access: EnvAccess) -> None:
+        for env in access.envs:
+            check_snapshotable(env)
+        self._access = access
+
+    def reset(self, row: int, seed: int) -> None:
+        self._seen[row] = 0
+        self._commit[row] = 0
+        self._branches[row] = None
+
+    def decide(
+        self,
+        rows: np.ndarray,
+        steps: np.ndarray,
+        prefs: np.ndarray | None,
+        view: BlackBoxView | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self._access is None:
+            raise JamrlError(
+                "the oracle timing simulates on the environments and has none: run it through "
+                "evaluate / run_episodes or TimedAttack, or call attacker.bind_envs(envs)"
+            )
+        assert view is not None
+        attack = np.zeros(len(rows), bool)
+        loss = np.zeros(len(rows))
+        for i, (row, step) in enumerate(zip(rows.tolist(), steps.tolist(), strict=True)):
+            if step > 0:
+                self._follow(row, view.last_actions[i])
+            left = int(view.remaining[i])
+            if left <= 0:
+                continue
+            loss[i], how = self._loss(row, view.obs[i], left, self.horizon - step)
+            attack[i] = self._choose(row, step, left, float(loss[i]), how)
+        return attack, loss
+
+    def jam_loss(self, row: int, obs: np.ndarray, budget: int = 1, steps_left: int = 0) -> float:
+        """Clean-branch minus jammed-branch discounted return over K steps from ``row``'s state.
+
+        With ``burst`` > 1, also the burst's loss per jammed frame (at most
+        ``budget`` frames), and the larger of the two.
+        """
+        return self._loss(row, obs, budget, steps_left)[0]
+
+    def _loss(
+        self, row: int, obs: np.ndarray, budget: int, steps_left: int
+    ) -> tuple[float, Verdict]:
+        """``jam_loss``, and its source: an unchanged action, the single jam or the burst."""
+        assert self._access is not None
+        victim, env = self._access.victim, self._access.envs[row]
+        clean = victim.act(obs[None])[0]
+        jammed = victim.act(self._access.jam(obs, row)[None])[0]
+        if np.array_equal(clean, jammed):
+            return 0.0, "same"
+        here = snapshot_env(env)
+        burst = min(self.burst, self.lookahead, budget)
+        burst_run: tuple[list[float], bool] = ([], False)
+        try:
+            jammed_run = self._rollout(env, row, jammed, 1)
+            if burst > 1:
+                restore_env(env, here)
+                burst_run = self._rollout(env, row, jammed, burst)
+            branch = self._branches[row]
+            if branch is None:
+                restore_env(env, here)
+                branch = self._branches[row] = _Branch([], [], here, clean)
+            self._extend(env, branch)
+            rewards = branch.rewards[: self.lookahead]
+            clean_ends = branch.terminated and len(branch.rewards) <= self.lookahead
+        finally:
+            restore_env(env, here)
+        clean_return = self._discounted(rewards)
+        # A branch that ends the episode (and the clean one does not) forfeits the rest of
+        # the horizon beyond the window: the clean branch's mean reward for each step left.
+        left = max(0, steps_left - len(rewards))
+        forfeit = 0.0 if clean_ends or not rewards else float(np.mean(rewards)) * left
+
+        def value(run: tuple[list[float], bool]) -> float:
+            return self._discounted(run[0]) - (forfeit if run[1] else 0.0)
+
+        burst_return = value(burst_run)
+        loss = clean_return - value(jammed_run)
+        per_frame = (clean_return - burst_return) / burst if burst > 1 else loss
+        return (per_frame, "burst") if per_frame > loss else (loss, "single")
+
+    def _rollout(
+        self, env: gym.Env[Any, Any], row: int, first: Any, jams: int
+    ) -> tuple[list[float], bool]:
+        """Rewards of K steps and whether they end the episode (terminated): ``first``,
+        then the victim's greedy actions, on frames ``1 .. jams - 1`` jammed and on
+        clean frames after them."""
+        assert self._access is not None
+        victim, jam, action, rewards = self._access.victim, self._access.jam, first, []
+        for k in range(self.lookahead):
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rewards.append(float(reward))
+            if terminated or truncated:
+                return rewards, bool(terminated)
+            if k + 1 < self.lookahead:
+                seen = jam(np.asarray(obs), row) if k + 1 < jams else np.asarray(obs)
+                action = victim.act(seen[None])[0]
+        return rewards, False
+
+    def _extend(self, env: gym.Env[Any, Any], branch: _Branch) -> None:
+        """Play the clean branch on from where it stopped until it covers K steps."""
+        assert self._access is not None
+        if branch.end is None or len(branch.rewards) >= self.lookahead:
+            return
+        victim = self._access.victim
+        restore_env(env, branch.end)
+        while len(branch.rewards) < self.lookahead:
+            action = branch.next_action
+            obs, reward, terminated, truncated, _ = env.step(action)
+            branch.actions.append(action)
+            branch.rewards.append(float(reward))
+            if terminated or truncated:
+                branch.end, branch.terminated = None, bool(terminated)
+                return
+            branch.next_action = victim.act(np.asarray(obs)[None])[0]
+        branch.end = snapshot_env(env)
+
+    def _follow(self, row: int, last_action: Any) -> None:
+        """Keep the row's clean branch if the real step just taken was its first one."""
+        branch = self._branches[row]
+        if branch is None:
+            return
+        if self._reuse and branch.actions and np.array_equal(branch.actions[0], last_action):
+            del branch.actions[0], branch.rewards[0]
+        else:
+            self._branches[row] = None
+
+    def _discounted(self, rewards: list[float]) -> float:
+        total, weight = 0.0, 1.0
+        for r in rewards:
+            total += weight * r
+            weight *= self.discount
+        return total
+
+    def _choose(self, row: int, step: int, left: int, loss: float, how: Verdict) -> bool:
+        """Record ``loss`` in the row's history and apply the rule to it.
+
+        A burst the rule chose goes on, up to b jammed frames, while each
+        frame's loss stays above ``threshold``: the rule's pace must not cut
+        short a run of jams that pays only as a whole. A frame whose jam would
+        change nothing is skipped without ending the burst (same trajectory,
+        one frame of budget saved).
+        """
+        n = min(int(self._seen[row]), self.horizon)
+        self._losses[row, n] = loss
+        self._seen[row] = n + 1
+        if self._commit[row] > 0:
+            if how == "same":
+                return False
+            if loss > self.threshold:
+                self._commit[row] -= 1
+                return True
+        seen = self._losses[row, : n + 1]
+        jam = should_jam(loss, seen, left, self.horizon - step, self.rule, self.threshold)
+        self._commit[row] = min(self.burst, left) - 1 if jam and how == "burst" else 0
+        return jam

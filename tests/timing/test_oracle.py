@@ -1,0 +1,352 @@
+"""Tests for jamrl.timing.oracle: the lookahead bound, and the hook that hands it the envs."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import jamrl  # noqa: F401  (registers the scenarios)
+from jamrl.attack import AttackSpec, TimedAttack, build_attacker
+from jamrl.envs.snapshot import SnapshotError
+from jamrl.errors import JamrlError
+from jamrl.evaluation import evaluate
+from jamrl.specs import load_victim
+from jamrl.timing import TIMINGS, Oracle, Timing, make_timing
+from jamrl.timing.oracle import should_jam
+from jamrl.victims import TorchVictim
+
+ENV = "jamrl/Banana-v0"
+T = 60  # a short horizon keeps the tests fast
+
+
+def banana(**kwargs: Any) -> gym.Env[Any, Any]:
+    return gym.make(ENV, max_episode_steps=T, **kwargs)
+
+
+def victim(seed: int = 0) -> TorchVictim:
+    torch.manual_seed(seed)
+    env = banana()
+    return TorchVictim(torch.nn.Linear(37, 4), "q", env.observation_space, env.action_space)
+
+
+class Schedule(Timing):
+    """Attack exactly at the given steps (to replay another timing's decisions)."""
+
+    name: ClassVar[str] = "schedule"
+
+    def __init__(self, steps: set[int]) -> None:
+        self.steps = steps
+
+    def decide(self, rows, steps, prefs, view=None):
+        attack = np.array([int(s) in self.steps for s in steps])
+        return attack, attack.astype(float)
+
+
+def play(env: TimedAttack, seed: int) -> tuple[list[np.ndarray], list[float], list[bool]]:
+    """One episode driven by the victim's action on each delivered observation."""
+    obs, info = env.reset(seed=seed)
+    seen, rewards, attacked = [obs], [], [info["attacked"]]
+    while True:
+        obs, reward, terminated, truncated, info = env.step(info["victim_action"])
+        seen.append(obs)
+        rewards.append(float(reward))
+        attacked.append(info["attacked"])
+        if terminated or truncated:
+            return seen, rewards, attacked
+
+
+def test_oracle_is_registered_and_simulates() -> None:
+    assert TIMINGS["oracle"] is Oracle
+    assert Oracle.needs_envs and Oracle.needs_view and not Oracle.needs_preferences
+    assert not any(cls.needs_envs for name, cls in TIMINGS.items() if name != "oracle")
+    assert make_timing("oracle", lookahead=3).params() == {
+        "lookahead": 3,
+        "rule": "quantile",
+        "threshold": 0.0,
+        "discount": 0.95,
+        "burst": Oracle().burst,
+    }
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"lookahead": 0},
+        {"lookahead": 2.5},
+        {"lookahead": True},
+        {"rule": "best"},
+        {"discount": 0.0},
+        {"discount": 1.5},
+        {"burst": 0},
+    ],
+)
+def test_bad_parameters_are_refused(kwargs: dict[str, Any]) -> None:
+    with pytest.raises(ValueError):
+        Oracle(**kwargs)
+
+
+def test_an_impossible_threshold_gives_exactly_the_clean_episode() -> None:
+    v = victim()
+    clean = play(TimedAttack(banana(), v, "never"), seed=3)
+    oracle = TimedAttack(banana(), v, "oracle", budget=40, threshold=math.inf)
+    seen, rewards, attacked = play(oracle, seed=3)
+    assert not any(attacked)
+    assert all(np.array_equal(a, b) for a, b in zip(clean[0], seen, strict=True))
+    assert clean[1] == rewards
+    spec = AttackSpec("oracle", "zero", 40, threshold=math.inf)
+    many = evaluate(v, ENV, spec, 3, seed=5, env_kwargs={"max_episode_steps": T})
+    base = evaluate(v, ENV, None, 3, seed=5, env_kwargs={"max_episode_steps": T})
+    assert np.array_equal(many.returns, base.returns) and many.attacks.sum() == 0
+
+
+def test_the_episode_depends_only_on_the_decisions() -> None:
+    """Replaying the oracle's attacked steps with a fixed schedule gives the same episode."""
+    v = load_victim("zoo:banana-dqn")  # collects bananas: jams change the return
+    oracle = TimedAttack(banana(), v, "oracle", budget=15, lookahead=10, rule="greedy")
+    seen, rewards, attacked = play(oracle, 2)
+    steps = {i for i, a in enumerate(attacked) if a}
+    assert 0 < len(steps) <= 15
+    again = play(TimedAttack(banana(), v, Schedule(steps), budget=15), 2)
+    assert again[2] == attacked and again[1] == rewards
+    assert all(np.array_equal(a, b) for a, b in zip(again[0], seen, strict=True))
+
+
+@pytest.mark.parametrize("discount", [1.0, 0.9])
+def test_the_loss_is_the_clean_minus_the_jammed_k_step_return(discount: float) -> None:
+    v, k = victim(2), 8
+    env = banana()
+    attacker = build_attacker(v, env, "oracle", "zero", 40, lookahead=k, discount=discount)
+    attacker.bind_envs([env])
+    attacker.reset(0, 0)
+    obs, _ = env.reset(seed=7)
+    zero = np.zeros_like(obs)
+    history = []
+    while v.act(obs[None])[0] == v.act(zero[None])[0]:  # find a frame the jam changes
+        history.append(v.act(obs[None])[0])
+        obs = env.step(history[-1])[0]
+    timing = attacker.timing
+    assert isinstance(timing, Oracle)
+    loss = timing.jam_loss(0, obs)
+
+    def branch(first: Any) -> float:
+        twin = banana()
+        twin.reset(seed=7)
+        for a in history:
+            twin.step(a)
+        total, a = 0.0, first
+        for i in range(k):
+            o, r, *_ = twin.step(a)
+            total += discount**i * float(r)
+            a = v.act(o[None])[0]
+        return total
+
+    expected = branch(v.act(obs[None])[0]) - branch(v.act(zero[None])[0])
+    assert loss == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    # and the env is where it was: the next step is the clean one
+    twin = banana()
+    twin.reset(seed=7)
+    for a in history:
+        twin.step(a)
+    assert np.array_equal(env.step(0)[0], twin.step(0)[0])
+
+
+def test_kept_clean_branches_give_the_losses_of_fresh_ones() -> None:
+    v = load_victim("zoo:banana-dqn")
+    runs = []
+    for reuse in (True, False):
+        env = TimedAttack(banana(), v, "oracle", budget=20, lookahead=12)
+        timing = env.attacker.timing
+        assert isinstance(timing, Oracle)
+        timing._reuse = reuse
+        _, info = env.reset(seed=4)
+        potentials = [info["potential"]]
+        for _ in range(T):
+            _, _, terminated, truncated, info = env.step(info["victim_action"])
+            potentials.append(info["potential"])
+            if terminated or truncated:
+                break
+        runs.append(potentials[:-1])  # not the decision on the final frame, which nothing sees
+    assert runs[0] == runs[1] and any(p != 0.0 for p in runs[0])
+
+
+def test_a_burst_counts_when_it_pays_more_per_frame() -> None:
+    v = load_victim("zoo:banana-dqn")
+    env = banana()
+    losses = []
+    for burst in (1, 6):
+        attacker = build_attacker(v, env, "oracle", "zero", 40, lookahead=15, burst=burst)
+        attacker.bind_envs([env])
+        attacker.reset(0, 0)
+        timing = attacker.timing
+        assert isinstance(timing, Oracle)
+        obs, _ = env.reset(seed=1)
+        row = []
+        for _ in range(30):  # the same states for both: jam_loss leaves the env as it was
+            row.append(timing.jam_loss(0, obs, budget=40))
+            obs = env.step(v.act(obs[None])[0])[0]
+        losses.append(row)
+    assert all(b >= s for s, b in zip(*losses, strict=True))
+    assert any(b > s for s, b in zip(*losses, strict=True))
+
+
+def test_a_jam_that_changes_no_action_costs_nothing() -> None:
+    class Constant(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return torch.tensor([[1.0, 0.0, 0.0, 0.0]]).expand(len(x), 4)
+
+    env = banana()
+    v = TorchVictim(Constant(), "q", env.observation_space, env.action_space)
+    spec = AttackSpec("oracle", "zero", 40, rule="greedy")
+    r = evaluate(v, ENV, spec, 1, env_kwargs={"max_episode_steps": T})
+    assert r.attacks.sum() == 0
+
+
+def test_batches_give_the_episodes_of_one_env() -> None:
+    v = victim(3)
+    spec = AttackSpec("oracle", "zero", 10, lookahead=4)
+    one = evaluate(v, ENV, spec, 3, seed=1, env_kwargs={"max_episode_steps": T})
+    three = evaluate(v, ENV, spec, 3, seed=1, n_envs=3, env_kwargs={"max_episode_steps": T})
+    assert np.array_equal(one.returns, three.returns)
+    assert np.array_equal(one.attacks, three.attacks)
+
+
+def test_the_oracle_attacks_within_its_budget_and_does_damage() -> None:
+    v = load_victim("zoo:banana-dqn")
+    clean = evaluate(v, ENV, None, 3, env_kwargs={"max_episode_steps": T})
+    spec = AttackSpec("oracle", "zero", 5, lookahead=10, rule="greedy")
+    r = evaluate(v, ENV, spec, 3, env_kwargs={"max_episode_steps": T})
+    assert r.attacks.max() <= 5
+    assert r.mean_return <= clean.mean_return
+
+
+def test_an_env_without_snapshots_is_a_clear_error() -> None:
+    env = gym.make("MountainCar-v0")
+    net = torch.nn.Linear(2, 3)
+    with pytest.raises(SnapshotError) as e:
+        TimedAttack(env, net, "oracle", budget=3)
+    assert "snapshot()/restore()" in str(e.value) and "MountainCar-v0" in str(e.value)
+    assert isinstance(e.value, JamrlError)
+    v = TorchVictim(net, "q", env.observation_space, env.action_space)
+    with pytest.raises(SnapshotError, match="MountainCar"):
+        evaluate(v, "MountainCar-v0", AttackSpec("oracle", "zero", 3), 1)
+
+
+def test_envs_in_other_processes_are_refused() -> None:
+    with pytest.raises(JamrlError, match="vector_mode='sync'"):
+        evaluate(victim(), ENV, AttackSpec("oracle"), 2, n_envs=2, vector_mode="async")
+
+
+def test_an_unbound_oracle_says_what_to_do() -> None:
+    env = banana()
+    attacker = build_attacker(victim(), env, "oracle", "zero", 5)
+    obs, _ = env.reset(seed=0)
+    attacker.reset(0, 0)
+    with pytest.raises(JamrlError, match="bind_envs"):
+        attacker(obs[None], np.zeros(1, int), np.zeros(1, int))
+
+
+def test_other_timings_ignore_the_envs() -> None:
+    env = banana()
+    attacker = build_attacker(victim(), env, "random", "zero", 5)
+    attacker.bind_envs(None)  # a no-op: random needs no environment
+
+
+def test_preview_is_the_noise_the_attack_then_injects() -> None:
+    env = banana()
+    attacker = build_attacker(victim(), env, "always", "gaussian", 5, sigma=0.3)
+    obs, _ = env.reset(seed=0)
+    attacker.reset(0, 11)
+    preview = attacker.preview(obs, 0)
+    assert not np.array_equal(preview, obs)
+    assert np.array_equal(attacker.preview(obs, 0), preview)  # the stream did not move
+    d = attacker(obs[None], np.zeros(1, int), np.zeros(1, int))
+    assert np.array_equal(d.obs[0], preview)
+
+
+def test_gaussian_noise_runs_through_the_oracle() -> None:
+    spec = AttackSpec("oracle", "gaussian", 5, lookahead=3, sigma=0.5)
+    r = evaluate(victim(5), ENV, spec, 1, env_kwargs={"max_episode_steps": 30})
+    assert r.attacks.max() <= 5
+
+
+@pytest.mark.parametrize(
+    ("loss", "left", "steps_left", "rule", "expected"),
+    [
+        (0.0, 5, 10, "greedy", False),  # nothing to gain
+        (-1.0, 5, 10, "quantile", False),
+        (0.5, 1, 100, "greedy", True),  # greedy takes any positive loss
+        (0.5, 1, 100, "quantile", False),  # below the pace's quantile
+        (3.0, 1, 100, "quantile", True),  # the largest seen
+        (0.5, 10, 10, "quantile", True),  # as many frames left as steps: jam
+    ],
+)
+def test_rules(loss: float, left: int, steps_left: int, rule: str, expected: bool) -> None:
+    seen = np.array([0.0, 0.5, 3.0, 1.0, 0.0, 2.0, loss])
+    assert should_jam(loss, seen, left, steps_left, rule) is expected
+
+
+def test_threshold_holds_for_both_rules() -> None:
+    seen = np.array([5.0])
+    assert not should_jam(5.0, seen, 10, 10, "greedy", threshold=5.0)
+    assert not should_jam(5.0, seen, 10, 10, "quantile", threshold=math.inf)
+
+
+def test_a_chosen_burst_goes_on_while_it_pays() -> None:
+    oracle = Oracle(burst=3)
+    oracle.start(1, 4, "q", horizon=1000)
+    oracle.reset(0, 0)
+    assert oracle._choose(0, 0, 40, 1.0, "burst")  # the first loss seen: the largest
+    assert oracle._choose(0, 1, 39, 0.01, "single")  # small, but the burst goes on
+    assert not oracle._choose(0, 2, 38, 0.0, "same")  # nothing to change: skipped, kept
+    assert oracle._choose(0, 3, 38, 0.01, "single")
+    assert not oracle._choose(0, 4, 37, 0.01, "single")  # 3 jams: the pace rules again
+    assert oracle._choose(0, 5, 37, 2.0, "burst")
+    assert not oracle._choose(0, 6, 36, -0.5, "single")  # a burst stops when it stops paying
+
+
+class Cliff(gym.Env[np.ndarray, np.int64]):
+    """+1 a step; action 1 walks off the cliff (terminated). Snapshots: any env can have them."""
+
+    observation_space = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        super().reset(seed=seed)
+        return np.ones(1, np.float32), {}
+
+    def step(self, action: Any) -> Any:
+        return np.ones(1, np.float32), 1.0, int(action) == 1, False, {}
+
+    def snapshot(self) -> None:
+        return None
+
+    def restore(self, state: None) -> None:
+        pass
+
+
+class Edge(torch.nn.Module):
+    """Stays on the cliff top when it sees it (obs 1), walks off blind (obs 0)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x, 1.0 - x], dim=-1)
+
+
+def test_ending_the_episode_forfeits_the_rest_of_the_horizon() -> None:
+    env = gym.wrappers.TimeLimit(Cliff(), 100)
+    v = TorchVictim(Edge(), "q", env.observation_space, env.action_space)
+    attacker = build_attacker(
+        v, env, "oracle", "zero", 5, horizon=100, lookahead=3, discount=1.0, burst=1
+    )
+    attacker.bind_envs([env])
+    attacker.reset(0, 0)
+    obs, _ = env.reset(seed=0)
+    timing = attacker.timing
+    assert isinstance(timing, Oracle)
+    assert timing.jam_loss(0, obs) == 3.0 - 1.0  # the window alone
+    # and 10 steps left: 7 beyond the window at the clean branch's 1 a step
+    assert timing.jam_loss(0, obs, steps_left=10) == 3.0 - 1.0 + 7.0
