@@ -110,6 +110,7 @@ def wrapper_vs_hand_loop(victim: Victim, env_id: str, episodes: int, repeats: in
     def hand() -> tuple[float, int]:
         env = gym.make(env_id)
         space = env.observation_space
+        assert isinstance(space, gym.spaces.Box)
         zero = np.clip(np.zeros(space.shape), space.low, space.high).astype(space.dtype)
         steps, start = 0, time.perf_counter()
         for ep in range(episodes):
