@@ -105,7 +105,9 @@ class Timing(ABC):
 
     name: ClassVar[str]
     needs_preferences: ClassVar[bool] = False
-    needs_view: ClassVar[bool] = False
+    needs_view: bool = False
+    """Reads the ``BlackBoxView``; a class default that an instance may set (lin / wma
+    need it only with ``spend="quantile"``)."""
     needs_envs: ClassVar[bool] = False
     """True for a timing that simulates on the environments (``bind_envs`` hands them over)."""
 

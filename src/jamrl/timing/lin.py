@@ -30,7 +30,7 @@ def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 
     threshold unable to pick a fraction of them (rate calibration).
     """
     z = np.asarray(prefs, np.float64)
-    return softmax_spread(z if kind == "policy" else z / temperature)
+    return softmax_spread(z if kind == "policy" or temperature == 1.0 else z / temperature)
 
 
 def check_spend(spend: str) -> None:
@@ -96,7 +96,44 @@ class QuantileSpend:
         return out
 
 
-class Lin(Timing):
+class ThresholdTiming(Timing):
+    """A timing that flags a frame when its potential c exceeds beta (Algorithm 1 step 10),
+    and spends a budget on the first flags or through ``QuantileSpend`` (``spend``).
+
+    Subclasses compute c and call ``_spent`` on their flags; ``lin`` and ``wma``.
+    """
+
+    def _init_threshold(self, beta: float, spend: Spend) -> None:
+        if not 0.0 <= beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {beta}")
+        check_spend(spend)
+        self.beta, self.spend = beta, spend
+        self.needs_view = spend == "quantile"  # the gate reads the remaining budget
+        self._spend = QuantileSpend()
+
+    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
+        super().start(n_envs, n_actions, kind, horizon)
+        self._spend.start(n_envs, horizon)
+
+    def reset(self, row: int, seed: int) -> None:
+        if self.spend == "quantile":
+            self._spend.reset(row)
+
+    def _spent(
+        self,
+        attack: np.ndarray,
+        rows: np.ndarray,
+        steps: np.ndarray,
+        c: np.ndarray,
+        view: BlackBoxView | None,
+    ) -> np.ndarray:
+        """The flags that may spend a frame under the ``spend`` rule."""
+        if self.spend == "quantile" and view is not None:
+            return attack & self._spend.gate(rows, steps, c, view)
+        return attack
+
+
+class Lin(ThresholdTiming):
     """Attack when ``c(s_t) > beta`` (Lin et al. 2017; the paper's beta = 0.3).
 
     Args:
@@ -120,27 +157,11 @@ class Lin(Timing):
     needs_preferences: ClassVar[bool] = True
 
     def __init__(self, beta: float = 0.3, temperature: float = 1.0, spend: Spend = "first") -> None:
-        if not 0.0 <= beta <= 1.0:
-            raise ValueError(f"beta must be in [0, 1], got {beta}")
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        check_spend(spend)
-        self.beta, self.temperature, self.spend = beta, temperature, spend
-        # The quantile gate reads the remaining budget from the attacker's view.
-        self.__dict__["needs_view"] = spend == "quantile"
-        self._spend = QuantileSpend()
-
-    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
-        super().start(n_envs, n_actions, kind, horizon)
-        self._spend.start(n_envs, horizon)
-
-    def reset(self, row: int, seed: int) -> None:
-        if self.spend == "quantile":
-            self._spend.reset(row)
+        self._init_threshold(beta, spend)
+        self.temperature = temperature
 
     def decide(self, rows, steps, prefs, view=None):
         c = lin_potential(prefs, self.kind, self.temperature)
-        attack = c > self.beta
-        if self.spend == "quantile" and view is not None:
-            attack &= self._spend.gate(rows, steps, c, view)
-        return attack, c
+        return self._spent(c > self.beta, rows, steps, c, view), c

@@ -139,7 +139,7 @@ class Oracle(Timing):
     """
 
     name: ClassVar[str] = "oracle"
-    needs_view: ClassVar[bool] = True
+    needs_view = True
     needs_envs: ClassVar[bool] = True
 
     def __init__(

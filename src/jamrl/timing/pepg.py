@@ -344,7 +344,7 @@ class PEPGTiming(Timing):
 
     name: ClassVar[str] = "pepg"
     needs_preferences: ClassVar[bool] = False
-    needs_view: ClassVar[bool] = True
+    needs_view = True
 
     def __init__(self, adversary: str | Path | AdversaryPolicy | None = None) -> None:
         if adversary is None:  # make_timing("pepg") without one: say what to pass
@@ -406,7 +406,7 @@ class PopulationTiming(Timing):
 
     name: ClassVar[str] = "pepg-population"
     needs_preferences: ClassVar[bool] = False
-    needs_view: ClassVar[bool] = True
+    needs_view = True
 
     def __init__(self, arch: AdversaryArch, thetas: np.ndarray) -> None:
         self.arch = arch

@@ -7,8 +7,8 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from jamrl.timing.base import SCALAR_ROW_MAX, Timing, log_softmax, softmax, softmax_spread
-from jamrl.timing.lin import QuantileSpend, Spend, check_spend
+from jamrl.timing.base import SCALAR_ROW_MAX, log_softmax, softmax, softmax_spread
+from jamrl.timing.lin import Spend, ThresholdTiming
 from jamrl.types import PreferenceKind
 
 PolicyReading = Literal["normalised", "literal"]
@@ -61,7 +61,7 @@ def wma_update(log_w: np.ndarray, revenues: np.ndarray, eta: float) -> np.ndarra
     return log_softmax(log_w - eta * revenues)
 
 
-class WMA(Timing):
+class WMA(ThresholdTiming):
     """Algorithm 1: d experts, one per action, weighted by the victim's revenues.
 
     Each step the timing computes Eq. (3)'s potential from the normalised
@@ -120,19 +120,13 @@ class WMA(Timing):
         policy_reading: PolicyReading = "normalised",
         spend: Spend = "first",
     ) -> None:
-        if not 0.0 <= beta <= 1.0:
-            raise ValueError(f"beta must be in [0, 1], got {beta}")
         if policy_reading not in POLICY_READINGS:
             raise ValueError(
                 f"policy_reading must be one of {', '.join(POLICY_READINGS)}, "
                 f"got {policy_reading!r}"
             )
-        check_spend(spend)
-        self.beta, self.carry_weights = beta, carry_weights
-        self.policy_reading, self.spend = policy_reading, spend
-        # The quantile gate reads the remaining budget from the attacker's view.
-        self.__dict__["needs_view"] = spend == "quantile"
-        self._spend = QuantileSpend()
+        self._init_threshold(beta, spend)
+        self.carry_weights, self.policy_reading = carry_weights, policy_reading
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         if n_actions is None:
@@ -140,7 +134,6 @@ class WMA(Timing):
         super().start(n_envs, n_actions, kind, horizon)
         self.eta = wma_eta(n_actions, horizon)
         self._rows = [[-math.log(n_actions)] * n_actions for _ in range(n_envs)]
-        self._spend.start(n_envs, horizon)
 
     @property
     def log_w(self) -> np.ndarray:
@@ -155,8 +148,7 @@ class WMA(Timing):
         if not self.carry_weights:
             d = len(self._rows[row])
             self._rows[row] = [-math.log(d)] * d
-        if self.spend == "quantile":
-            self._spend.reset(row)
+        super().reset(row, seed)
 
     def decide(self, rows, steps, prefs, view=None):
         if len(rows) == 1 and prefs.shape[1] <= SCALAR_ROW_MAX:
@@ -169,9 +161,7 @@ class WMA(Timing):
             for r, w in zip(rows.tolist(), new, strict=True):
                 self._rows[r] = w
             attack = c > self.beta
-        if self.spend == "quantile" and view is not None:
-            attack &= self._spend.gate(rows, steps, c, view)
-        return attack, c
+        return self._spent(attack, rows, steps, c, view), c
 
     def _decide_one(self, row: int, q: list[float]) -> tuple[np.ndarray, np.ndarray]:
         """Steps 9, 10 and 12 for one row in Python floats (the same numbers, several times
