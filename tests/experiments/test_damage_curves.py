@@ -28,7 +28,7 @@ def test_paired_interval_covers_the_mean_and_handles_degenerate_samples() -> Non
 
 
 def fake_calibrate(spec, env, timing, noise, rate):
-    return 1.0 - rate, rate  # beta goes down as the rate goes up
+    return {"beta": 1.0 - rate}, rate  # beta goes down as the rate goes up
 
 
 def test_plan_holds_random_to_the_rates_budget_and_calibrates_the_rest(victim_zip: Path) -> None:
@@ -66,7 +66,7 @@ def test_measure_pairs_each_episode_with_its_clean_twin(tmp_path: Path, victim_z
 
 
 def point(timing: str, diff: float, low: float, high: float) -> dc.CurvePoint:
-    return dc.CurvePoint("v", "E", "zero", timing, 0.05, 0.05, None, None,
+    return dc.CurvePoint("v", "E", "zero", timing, 0.05, 0.05, None, None, None,
                          10 + diff, 10 + low, 10 + high, 10.0, diff, low, high, 30)  # fmt: skip
 
 
@@ -85,7 +85,13 @@ def test_the_calibration_cache_survives_a_restart(tmp_path: Path, victim_zip: Pa
         return fake_calibrate(*args)
 
     cache = dc.CalibrationCache(tmp_path / "calibration.json", counting)
-    assert cache(str(victim_zip), "CartPole-v1", "lin", "zero", 0.1) == pytest.approx((0.9, 0.1))
+    threshold, got = cache(str(victim_zip), "CartPole-v1", "lin", "zero", 0.1)
+    assert threshold == {"beta": pytest.approx(0.9)} and got == pytest.approx(0.1)
     again = dc.CalibrationCache(tmp_path / "calibration.json", counting)
-    assert again(str(victim_zip), "CartPole-v1", "lin", "zero", 0.1) == pytest.approx((0.9, 0.1))
+    assert again(str(victim_zip), "CartPole-v1", "lin", "zero", 0.1) == (threshold, got)
     assert len(calls) == 1
+    # a threshold closer to 1 than float64 shows comes back as the log-gap it was
+    cache.put(str(victim_zip), "CartPole-v1", "wma", "zero", 0.2, {"log_gap": -90.0}, 0.21)
+    reread = dc.CalibrationCache(tmp_path / "calibration.json", counting)
+    assert reread(str(victim_zip), "CartPole-v1", "wma", "zero", 0.2) == ({"log_gap": -90.0}, 0.21)
+    assert dc.beta_of({"log_gap": -90.0}) == 1.0

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from jamrl.timing.base import SCALAR_ROW_MAX, log_softmax, softmax, softmax_spread
+from jamrl.timing.base import (
+    SCALAR_ROW_MAX,
+    log_softmax,
+    softmax,
+    softmax_spread,
+    spread_log_gap,
+)
 
 rows = st.integers(1, SCALAR_ROW_MAX).flatmap(
     lambda d: arrays(np.float64, (1, d), elements=st.floats(-1e3, 1e3))
@@ -49,3 +57,16 @@ def test_wide_rows_and_batches_use_numpy_and_agree_row_by_row():
     for i in range(3):
         p = softmax(x[i : i + 1])
         assert spread[i] == pytest.approx(p.max() - p.min())
+
+
+def test_spread_log_gap_is_log_one_minus_the_spread_and_exact_near_one():
+    rng = np.random.default_rng(0)
+    z = rng.normal(0.0, 2.0, (50, 5))
+    np.testing.assert_allclose(spread_log_gap(z), np.log1p(-softmax_spread(z)), rtol=1e-9)
+    # one action 100 and 200 nats ahead: the spread is 1.0 in float64, the gaps are not
+    wide = np.array([[100.0, 0.0, 0.0], [200.0, 0.0, 0.0]])
+    assert (softmax_spread(wide) == 1.0).all()
+    gaps = spread_log_gap(wide)
+    np.testing.assert_allclose(gaps, [-100.0 + math.log(3.0), -200.0 + math.log(3.0)], rtol=1e-12)
+    assert spread_log_gap(np.zeros((1, 4)))[0] == 0.0  # all tied: c = 0
+    assert spread_log_gap(np.zeros((1, 1)))[0] == 0.0  # one action: c = 0

@@ -17,6 +17,7 @@ from jamrl.timing.calibrate import (
     CALIBRATION_SEED,
     Calibration,
     calibrate_beta,
+    calibrate_rates,
     isotonic_crossing,
     predicted_rate,
     propose_beta,
@@ -76,7 +77,8 @@ def test_calibration_is_deterministic_and_records_its_runs(victim):
     a = calibrate_beta(victim, ENV_ID, "lin", "zero", 0.1, **FAST)
     b = calibrate_beta(victim, ENV_ID, "lin", "zero", 0.1, **FAST)
     assert a == b and a.history == b.history
-    assert a.history[0] == (1.0, 0.0)  # the first run is the clean trajectory
+    # the first run is the clean trajectory, recorded at its highest potential (rate 0)
+    assert a.history[0][1] == 0.0 and a.history[0][0] < 1.0
     assert (a.beta, a.achieved_rate) in a.history
     d = a.to_dict()
     assert d["target_rate"] == 0.1 and d["beta"] == a.beta
@@ -141,3 +143,51 @@ def test_isotonic_crossing_averages_the_runs_that_disagree():
     assert isotonic_crossing([(0.2, 0.3), (0.4, 0.1)], 0.2) == pytest.approx(0.3)
     assert isotonic_crossing([(0.2, 0.05), (0.4, 0.01)], 0.2) is None  # never reaches it
     assert math.isfinite(isotonic_crossing([(0.0, 0.5), (1.0, 0.0)], 0.25) or math.nan)
+
+
+SATURATED_ID = "jamrl-test/CalibrationSaturated-v0"
+
+
+class SaturatedEnv(NoiseEnv):
+    """Logit pairs 60 times wider: the potential of most frames is exactly 1.0 in float64."""
+
+    observation_space = gym.spaces.Box(-5000.0, 5000.0, (2,), np.float32)
+
+    def _obs(self) -> np.ndarray:
+        return (60.0 * self.np_random.normal(0.0, 1.5, 2)).astype(np.float32)
+
+
+if SATURATED_ID not in gym.registry:
+    gym.register(SATURATED_ID, entry_point=SaturatedEnv, max_episode_steps=HORIZON)
+
+
+@pytest.mark.parametrize("timing", ["lin", "wma"])
+def test_an_atom_at_c_equal_one_is_split_on_the_log_gap_scale(timing):
+    victim = TorchVictim(
+        torch.nn.Identity(), "policy", SaturatedEnv.observation_space, SaturatedEnv.action_space
+    )
+    never = evaluate(victim, SATURATED_ID, AttackSpec(timing, "zero", beta=0.999999), episodes=4)
+    assert never.attack_rate > 0.5  # no beta below 1 picks a fifth of these frames
+    cal = calibrate_beta(victim, SATURATED_ID, timing, "zero", 0.2, **FAST)
+    assert cal.log_gap is not None and cal.log_gap < math.log(1e-9) and cal.beta == 1.0
+    assert cal.threshold == {"log_gap": cal.log_gap}
+    assert cal.achieved_rate == pytest.approx(0.2, abs=0.01)
+    assert "log_gap" in cal.threshold_text and cal.to_dict()["log_gap"] == cal.log_gap
+    fresh = evaluate(victim, SATURATED_ID, AttackSpec(timing, "zero", **cal.threshold), episodes=20)
+    assert abs(fresh.attack_rate - 0.2) <= 0.04
+
+
+def test_calibrate_rates_finds_every_rate_in_one_batched_run(victim):
+    cals = calibrate_rates(victim, ENV_ID, "lin", "zero", [0.05, 0.2], episodes=12)
+    assert set(cals) == {0.05, 0.2} and cals[0.05].beta > cals[0.2].beta
+    for rate, cal in cals.items():
+        assert cal.target_rate == rate and cal.episodes == 24
+        assert cal.achieved_rate == pytest.approx(rate, abs=0.01)
+        fresh = evaluate(victim, ENV_ID, AttackSpec("lin", "zero", **cal.threshold), episodes=20)
+        assert abs(fresh.attack_rate - rate) <= 0.02
+    again = calibrate_rates(victim, ENV_ID, "lin", "zero", [0.05, 0.2], episodes=12)
+    assert again == cals
+    with pytest.raises(JamrlError, match="threshold timing"):
+        calibrate_rates(victim, ENV_ID, "random", "zero", [0.1])
+    with pytest.raises(JamrlError, match="rates"):
+        calibrate_rates(victim, ENV_ID, "lin", "zero", [1.5])

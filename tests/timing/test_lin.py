@@ -208,3 +208,23 @@ def test_quantile_state_resets_per_episode():
     once = run_attacker(attacker, obs_seq)
     again = run_attacker(attacker, obs_seq)  # reset() clears the potentials seen
     assert once == again
+
+
+@pytest.mark.parametrize("name", ["lin", "wma"])
+def test_a_log_gap_threshold_flags_what_the_same_beta_flags(name):
+    rng = np.random.default_rng(3)
+    prefs = rng.normal(0.0, 2.0, (200, 4))
+    by_beta, by_gap = make_timing(name, beta=0.6), make_timing(name, log_gap=math.log(0.4))
+    for t in (by_beta, by_gap):
+        t.start(1, 4, "q", horizon=200)
+        t.reset(0, seed=0)
+    rows = np.array([0])
+    for i in range(200):
+        a, _ = by_beta.decide(rows, np.array([i]), prefs[i : i + 1])
+        b, _ = by_gap.decide(rows, np.array([i]), prefs[i : i + 1])
+        assert a.tolist() == b.tolist()
+    assert by_gap.beta == pytest.approx(0.6) and by_gap.params()["log_gap"] == math.log(0.4)
+    assert "log_gap" not in by_beta.params()
+    for bad in (0.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match="log_gap"):
+            make_timing(name, log_gap=bad)

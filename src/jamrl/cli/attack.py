@@ -168,7 +168,7 @@ def attack(
             params=params,
             n_envs=n_envs,
         )
-        params["beta"] = calibration.beta
+        params.update(calibration.threshold)
     spec = AttackSpec(timing, noise, budget, params)
     with progress_bar(spec.label) as update:
         result = evaluate(
@@ -185,7 +185,7 @@ def attack(
         first, last = calibration.seeds[0], calibration.seeds[-1]
         target, achieved = calibration.target_rate, calibration.achieved_rate
         console.print(
-            f"calibrated beta = {calibration.beta:.6g} for a target rate of "
+            f"calibrated {calibration.threshold_text} for a target rate of "
             f"{100 * target:.1f}%: {100 * achieved:.1f}% of frames on "
             f"calibration seeds {first}-{last}, {100 * result.attack_rate:.1f}% on the "
             f"evaluation seeds {seed}-{seed + episodes - 1}"

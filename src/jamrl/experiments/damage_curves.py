@@ -37,9 +37,15 @@ RATES: tuple[float, ...] = (0.01, 0.025, 0.05, 0.10, 0.25, 0.50)
 
 CURVE_TIMINGS: tuple[str, ...] = ("random", "lin", "wma")
 NOISES: tuple[str, ...] = ("zero", "gaussian", "fgsm")
-CALIBRATION_EPISODES = 8
-"""Calibration episodes per iteration (seeded from ``jamrl.timing.calibrate.CALIBRATION_SEED``,
+CALIBRATION_EPISODES = 24
+"""Calibration episodes per rate (seeded from ``jamrl.timing.calibrate.CALIBRATION_SEED``,
 disjoint from every evaluation seed)."""
+CURVE_CALIBRATION = "calibrate_rates"
+"""How a curve's thresholds are found: ``jamrl.timing.calibrate.calibrate_rates``, every
+rate of one (victim, noise, timing) in one batched rollout of ``CALIBRATION_EPISODES`` a
+rate (~150 episodes for six rates, against ~250 a rate for ``calibrate_beta``). Rougher
+than ``jamrl attack --rate``: a curve point is plotted and reported at the rate its
+evaluation episodes achieved. Part of the cache key, with the episodes a rate."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +70,7 @@ CSV_COLUMNS = (
     "target_rate",
     "achieved_rate",
     "beta",
+    "log_gap",
     "budget",
     "mean_return",
     "ci_low",
@@ -77,8 +84,17 @@ CSV_COLUMNS = (
 """``curves.csv``: ``ci_low``/``ci_high`` bound the attacked mean (clean mean + the
 paired difference's interval); ``diff_low``/``diff_high`` bound the difference itself."""
 
-Calibrate = Callable[[str, str, str, str, float], tuple[float, float]]
-"""``calibrate(victim_spec, env, timing, noise, rate) -> (beta, calibration_rate)``."""
+Threshold = dict[str, float]
+"""A calibrated threshold as the timing takes it: ``{"beta": b}`` or ``{"log_gap": g}``."""
+Calibrate = Callable[[str, str, str, str, float], tuple[Threshold, float]]
+"""``calibrate(victim_spec, env, timing, noise, rate) -> (threshold, calibration_rate)``."""
+
+
+def beta_of(threshold: Threshold) -> float:
+    """The beta of a threshold (1.0 for a log-gap threshold closer to 1 than float64 shows)."""
+    if "log_gap" in threshold:
+        return -math.expm1(threshold["log_gap"])
+    return float(threshold["beta"])
 
 
 @dataclass(frozen=True)
@@ -91,6 +107,7 @@ class CurveCell:
     target_rate: float
     cell: Cell
     beta: float | None = None
+    log_gap: float | None = None
 
 
 @dataclass(frozen=True)
@@ -104,6 +121,7 @@ class CurvePoint:
     target_rate: float
     achieved_rate: float
     beta: float | None
+    log_gap: float | None
     budget: int | None
     mean_return: float
     ci_low: float
@@ -187,9 +205,13 @@ def plan(
                         cell = make_cell(env, spec, "random", noise, h, {}, seed, episodes)
                         points.append(CurveCell(label, noise, timing, rate, cell))
                         continue
-                    beta, _ = calibrate(spec, env, timing, noise, rate)
-                    cell = make_cell(env, spec, timing, noise, None, {"beta": beta}, seed, episodes)
-                    points.append(CurveCell(label, noise, timing, rate, cell, beta))
+                    threshold, _ = calibrate(spec, env, timing, noise, rate)
+                    kw = dict(threshold)
+                    cell = make_cell(env, spec, timing, noise, None, kw, seed, episodes)
+                    points.append(
+                        CurveCell(label, noise, timing, rate, cell, beta_of(threshold),
+                                  threshold.get("log_gap"))
+                    )  # fmt: skip
     return clean, points
 
 
@@ -216,6 +238,7 @@ def measure(
                 target_rate=p.target_rate,
                 achieved_rate=sum(e.attacks for e in eps) / max(sum(e.steps for e in eps), 1),
                 beta=p.beta,
+                log_gap=p.log_gap,
                 budget=p.cell.budget,
                 mean_return=float(ret.mean()),
                 ci_low=clean_mean + lo,
@@ -324,83 +347,107 @@ def rate_table(points: Sequence[CurvePoint], rates: Sequence[float] = (0.05, 0.1
     return "\n".join(lines) + "\n"
 
 
+Request = tuple[str, str, str, str, tuple[float, ...]]
+"""``(victim spec, env, timing, noise, rates)``: one calibration run of ``calibrate_one``."""
+
+
 def calibrate_all(
-    requests: Sequence[tuple[str, str, str, str, float]],
+    requests: Sequence[Request],
     cache: CalibrationCache,
-    calibrate_one: Callable[[tuple[str, str, str, str, float]], tuple[float, float]],
+    calibrate_one: Callable[[Request], list[tuple[Threshold, float]]],
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> None:
-    """Fill ``cache`` with every request it lacks, on ``workers`` spawned processes."""
-    todo = [r for r in dict.fromkeys(requests) if not cache.has(*r)]
+    """Fill ``cache`` with every rate it lacks, one request a task on ``workers`` processes."""
+    todo = [
+        (spec, env, t, n, missing)
+        for spec, env, t, n, rates in dict.fromkeys(requests)
+        if (missing := tuple(r for r in rates if not cache.has(spec, env, t, n, r)))
+    ]
     if not todo:
         return
+
+    def keep(i: int, req: Request, res: list[tuple[Threshold, float]]) -> None:
+        for rate, (threshold, got) in zip(req[4], res, strict=True):
+            cache.put(*req[:4], rate, threshold, got)
+        if progress is not None:
+            progress(i + 1, len(todo))
+
     if workers <= 1:
-        results = map(calibrate_one, todo)
-        for i, (req, res) in enumerate(zip(todo, results, strict=True)):
-            cache.put(*req, *res)
-            if progress is not None:
-                progress(i + 1, len(todo))
+        for i, req in enumerate(todo):
+            keep(i, req, calibrate_one(req))
         return
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         for i, (req, res) in enumerate(zip(todo, pool.map(calibrate_one, todo), strict=True)):
-            cache.put(*req, *res)
-            if progress is not None:
-                progress(i + 1, len(todo))
+            keep(i, req, res)
 
 
-def calibrate_one(request: tuple[str, str, str, str, float], episodes: int) -> tuple[float, float]:
-    """The calibrated beta of one (victim, env, timing, noise, rate) and the rate it gave."""
+def calibrate_one(request: Request, episodes: int) -> list[tuple[Threshold, float]]:
+    """The calibrated thresholds of one (victim, env, timing, noise) at each of its rates and
+    the rates they gave on the calibration episodes (``calibrate_rates``)."""
     import torch
 
     from jamrl.specs import load_victim
-    from jamrl.timing.calibrate import calibrate_beta
+    from jamrl.timing.calibrate import calibrate_rates
 
     torch.set_num_threads(1)
-    spec, env, timing, noise, rate = request
-    cal = calibrate_beta(load_victim(spec), env, timing, noise, rate, episodes=episodes)
-    return cal.beta, cal.achieved_rate
+    spec, env, timing, noise, rates = request
+    cals = calibrate_rates(load_victim(spec), env, timing, noise, list(rates), episodes=episodes)
+    return [(cals[r].threshold, cals[r].achieved_rate) for r in rates]
 
 
 class CalibrationCache:
-    """Calibrated betas kept in ``calibration.json``, so a rerun does not calibrate again."""
+    """Calibrated thresholds kept in ``calibration.json``, so a rerun does not calibrate again.
 
-    def __init__(self, path: Path, calibrate: Calibrate) -> None:
-        self.path, self._calibrate = path, calibrate
+    The key holds the victim's fingerprint, ``CURVE_CALIBRATION`` and the episodes a rate:
+    a changed victim or search calibrates afresh."""
+
+    def __init__(self, path: Path, calibrate: Calibrate, episodes: int = 0) -> None:
+        self.path, self._calibrate, self.episodes = path, calibrate, episodes
         self.data: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
 
-    @staticmethod
-    def _key(spec: str, env: str, timing: str, noise: str, rate: float) -> str:
+    def _key(self, spec: str, env: str, timing: str, noise: str, rate: float) -> str:
         from jamrl.specs import victim_fingerprint
 
-        return json.dumps([victim_fingerprint(spec), env, timing, noise, rate])
+        fingerprint = victim_fingerprint(spec)
+        return json.dumps([fingerprint, env, timing, noise, rate, CURVE_CALIBRATION, self.episodes])
 
     def has(self, spec: str, env: str, timing: str, noise: str, rate: float) -> bool:
         return self._key(spec, env, timing, noise, rate) in self.data
 
     def put(
-        self, spec: str, env: str, timing: str, noise: str, rate: float, beta: float, got: float
+        self,
+        spec: str,
+        env: str,
+        timing: str,
+        noise: str,
+        rate: float,
+        threshold: Threshold,
+        got: float,
     ) -> None:
         """Record one calibration and save the file (atomically: a killed run loses nothing)."""
         key = self._key(spec, env, timing, noise, rate)
         self.data[key] = {"victim": spec, "timing": timing, "noise": noise, "rate": rate,
-                          "beta": beta, "calibration_rate": got}  # fmt: skip
+                          "beta": beta_of(threshold), "log_gap": threshold.get("log_gap"),
+                          "calibration_rate": got}  # fmt: skip
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps(self.data, indent=1))
         tmp.replace(self.path)
 
     def __call__(
         self, spec: str, env: str, timing: str, noise: str, rate: float
-    ) -> tuple[float, float]:
+    ) -> tuple[Threshold, float]:
         if not self.has(spec, env, timing, noise, rate):
             self.put(
                 spec, env, timing, noise, rate, *self._calibrate(spec, env, timing, noise, rate)
             )
         hit = self.data[self._key(spec, env, timing, noise, rate)]
-        return float(hit["beta"]), float(hit["calibration_rate"])
+        if hit.get("log_gap") is not None:
+            return {"log_gap": float(hit["log_gap"])}, float(hit["calibration_rate"])
+        return {"beta": float(hit["beta"])}, float(hit["calibration_rate"])
 
 
 def run_curves(
@@ -435,14 +482,15 @@ def run_curves(
         victims = {}
         for name in job.victims:
             victims[name] = (f"zoo:{name}", str(read_manifest(f"zoo:{name}", "victim")["env"]))
-    cache = CalibrationCache(
-        out / "calibration.json", lambda *r: calibrate_one(r, job.calibration_episodes)
-    )
-    requests = [
-        (spec, env, t, n, r)
+
+    def single(*r: Any) -> tuple[Threshold, float]:
+        return calibrate_one((*r[:4], (r[4],)), job.calibration_episodes)[0]
+
+    cache = CalibrationCache(out / "calibration.json", single, job.calibration_episodes)
+    requests: list[Request] = [
+        (spec, env, t, n, tuple(job.rates))
         for spec, env in victims.values()
         for n in job.noises
-        for r in job.rates
         for t in CURVE_TIMINGS
         if t != "random"
     ]
@@ -467,8 +515,9 @@ def run_curves(
         "# Damage against attack rate\n\n"
         f"{job.episodes} episodes per point (the clean baseline's seeds {seed}-"
         f"{seed + job.episodes - 1}, so every episode has a clean twin); lin and wma "
-        f"thresholds calibrated on {job.calibration_episodes} episodes per iteration seeded "
-        "from 900000; 95% BCa bootstrap intervals on the paired difference. Calibration "
+        f"thresholds calibrated together, {job.calibration_episodes} episodes a rate, seeded "
+        "from 900000 (`calibrate_rates`); 95% BCa bootstrap intervals on the paired "
+        "difference. Calibration "
         f"{calibration_seconds:.0f} s, episodes {summary.wall_seconds:.0f} s.\n\n"
         "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])

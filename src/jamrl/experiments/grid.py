@@ -215,7 +215,7 @@ class Cell:
         cal = self.calibration()
         if cal is None:
             return AttackSpec(self.timing, self.noise, self.budget, self.params)
-        params = {**{k: v for k, v in self.params if k != RATE}, "beta": cal.beta}
+        params = {**{k: v for k, v in self.params if k != RATE}, **cal.threshold}
         return AttackSpec(self.timing, self.noise, self.budget, params)
 
     @property

@@ -52,6 +52,23 @@ def softmax_spread(z: np.ndarray) -> np.ndarray:
     return np.asarray((1.0 - np.exp(z.min(axis=-1) - m)) / np.exp(z - m[..., None]).sum(axis=-1))
 
 
+def spread_log_gap(z: np.ndarray) -> np.ndarray:
+    """Row-wise ``log(1 - softmax_spread(z))``, exact where the spread rounds to 1.
+
+    ``1 - c = (sum_{a != top} e^(z_a - m) + e^(min z - m)) / sum_a e^(z_a - m)``, all in
+    log space: a potential whose runner-up actions weigh less than 1e-16 of the top
+    one is exactly 1.0 in float64, and its log-gap still tells such frames apart
+    (rate calibration on a confident policy, ``jamrl.timing.calibrate``).
+    """
+    d = np.asarray(z, np.float64)
+    d = d - d.max(axis=-1, keepdims=True)
+    others = d.copy()
+    np.put_along_axis(others, d.argmax(axis=-1)[..., None], -np.inf, axis=-1)
+    with np.errstate(divide="ignore"):
+        log_rest = np.logaddexp.reduce(others, axis=-1)  # log(S - 1)
+    return np.asarray(np.logaddexp(log_rest, d.min(axis=-1)) - np.logaddexp(0.0, log_rest))
+
+
 def softmax(x: np.ndarray) -> np.ndarray:
     """Row-wise softmax, computed stably (max-shifted)."""
     z = np.exp(x - x.max(axis=-1, keepdims=True))

@@ -13,6 +13,12 @@ The rate is measured on *attacked* rollouts: the noise changes the trajectory
 and so the potentials that follow it, so a beta calibrated under zero-out is not
 the beta of FGSM. With a budget H the rate is capped at about H / T.
 
+The search works on the score ``s = -log(1 - c)`` rather than on c itself: the two
+order frames alike, but a confident policy's c is exactly 1.0 in float64 on most
+frames (reacher-a3c under wma: 59%), an atom no beta splits, while its score stays
+exact (``ThresholdTiming.log_gaps``). A calibrated threshold closer to 1 than
+``EXACT_GAP`` is handed to the timing as ``log_gap`` (``Calibration.threshold``).
+
 The search (stage 1, ``episodes`` episodes a run). ``rate(beta)`` over a fixed
 set of seeds is a step function of beta, and not monotone: a different beta
 drives the victim elsewhere. Each run plays the attacked rollouts at one beta
@@ -52,6 +58,7 @@ returned; ``achieved_rate`` says where it landed.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -62,6 +69,8 @@ from jamrl.attack import AttackSpec, split_params
 from jamrl.errors import JamrlError
 from jamrl.evaluation import EnvSource, evaluate
 from jamrl.timing import Timing, make_timing
+from jamrl.timing.base import BlackBoxView
+from jamrl.timing.lin import ThresholdTiming
 from jamrl.types import PreferenceKind
 
 CALIBRATION_SEED = 900_000
@@ -74,6 +83,9 @@ CALIBRATION_TOL = 0.004
 """Stop when the calibration seeds' rate is within 0.4 percentage points of the target."""
 CALIBRATED_TIMINGS = ("lin", "wma")
 """The timings with a threshold beta to calibrate."""
+EXACT_GAP = 1e-9
+"""Below this ``1 - beta`` the calibration hands the timing ``log_gap`` rather than beta:
+float64's c cannot resolve thresholds that close to 1."""
 
 
 @dataclass(frozen=True)
@@ -81,13 +93,15 @@ class Calibration:
     """The outcome of ``calibrate_beta``.
 
     Attributes:
-        beta: the calibrated threshold.
+        beta: the calibrated threshold (1.0 when it lies closer to 1 than float64 shows;
+            ``log_gap`` then holds it).
         achieved_rate: attacked frames / frames at ``beta`` on the calibration seeds.
         episodes: calibration episodes per iteration.
         iterations: attacked rollouts run (each of ``episodes`` episodes).
         target_rate: the rate asked for.
         seed: episode i of the calibration was seeded ``seed + i``.
         history: ``(beta, rate)`` of every iteration, in order.
+        log_gap: ``log(1 - beta)`` when ``1 - beta < EXACT_GAP``, else None.
     """
 
     beta: float
@@ -97,6 +111,19 @@ class Calibration:
     target_rate: float = float("nan")
     seed: int = CALIBRATION_SEED
     history: tuple[tuple[float, float], ...] = field(default=(), repr=False)
+    log_gap: float | None = None
+
+    @property
+    def threshold(self) -> dict[str, float]:
+        """The timing's parameter: ``{"beta": ...}`` or ``{"log_gap": ...}``."""
+        return {"beta": self.beta} if self.log_gap is None else {"log_gap": self.log_gap}
+
+    @property
+    def threshold_text(self) -> str:
+        """``beta = 0.4213``, or ``beta = 1 - 3.1e-40 (log_gap = -91.3)`` near 1."""
+        if self.log_gap is None:
+            return f"beta = {self.beta:.6g}"
+        return f"beta = 1 - {math.exp(self.log_gap):.3g} (log_gap = {self.log_gap:.4g})"
 
     @property
     def seeds(self) -> list[int]:
@@ -108,6 +135,7 @@ class Calibration:
         return {
             "target_rate": self.target_rate,
             "beta": self.beta,
+            "log_gap": self.log_gap,
             "calibration_rate": self.achieved_rate,
             "calibration_seeds": [self.seed, self.seed + self.episodes - 1],
             "calibration_episodes": self.episodes,
@@ -116,11 +144,15 @@ class Calibration:
 
 
 class _Recorder(Timing):
-    """Wraps a timing and keeps every potential it computes, per episode."""
+    """Wraps a threshold timing and keeps the score ``-log(1 - c)`` of every frame, per episode.
+
+    The score orders frames as c does but stays exact where c rounds to 1.0
+    (``ThresholdTiming.log_gaps``), so the search can split an atom at c = 1.
+    """
 
     name: ClassVar[str] = "calibrate"
 
-    def __init__(self, inner: Timing) -> None:
+    def __init__(self, inner: ThresholdTiming) -> None:
         self.inner = inner
         self.__dict__["name"] = inner.name
         for flag in (a for a in dir(inner) if a.startswith("needs_")):  # what the attacker feeds
@@ -140,12 +172,25 @@ class _Recorder(Timing):
         self.episodes.append(cur)
 
     def decide(self, rows, steps, prefs, view=None):
+        scores = (-self.inner.log_gaps(rows, prefs)).tolist()  # before the timing's update
         attack, c = self.inner.decide(rows, steps, prefs, view)
-        for r, ci in zip(rows.tolist(), np.asarray(c, float).tolist(), strict=True):
+        for r, si in zip(rows.tolist(), scores, strict=True):
             cur = self._current[r]
             if cur is not None:
-                cur.append(ci)
+                cur.append(si)
         return attack, c
+
+
+def score_of(beta: float) -> float:
+    """``-log(1 - beta)``: beta on the score scale the search works in (1 -> inf)."""
+    return math.inf if beta >= 1.0 else -math.log1p(-beta)
+
+
+def threshold_of(score: float) -> dict[str, float]:
+    """The timing parameter for a score: ``beta``, or ``log_gap`` where 1 - beta < EXACT_GAP."""
+    if math.isfinite(score) and score > -math.log(EXACT_GAP):
+        return {"log_gap": -score}
+    return {"beta": -math.expm1(-score)}
 
 
 def predicted_rate(episodes: list[list[float]], beta: float, budget: int | None) -> float:
@@ -165,6 +210,8 @@ def propose_beta(
 ) -> float:
     """The beta in ``[lo, hi]`` at which the recorded episodes are attacked closest to ``rate``.
 
+    Works on any increasing function of the potential c (``calibrate_beta`` passes
+    the scores ``-log(1 - c)``, and its bracket on that scale).
     Candidates are midpoints between adjacent distinct recorded potentials (and
     the ends); ``predicted_rate`` falls as beta rises, so a bisection over the
     sorted candidates finds the crossing, and the closer of its two sides wins.
@@ -274,31 +321,40 @@ def calibrate_beta(
         raise TypeError("calibrate_beta picks beta itself; give a rate or a beta, not both")
     tp, np_ = split_params(timing, noise, params)
 
-    def run(beta: float, n: int = episodes) -> tuple[float, list[list[float]]]:
-        recorder = _Recorder(make_timing(timing, beta=beta, **tp))
+    if "log_gap" in params:
+        raise TypeError("calibrate_beta picks the threshold itself; give a rate or a log_gap")
+
+    def run(score: float, n: int = episodes) -> tuple[float, list[list[float]]]:
+        inner = make_timing(timing, **threshold_of(score), **tp)
+        assert isinstance(inner, ThresholdTiming)
+        recorder = _Recorder(inner)
         spec = AttackSpec(recorder, noise, budget, np_)
         res = evaluate(
             victim, env, spec, episodes=n, seed=seed, n_envs=n_envs, env_kwargs=env_kwargs
         )
         return res.attack_rate, [e for e in recorder.episodes if e]
 
+    # Everything below works on the score s = -log(1 - c) (beta = 0 is s = 0, beta = 1 is
+    # s = inf), which orders frames as c does and stays exact where c rounds to 1.
     # Stage 1, the search: bracket and proposals on `episodes` episodes.
     history: list[tuple[float, float]] = []
-    lo, hi = 0.0, 1.0  # measured: rate(lo) >= target (assumed at 0), rate(hi) = 0 < target
-    beta = 1.0  # c <= 1 is never > 1: the first run is the clean trajectory
+    lo, hi = 0.0, math.inf  # measured: rate(lo) >= target (assumed at 0), rate(hi) < target
+    score = math.inf  # c <= 1 is never > 1: the first run is the clean trajectory
     best: tuple[float, float] | None = None
-    widths = [1.0]
+    widths = [math.inf]
     for _ in range(max_iter):
-        measured, recorded = run(beta)
-        history.append((beta, measured))
+        measured, recorded = run(score)
+        if score == math.inf:  # no frame scored above the highest recorded: the same run
+            score = max((c for e in recorded for c in e), default=0.0)
+        history.append((score, measured))
         if best is None or abs(measured - rate) < abs(best[1] - rate):
-            best = (beta, measured)
+            best = (score, measured)
         if abs(measured - rate) <= tol and len(history) >= min_iter:
             break
         if measured > rate:
-            lo = max(lo, beta)
+            lo = max(lo, score)
         else:
-            hi = min(hi, beta)
+            hi = min(hi, score)
         if hi - lo < 1e-12:
             break
         widths.append(hi - lo)
@@ -307,7 +363,7 @@ def calibrate_beta(
         stalled = len(widths) > 3 and widths[-1] > widths[-3] / 2
         if stalled or not lo < nxt < hi or any(nxt == b for b, _ in history):
             nxt = (lo + hi) / 2
-        beta = nxt
+        score = nxt
     assert best is not None
     final, final_rate, used = best[0], best[1], episodes
     fitted = isotonic_crossing(history, rate)  # the expected rate's crossing, not a lucky run
@@ -318,7 +374,7 @@ def calibrate_beta(
     n_big = max(refine_episodes, episodes)
     if (refine_iter > 0 and n_big > episodes) or final_rate != final_rate:
         used = n_big
-        lo2, hi2 = 0.0, 1.0  # stage 1's bracket rests on noisy runs: start afresh
+        lo2, hi2 = 0.0, math.inf  # stage 1's bracket rests on noisy runs: start afresh
         for _ in range(max(refine_iter, 1)):
             measured, recorded = run(final, n_big)
             refined.append((final, measured))
@@ -329,9 +385,10 @@ def calibrate_beta(
                 lo2 = max(lo2, final)
             else:
                 hi2 = min(hi2, final)
-            nxt = propose_beta(recorded, rate, budget, lo2, hi2)
+            top = min(hi2, max((c for e in recorded for c in e), default=lo2))
+            nxt = propose_beta(recorded, rate, budget, lo2, max(top, lo2))
             if not lo2 < nxt < hi2 or any(nxt == b for b, _ in refined):
-                nxt = (lo2 + hi2) / 2
+                nxt = (lo2 + max(top, lo2)) / 2
             final = nxt
         fitted = isotonic_crossing(refined, rate) if len(refined) > 1 else None
         if fitted is not None and fitted not in dict(refined):
@@ -339,12 +396,161 @@ def calibrate_beta(
             refined.append((fitted, measured))
             history.append((fitted, measured))
         final, final_rate = min(refined, key=lambda p: abs(p[1] - rate))
+    threshold = threshold_of(final)
     return Calibration(
-        beta=final,
+        beta=-math.expm1(-final),
         achieved_rate=final_rate,
         episodes=used,
         iterations=len(history),
         target_rate=rate,
         seed=seed,
-        history=tuple(history),
+        history=tuple((-math.expm1(-sc), r) for sc, r in history),
+        log_gap=threshold.get("log_gap"),
     )
+
+
+def _set_score(timing: ThresholdTiming, score: float) -> None:
+    """Move a threshold timing's threshold to ``score`` (inf: never attack)."""
+    if score == math.inf:
+        timing.beta, timing.log_gap = 1.0, None
+    else:
+        timing.beta, timing.log_gap = -math.expm1(-score), -score
+
+
+class _RateMux(Timing):
+    """K copies of one threshold timing in one batched rollout, episode i held to rate i mod K.
+
+    Each finished episode moves its rate's threshold to the one at which that rate's
+    recent episodes (the last ``window``) would have been attacked at the target
+    (``propose_beta`` on their scores), a fixed-point iteration that runs while the
+    other rows play on (``calibrate_rates``).
+    """
+
+    name: ClassVar[str] = "calibrate"
+
+    def __init__(
+        self, inners: list[ThresholdTiming], rates: list[float], budget: int | None, seed: int,
+        window: int,
+    ) -> None:  # fmt: skip
+        self.inners, self.rates, self.budget, self.seed0 = inners, rates, budget, seed
+        self.window = window
+        self.__dict__["name"] = inners[0].name
+        for flag in (a for a in dir(inners[0]) if a.startswith("needs_")):
+            self.__dict__[flag] = getattr(inners[0], flag)
+        self.scores = [math.inf] * len(rates)
+        self.done: list[list[list[float]]] = [[] for _ in rates]
+        self._route: list[int] = []
+        self._current: list[list[float] | None] = []
+
+    def params(self) -> dict[str, Any]:
+        return {"rates": self.rates}
+
+    def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
+        super().start(n_envs, n_actions, kind, horizon)
+        for t in self.inners:
+            t.start(n_envs, n_actions, kind, horizon)
+        self._route, self._current = [-1] * n_envs, [None] * n_envs
+
+    def finish(self, row: int) -> None:
+        """File the row's finished episode under its rate and move that rate's threshold."""
+        k, episode = self._route[row], self._current[row]
+        if k < 0 or not episode:
+            return
+        self.done[k].append(episode)
+        recent = self.done[k][-self.window :]
+        top = max(c for e in recent for c in e)
+        self.scores[k] = propose_beta(recent, self.rates[k], self.budget, 0.0, top)
+        _set_score(self.inners[k], self.scores[k])
+        self._current[row] = None
+
+    def reset(self, row: int, seed: int) -> None:
+        self.finish(row)
+        k = (seed - self.seed0) % len(self.rates)
+        self._route[row], self._current[row] = k, []
+        self.inners[k].reset(row, seed)
+
+    def decide(self, rows, steps, prefs, view=None):
+        attack = np.zeros(len(rows), bool)
+        c = np.zeros(len(rows))
+        route = np.array([self._route[r] for r in rows.tolist()])
+        for k in np.unique(route).tolist():
+            idx = np.flatnonzero(route == k)
+            sub_view = None
+            if view is not None:
+                sub_view = BlackBoxView(
+                    view.obs[idx], view.last_actions[idx], view.remaining[idx], view.elapsed[idx]
+                )
+            inner = self.inners[k]
+            scores = (-inner.log_gaps(rows[idx], prefs[idx])).tolist()
+            a, ck = inner.decide(rows[idx], steps[idx], prefs[idx], sub_view)
+            attack[idx], c[idx] = a, ck
+            for r, s in zip(rows[idx].tolist(), scores, strict=True):
+                cur = self._current[r]
+                if cur is not None:
+                    cur.append(s)
+        return attack, c
+
+
+def calibrate_rates(
+    victim: Any,
+    env: EnvSource,
+    timing: str,
+    noise: str,
+    rates: list[float],
+    budget: int | None = None,
+    episodes: int = 16,
+    seed: int = CALIBRATION_SEED,
+    params: Mapping[str, Any] | None = None,
+    n_envs: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[float, Calibration]:
+    """Thresholds for several target rates at once, cheaper and rougher than ``calibrate_beta``.
+
+    One batched rollout of ``len(rates) * episodes`` episodes on the calibration seeds;
+    episode i (seed ``seed + i``) plays at rate ``rates[i % K]``'s threshold, which moves
+    after each of that rate's episodes ends (``_RateMux``). Each threshold is then read
+    off its rate's episodes after the first quarter (the burn-in) on the score scale of
+    ``calibrate_beta``, and ``achieved_rate`` is the rate those episodes would have had at
+    it. About 16 episodes a rate against ``calibrate_beta``'s ~250: made for the damage
+    curves, whose points are reported at the rate their evaluation achieved.
+    """
+    if timing not in CALIBRATED_TIMINGS:
+        raise JamrlError(
+            f"a target rate needs a threshold timing ({', '.join(CALIBRATED_TIMINGS)}), "
+            f"not {timing!r}"
+        )
+    if not rates or not all(0.0 < r < 1.0 for r in rates):
+        raise JamrlError(f"rates must be in (0, 1), got {rates}")
+    if episodes < 2:
+        raise JamrlError(f"calibration episodes per rate must be >= 2, got {episodes}")
+    tp, np_ = split_params(timing, noise, dict(params or {}))
+    inners = []
+    for _ in rates:
+        t = make_timing(timing, beta=1.0, **tp)
+        assert isinstance(t, ThresholdTiming)
+        inners.append(t)
+    window = max(4, episodes // 2)
+    mux = _RateMux(inners, list(rates), budget, seed, window)
+    total = len(rates) * episodes
+    evaluate(
+        victim, env, AttackSpec(mux, noise, budget, np_), episodes=total, seed=seed,
+        n_envs=n_envs or min(total, 2 * len(rates)), env_kwargs=env_kwargs,
+    )  # fmt: skip
+    for row in range(len(mux._route)):
+        mux.finish(row)
+    out = {}
+    for k, rate in enumerate(rates):
+        kept = mux.done[k][episodes // 4 :] or mux.done[k]
+        top = max(c for e in kept for c in e)
+        score = propose_beta(kept, rate, budget, 0.0, top)
+        threshold = threshold_of(score)
+        out[rate] = Calibration(
+            beta=-math.expm1(-score),
+            achieved_rate=predicted_rate(kept, score, budget),
+            episodes=total,
+            iterations=1,
+            target_rate=rate,
+            seed=seed,
+            log_gap=threshold.get("log_gap"),
+        )
+    return out

@@ -7,11 +7,12 @@ share (``spend="quantile"``).
 from __future__ import annotations
 
 import bisect
-from typing import ClassVar, Literal
+import math
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from jamrl.timing.base import BlackBoxView, Timing, softmax_spread
+from jamrl.timing.base import BlackBoxView, Timing, softmax_spread, spread_log_gap
 from jamrl.types import PreferenceKind
 
 Spend = Literal["first", "quantile"]
@@ -100,14 +101,25 @@ class ThresholdTiming(Timing):
     """A timing that flags a frame when its potential c exceeds beta (Algorithm 1 step 10),
     and spends a budget on the first flags or through ``QuantileSpend`` (``spend``).
 
-    Subclasses compute c and call ``_spent`` on their flags; ``lin`` and ``wma``.
+    The threshold can also be given as ``log_gap = log(1 - beta)``: a confident
+    policy's potentials sit so close to 1 that float64 rounds them to exactly 1.0
+    (reacher-a3c under wma: 59% of frames), and no beta tells those frames apart;
+    their log-gaps (``log_gaps``, exact) do. ``c > beta`` and ``log(1 - c) <
+    log_gap`` are the same rule; ``jamrl.timing.calibrate`` gives a log-gap only
+    when ``1 - beta`` is below ``EXACT_GAP``.
+
+    Subclasses compute c, flag with ``_flags`` and call ``_spent``; ``lin`` and ``wma``.
     """
 
-    def _init_threshold(self, beta: float, spend: Spend) -> None:
+    def _init_threshold(self, beta: float, spend: Spend, log_gap: float | None = None) -> None:
+        if log_gap is not None:
+            if not (math.isfinite(log_gap) and log_gap <= 0.0):
+                raise ValueError(f"log_gap must be finite and <= 0, got {log_gap}")
+            beta = -math.expm1(log_gap)  # 1 - e^g, rounds to 1.0 below about -37
         if not 0.0 <= beta <= 1.0:
             raise ValueError(f"beta must be in [0, 1], got {beta}")
         check_spend(spend)
-        self.beta, self.spend = beta, spend
+        self.beta, self.spend, self.log_gap = beta, spend, log_gap
         self.needs_view = spend == "quantile"  # the gate reads the remaining budget
         self._spend = QuantileSpend()
 
@@ -118,6 +130,23 @@ class ThresholdTiming(Timing):
     def reset(self, row: int, seed: int) -> None:
         if self.spend == "quantile":
             self._spend.reset(row)
+
+    def params(self) -> dict[str, Any]:
+        """As ``Timing.params``; ``log_gap`` only when it holds the threshold."""
+        out = super().params()
+        if out.get("log_gap") is None:
+            out.pop("log_gap", None)
+        return out
+
+    def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
+        """``log(1 - c)`` of each row's potential now, exact near c = 1; changes no state."""
+        raise NotImplementedError
+
+    def _flags(self, c: np.ndarray, gaps: np.ndarray | None) -> np.ndarray:
+        """Step 10: ``c > beta``, or on the log-gap scale when the threshold is a log-gap."""
+        if self.log_gap is None or gaps is None:
+            return np.asarray(c > self.beta)
+        return np.asarray(gaps < self.log_gap)
 
     def _spent(
         self,
@@ -145,6 +174,7 @@ class Lin(ThresholdTiming):
             ``c > beta``; ``"quantile"`` spends it on frames whose c is also in
             the top ``H / T`` of the episode's potentials so far (``QuantileSpend``).
             Without a budget the two are the same.
+        log_gap: the threshold as ``log(1 - beta)``, in place of beta (``ThresholdTiming``).
 
     Example:
         >>> import numpy as np
@@ -156,12 +186,23 @@ class Lin(ThresholdTiming):
     name: ClassVar[str] = "lin"
     needs_preferences: ClassVar[bool] = True
 
-    def __init__(self, beta: float = 0.3, temperature: float = 1.0, spend: Spend = "first") -> None:
+    def __init__(
+        self,
+        beta: float = 0.3,
+        temperature: float = 1.0,
+        spend: Spend = "first",
+        log_gap: float | None = None,
+    ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self._init_threshold(beta, spend)
+        self._init_threshold(beta, spend, log_gap)
         self.temperature = temperature
+
+    def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
+        z = np.asarray(prefs, np.float64)
+        return spread_log_gap(z if self.kind == "policy" else z / self.temperature)
 
     def decide(self, rows, steps, prefs, view=None):
         c = lin_potential(prefs, self.kind, self.temperature)
-        return self._spent(c > self.beta, rows, steps, c, view), c
+        gaps = None if self.log_gap is None else self.log_gaps(rows, prefs)
+        return self._spent(self._flags(c, gaps), rows, steps, c, view), c

@@ -7,7 +7,13 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from jamrl.timing.base import SCALAR_ROW_MAX, log_softmax, softmax, softmax_spread
+from jamrl.timing.base import (
+    SCALAR_ROW_MAX,
+    log_softmax,
+    softmax,
+    softmax_spread,
+    spread_log_gap,
+)
 from jamrl.timing.lin import Spend, ThresholdTiming
 from jamrl.types import PreferenceKind
 
@@ -101,6 +107,7 @@ class WMA(ThresholdTiming):
             ``c > beta``; ``"quantile"`` only on frames whose c is also in the
             top ``H / T`` of this episode's potentials so far (``QuantileSpend``
             in ``jamrl.timing.lin``). Without a budget the two are the same.
+        log_gap: the threshold as ``log(1 - beta)``, in place of beta (``ThresholdTiming``).
 
     Example:
         >>> import numpy as np
@@ -119,13 +126,14 @@ class WMA(ThresholdTiming):
         carry_weights: bool = False,
         policy_reading: PolicyReading = "normalised",
         spend: Spend = "first",
+        log_gap: float | None = None,
     ) -> None:
         if policy_reading not in POLICY_READINGS:
             raise ValueError(
                 f"policy_reading must be one of {', '.join(POLICY_READINGS)}, "
                 f"got {policy_reading!r}"
             )
-        self._init_threshold(beta, spend)
+        self._init_threshold(beta, spend, log_gap)
         self.carry_weights, self.policy_reading = carry_weights, policy_reading
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
@@ -150,7 +158,15 @@ class WMA(ThresholdTiming):
             self._rows[row] = [-math.log(d)] * d
         super().reset(row, seed)
 
+    def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
+        log_w = np.array([self._rows[r] for r in rows.tolist()], dtype=np.float64)
+        z = np.asarray(prefs, np.float64)
+        if self.kind == "policy" and self.policy_reading == "literal":  # at most ~1/d: no atom
+            return np.log1p(-wma_potential(log_w, z, self.kind, "literal"))
+        return spread_log_gap(log_w + z if self.kind == "policy" else log_w - z)
+
     def decide(self, rows, steps, prefs, view=None):
+        gaps = None if self.log_gap is None else self.log_gaps(rows, prefs)  # before step 12
         if len(rows) == 1 and prefs.shape[1] <= SCALAR_ROW_MAX:
             attack, c = self._decide_one(int(rows[0]), prefs[0].tolist())
         else:
@@ -161,6 +177,8 @@ class WMA(ThresholdTiming):
             for r, w in zip(rows.tolist(), new, strict=True):
                 self._rows[r] = w
             attack = c > self.beta
+        if gaps is not None:
+            attack = self._flags(c, gaps)
         return self._spent(attack, rows, steps, c, view), c
 
     def _decide_one(self, row: int, q: list[float]) -> tuple[np.ndarray, np.ndarray]:
