@@ -123,3 +123,25 @@ def test_reproduce_writes_every_file_with_every_row_and_column(
     assert result.run.episodes == len(ok) and not result.run.failures
     again = reproduce(tmp_path, quick=True, backend="serial", victims=banana_victims)
     assert again.run.episodes == 0  # resumed: nothing left to run
+
+
+def test_reproduce_oracle_sets_every_timing_beside_the_oracle(
+    tmp_path: Path, banana_victims: dict[tuple[str, str], str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from jamrl.experiments import damage_curves
+
+    monkeypatch.setattr(table1, "QUICK_EPISODES", 1)
+    tiny = damage_curves.CurvesJob(("banana-dqn",), ("zero",), (0.05,), 1, 1)
+    monkeypatch.setattr(damage_curves, "QUICK_JOB", tiny)
+    result = reproduce(
+        tmp_path, quick=True, backend="serial", victims=banana_victims, oracle=True,
+        env_kwargs={"banana": {"max_episode_steps": 30}},
+    )  # fmt: skip
+    text = (tmp_path / "oracle.md").read_text()
+    assert result.files["oracle"] == tmp_path / "oracle.md"
+    for noise in paper.NOISES:
+        line = next(row for row in text.splitlines() if row.startswith(f"| Banana · DQN · {noise}"))
+        assert line.split("|")[2].strip() == "1"  # one oracle episode, paired by seed
+    assert "How close each timing comes to the oracle" in (tmp_path / "report.md").read_text()
+    ran = {c.timing for c in result.layouts[1].all_cells()}
+    assert "oracle" not in ran  # the oracle's cells sit beside Table 1, not in it

@@ -68,6 +68,15 @@ def reproduce(
             "intervals: curves.csv, curves.png, curves.md. --quick writes a small version.",
         ),
     ] = False,
+    oracle: Annotated[
+        bool,
+        typer.Option(
+            "--oracle",
+            help="Also the oracle timing at H = 40 (10 episodes per victim and noise; its "
+            "lookahead costs 20-300 ms a step): oracle.md, each timing's damage as a "
+            "fraction of the oracle's.",
+        ),
+    ] = False,
 ) -> None:
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
     from jamrl.experiments.table1 import reproduce as run
@@ -76,8 +85,9 @@ def reproduce(
     try:
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
             result = run(
-                out, quick, backend, workers, address, progress=_grid(update), curves=curves
-            )
+                out, quick, backend, workers, address, progress=_grid(update), curves=curves,
+                oracle=oracle,
+            )  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     _print_files(result.files, result.run.wall_seconds, result.run.failures)

@@ -130,6 +130,17 @@ def table1_layouts(
     return layouts
 
 
+ORACLE_TIMINGS = ("random", "lin", "wma", "pepg")
+"""The columns set beside the oracle at H = 40."""
+
+
+def _mark_cells(cells: list[Cell], problems: Mapping[str, str]) -> None:
+    """Cells that cannot be built become n/a with the reason (in place)."""
+    for i, c in enumerate(cells):
+        if c.key in problems:
+            cells[i] = replace(c, missing=f"cannot run: {problems[c.key]}")
+
+
 def _mark(layouts: tuple[Layout, ...], problems: Mapping[str, str]) -> None:
     """Cells that cannot be built become n/a with the reason."""
     for layout in layouts:
@@ -160,6 +171,7 @@ def reproduce(
     adversaries: Mapping[tuple[str, str, str], str] | None = None,
     env_kwargs: Mapping[str, Mapping[str, object]] | None = None,
     curves: bool = False,
+    oracle: bool = False,
 ) -> ReproduceResult:
     """Run Table 1's grid into ``out_dir`` and write the tables, figures and report.
 
@@ -169,7 +181,9 @@ def reproduce(
     n/a with the reason. ``quick`` runs 3 episodes per noise instead of 30.
     ``curves`` adds the damage-vs-rate curves (``jamrl.experiments.damage_curves``:
     ``curves.csv``, ``curves.png``, ``curves.md``); ``quick`` always writes a small
-    version of them (the Banana victims, zero-out, 5% and 10%).
+    version of them (the Banana victims, zero-out, 5% and 10%). ``oracle`` adds the
+    oracle timing at H = 40 (``jamrl.experiments.oracle_bound``: ``oracle.md``, every
+    timing's damage as a fraction of the oracle's).
 
     The local backend spawns worker processes: from a script, call this under
     ``if __name__ == "__main__":``.
@@ -181,7 +195,13 @@ def reproduce(
     cells = [c for layout in layouts for c in layout.all_cells()]
     _mark(layouts, check_cells(cells))
     cells = [c for layout in layouts for c in layout.all_cells()]
-    grid = Grid(cells, name="table1-quick" if quick else "table1", n_envs=N_ENVS)
+    bound: list[Cell] = []
+    if oracle:
+        from jamrl.experiments.oracle_bound import oracle_cells
+
+        bound = oracle_cells(layouts[1], paper.NOISES)
+        _mark_cells(bound, check_cells(bound))
+    grid = Grid([*cells, *bound], name="table1-quick" if quick else "table1", n_envs=N_ENVS)
     summary = run_grid(grid, out_dir, backend, workers, address, progress)
     out = Path(out_dir)
     files: dict[str, Path] = {"store": summary.store_path}
@@ -198,6 +218,16 @@ def reproduce(
         )
         files["table1"] = out / "table1.md"
         files["table1"].write_text("# Table 1, reproduced\n\n" + tables)
+        if bound:
+            from jamrl.experiments.oracle_bound import fraction_markdown
+
+            oracle_text = (
+                f"## How close each timing comes to the oracle (H = {paper.H})\n\n"
+                + fraction_markdown(store, layouts[1], paper.NOISES, bound, ORACLE_TIMINGS)
+            )
+            files["oracle"] = out / "oracle.md"
+            files["oracle"].write_text(oracle_text)
+            tables += "\n" + oracle_text
         files["fig1"] = figures.fig1(_fig1_panels(victims), out / "fig1.png", SEED)
         curve = _pepg_curve(layouts[0])
         files["fig3"] = figures.fig3(store, layouts[0], "banana/dqn", out / "fig3.png", curve)

@@ -521,8 +521,8 @@ def calibrate_rates(
         )
     if not rates or not all(0.0 < r < 1.0 for r in rates):
         raise JamrlError(f"rates must be in (0, 1), got {rates}")
-    if episodes < 2:
-        raise JamrlError(f"calibration episodes per rate must be >= 2, got {episodes}")
+    if episodes < 1:
+        raise JamrlError(f"calibration episodes per rate must be >= 1, got {episodes}")
     tp, np_ = split_params(timing, noise, dict(params or {}))
     inners = []
     for _ in rates:
