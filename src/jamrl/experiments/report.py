@@ -48,7 +48,10 @@ def in_force(cell: Cell) -> dict[str, Any]:
         params = defaults_in_force(cell.timing, cell.noise, dict(cell.params))
     except KeyError:  # a timing or noise this install does not have: what was given
         params = dict(cell.params)
-    return {k: v for k, v in params.items() if k not in ("beta", "adversary")}
+    params = {k: v for k, v in params.items() if k not in ("beta", "adversary")}
+    if params.get("log_gap", 0.0) is None:  # the threshold is beta (its own column)
+        del params["log_gap"]
+    return params
 
 
 def _na(cell: Cell) -> str:
