@@ -251,7 +251,9 @@ def test_evaluate_validates(dqn, victim, fixed_length_env):
         evaluate(dqn, "Acrobot-v1", AttackSpec("random", "zero"), episodes=1)
     with pytest.raises(ValueError, match="max_episode_steps"):  # no spec, no horizon
         evaluate(victim, lambda: fixed_length_env(5, 5), AttackSpec("random", "zero"), episodes=1)
-    r = evaluate(victim, lambda: fixed_length_env(5, 5), None, episodes=2)  # clean: no T needed
+    with pytest.raises(ValueError, match="horizon"):  # clean too: it might never end
+        evaluate(victim, lambda: fixed_length_env(5, 5), None, episodes=1)
+    r = evaluate(victim, lambda: fixed_length_env(5, 5), None, episodes=2, horizon=50)
     np.testing.assert_array_equal(r.lengths, [5, 5])
 
 

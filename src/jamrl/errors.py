@@ -6,7 +6,15 @@ before keeps working. Library modules raise these and never import the CLI.
 
 from __future__ import annotations
 
-__all__ = ["AdversaryError", "GridError", "JamrlError", "SpecError", "VictimError"]
+__all__ = [
+    "AdversaryError",
+    "GridError",
+    "JamrlError",
+    "NonFiniteError",
+    "RolloutError",
+    "SpecError",
+    "VictimError",
+]
 
 
 class JamrlError(ValueError):
@@ -27,3 +35,15 @@ class GridError(JamrlError):
 
 class SpecError(JamrlError):
     """A spec string (``zoo:NAME``, ``PREFIX.json``, ``algo:PATH``...) names nothing usable."""
+
+
+class RolloutError(JamrlError):
+    """An environment, a victim or an attack raised during a rollout.
+
+    The message names the env, the episode seed and step, and the original
+    error's type; the original is the ``__cause__``.
+    """
+
+
+class NonFiniteError(RolloutError):
+    """A NaN or an infinity entered a rollout (observation, reward, victim output)."""

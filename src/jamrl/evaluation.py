@@ -4,6 +4,12 @@ Episode ``i`` of a run is seeded with ``seed + i`` (environment and attack
 alike), so a run's numbers do not depend on how many environments step in
 parallel: ``n_envs > 1`` runs a Gymnasium vector env and batches the victim's
 inference, and gives the same episodes as ``n_envs = 1``.
+
+Every observation, reward and continuous action is checked for NaN and
+infinity as it enters (one ``np.isfinite`` per batch); a non-finite value, or
+an exception inside the env or the victim, stops the run with a ``RolloutError``
+naming the env, the episode's seed and the step. An env with no step limit
+needs ``horizon``: every episode stops there.
 """
 
 from __future__ import annotations
@@ -11,20 +17,47 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from jamrl.attack import Attacker, AttackSpec, episode_horizon
-from jamrl.errors import JamrlError
+from jamrl.errors import JamrlError, NonFiniteError, RolloutError
 from jamrl.victims import Victim, as_victim, check_compatible
 
 EnvSource = str | Callable[[], gym.Env[Any, Any]]
 
 CLEAN = "never"
 """The timing name of the clean baseline, everywhere in jamrl (no frame is jammed)."""
+
+MAX_EPISODES = 1_000_000
+"""The most episodes one run (or one grid cell) may ask for: their outcomes are kept."""
+MAX_SEED = 2**63 - 1
+"""Seeds are stored as 64-bit signed integers: episode seeds run 0 .. MAX_SEED."""
+MAX_N_ENVS = 1024
+"""The most environments stepped together."""
+
+
+def check_run(episodes: Any, seed: Any = 0, n_envs: Any = 1, what: str = "") -> None:
+    """``JamrlError`` for an episode count, base seed or ``n_envs`` a run cannot use.
+
+    ``what`` prefixes each name (``"--"`` for the CLI's flags).
+    """
+    for name, value, low, high in (
+        ("episodes", episodes, 1, MAX_EPISODES),
+        ("seed", seed, 0, MAX_SEED),
+        ("n-envs" if what else "n_envs", n_envs, 1, MAX_N_ENVS),
+    ):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise JamrlError(f"{what}{name} must be a whole number, got {value!r}")
+        if not low <= value <= high:
+            raise JamrlError(f"{what}{name} must be in [{low}, {high:_}], got {value}")
+    if seed + episodes - 1 > MAX_SEED:
+        raise JamrlError(
+            f"{what}seed {seed} + {episodes} episodes passes the largest seed, {MAX_SEED}"
+        )
 
 
 @dataclass
@@ -151,7 +184,9 @@ def evaluate(
         seed: the base seed.
         n_envs: environments stepped together (a vector env when > 1).
         vector_mode: ``sync`` steps them in this process, ``async`` in subprocesses.
-        horizon: the episode length T for the timings, if the spec has none.
+        horizon: the episode length T, needed when the env's spec has no
+            ``max_episode_steps``: the timings plan over it and every episode
+            stops there. With a step limit in the spec, the spec's wins.
         env_kwargs: keyword arguments for ``gym.make``.
         progress: called with (episodes done, episodes) after each episode.
 
@@ -162,26 +197,42 @@ def evaluate(
         >>> r.episodes, bool(r.attacks.max() <= 5)
         (2, True)
     """
-    if episodes < 1:
-        raise JamrlError(f"episodes must be >= 1, got {episodes}")
-    if n_envs < 1:
-        raise JamrlError(f"n_envs must be >= 1, got {n_envs}")
+    check_run(episodes, seed, n_envs)
+    if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int)):
+        raise JamrlError(f"horizon must be a whole number of steps, got {horizon!r}")
+    if horizon is not None and horizon < 1:
+        raise JamrlError(f"horizon must be >= 1 step, got {horizon}")
     make = _maker(env, env_kwargs or {})
     n = min(n_envs, episodes)
     probe = make()
-    victim = as_victim(
-        victim, observation_space=probe.observation_space, action_space=probe.action_space
+    name = env if isinstance(env, str) else env_name(probe)
+    try:
+        limit = probe.spec.max_episode_steps if probe.spec is not None else None
+        if limit is None and horizon is None:
+            raise JamrlError(
+                f"{name} has no step limit (max_episode_steps): pass horizon=N "
+                "(--horizon N), the most steps an episode may last"
+            )
+        victim = as_victim(
+            victim, observation_space=probe.observation_space, action_space=probe.action_space
+        )
+        check_compatible(victim, probe.observation_space, probe.action_space)
+        attacker = attack.build(victim, probe, n, horizon) if attack is not None else None
+    except BaseException:
+        probe.close()
+        raise
+    horizon_used = (
+        episode_horizon(probe, horizon) if attacker is not None or limit is None else None
     )
-    check_compatible(victim, probe.observation_space, probe.action_space)
-    attacker = attack.build(victim, probe, n, horizon) if attack is not None else None
-    horizon_used = episode_horizon(probe, horizon) if attacker is not None else None
     if n == 1:
         batch: Batch = _SingleEnv(probe)
     else:
         probe.close()
-        batch = make_batch(make, n, vector_mode)
+        batch = make_batch(make, n, vector_mode, name)
+    batch.name = name
     try:
-        run = run_episodes(victim, batch, attacker, [seed + i for i in range(episodes)], progress)
+        cap = horizon if limit is None else None
+        run = run_episodes(victim, batch, attacker, range(seed, seed + episodes), progress, cap)
     finally:
         batch.close()
     return EvalResult(
@@ -199,10 +250,19 @@ def evaluate(
     )
 
 
+def env_name(env: Any) -> str:
+    """How messages name an env: its id, else its class."""
+    spec = getattr(env, "spec", None)
+    if spec is not None and getattr(spec, "id", None):
+        return str(spec.id)
+    return type(getattr(env, "unwrapped", env)).__name__
+
+
 class Batch:
     """A batch of environments that reset by row and step together."""
 
     n: int
+    name: str = "the environment"
 
     @property
     def envs(self) -> Sequence[gym.Env[Any, Any]] | None:
@@ -224,6 +284,7 @@ class _SingleEnv(Batch):
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
         self.env, self.n = env, 1
+        self.name = env_name(env)
 
     @property
     def envs(self) -> Sequence[gym.Env[Any, Any]]:
@@ -244,10 +305,14 @@ class _SingleEnv(Batch):
 class _VectorBatch(Batch):
     """A Gymnasium vector env with autoreset disabled: rows reset with their own seeds."""
 
-    def __init__(self, make: Callable[[], gym.Env[Any, Any]], n: int, mode: str) -> None:
+    def __init__(
+        self, make: Callable[[], gym.Env[Any, Any]], n: int, mode: str, name: str | None = None
+    ) -> None:
         cls = AsyncVectorEnv if mode == "async" else SyncVectorEnv
         self.venv = cls([make] * n, copy=False, autoreset_mode=AutoresetMode.DISABLED)
         self.n = n
+        envs = self.envs
+        self.name = name or (env_name(envs[0]) if envs else Batch.name)
         self._obs: np.ndarray | None = None
 
     @property
@@ -267,18 +332,25 @@ class _VectorBatch(Batch):
 
 
 def make_batch(
-    make: Callable[[], gym.Env[Any, Any]], n: int, mode: Literal["sync", "async"] = "sync"
+    make: Callable[[], gym.Env[Any, Any]],
+    n: int,
+    mode: Literal["sync", "async"] = "sync",
+    name: str | None = None,
 ) -> Batch:
-    """``n`` environments from ``make``: a plain env for one, a vector env for more."""
-    return _SingleEnv(make()) if n == 1 else _VectorBatch(make, n, mode)
+    """``n`` environments from ``make``: a plain env for one, a vector env for more.
+
+    ``name`` is how error messages call the env (default: its id).
+    """
+    return _SingleEnv(make()) if n == 1 else _VectorBatch(make, n, mode, name)
 
 
 def run_episodes(
     victim: Victim,
     batch: Batch,
     attacker: Attacker | None,
-    seeds: list[int],
+    seeds: Sequence[int],
     progress: Callable[[int, int], None] | None = None,
+    max_steps: int | None = None,
 ) -> EvalResult:
     """Play one episode per seed on ``batch``, under ``attacker`` (None: clean).
 
@@ -286,59 +358,161 @@ def run_episodes(
     ``i`` resets its env and the attacker's row with ``seeds[i]``; the first
     ``batch.n`` episodes start on rows ``0..n-1`` and each row takes the next
     episode when its own ends, so the episodes do not depend on ``batch.n``.
+    ``max_steps`` ends every episode there (for an env with no step limit).
+    Memory grows with the episodes played, not with ``len(seeds)``.
+
+    Raises:
+        NonFiniteError: an observation, reward or continuous action is NaN or
+            infinite (the message names the env, the episode's seed and step).
+        RolloutError: the env, the victim or the attack raised (its type named).
     """
     start = time.perf_counter()
     episodes = len(seeds)
     n = batch.n
-    returns = np.zeros(episodes)
-    attacks = np.zeros(episodes, int)
-    lengths = np.zeros(episodes, int)
+    returns: list[float] = []
+    attacks: list[int] = []
+    lengths: list[int] = []
     episode_of = np.arange(n)  # the episode each row plays; >= episodes when idle
     step_of = np.zeros(n, int)
     ret_of = np.zeros(n)
     rows = np.arange(n)
+    acting = "the victim" if attacker is None else "the victim or the attack"
+    where = _Where(batch.name, seeds, episode_of, step_of)
 
     def seed_of(ep: int) -> int | None:
         return seeds[ep] if ep < episodes else None
 
-    obs = batch.reset_rows(np.ones(n, bool), [seed_of(i) for i in range(n)])
+    def grow(ep: int) -> None:  # make room for episode ep's outcome
+        while len(returns) <= min(ep, episodes - 1):
+            returns.append(0.0)
+            attacks.append(0)
+            lengths.append(0)
+
+    grow(n - 1)
+    try:
+        obs = batch.reset_rows(np.ones(n, bool), [seed_of(i) for i in range(n)])
+    except Exception as exc:
+        where.fail(exc, "the environment", at_reset=True)
+    check_obs = obs.dtype.kind in "fc"  # integer images are finite by construction
+    check_actions = victim.kind == "continuous"
+    if check_obs and not np.isfinite(obs).all():
+        where.not_finite("observation", obs, at_reset=True)
     if attacker is not None:
         attacker.bind_envs(batch.envs)  # for a timing that simulates (oracle)
         for row in range(n):
             attacker.reset(row, _row_seed(seeds, row))
     next_episode, done_count = n, 0
     while done_count < episodes:
-        if attacker is None:
-            actions = victim.act(obs)
-        else:
-            actions, _ = attacker.act(obs, rows, step_of)
-        obs, reward, done = batch.step(actions)
+        try:
+            if attacker is None:
+                actions = victim.act(obs)
+            else:
+                actions, _ = attacker.act(obs, rows, step_of)
+        except Exception as exc:
+            where.fail(exc, acting, ahead=1)
+        if check_actions and not np.isfinite(np.asarray(actions, float)).all():
+            where.not_finite("action of the victim", actions, ahead=1)
+        try:
+            obs, reward, done = batch.step(actions)
+        except Exception as exc:
+            where.fail(exc, "the environment", ahead=1)
         ret_of += reward
         step_of += 1
+        if not np.isfinite(reward).all():
+            where.not_finite("reward", reward)
+        if check_obs and not np.isfinite(obs).all():
+            where.not_finite("observation", obs)
+        if max_steps is not None:
+            done = done | (step_of >= max_steps)
         if not done.any():
             continue
         fresh_seeds: list[int | None] = [None] * n
         for row in (int(r) for r in np.flatnonzero(done)):
             ep = int(episode_of[row])
             if ep < episodes:
-                returns[ep], lengths[ep] = ret_of[row], step_of[row]
-                attacks[ep] = attacker.counts[row] if attacker is not None else 0
+                returns[ep], lengths[ep] = float(ret_of[row]), int(step_of[row])
+                attacks[ep] = int(attacker.counts[row]) if attacker is not None else 0
                 done_count += 1
                 if progress is not None:
                     progress(done_count, episodes)
             episode_of[row] = next_episode
+            grow(next_episode)
             next_episode += 1
             fresh_seeds[row] = seed_of(int(episode_of[row]))
             if attacker is not None:
                 attacker.reset(row, _row_seed(seeds, int(episode_of[row])))
             ret_of[row], step_of[row] = 0.0, 0
         if done_count < episodes:
-            fresh = batch.reset_rows(done, fresh_seeds)
+            try:
+                fresh = batch.reset_rows(done, fresh_seeds)
+            except Exception as exc:
+                where.fail(exc, "the environment", at_reset=True)
+            if check_obs and not np.isfinite(fresh[done]).all():
+                where.not_finite("observation", np.where(_expand(done, obs.ndim), fresh, 0), True)
             obs = np.where(_expand(done, obs.ndim), fresh, obs)
-    return EvalResult(returns, attacks, lengths, time.perf_counter() - start)
+    return EvalResult(
+        np.array(returns, float),
+        np.array(attacks, int),
+        np.array(lengths, int),
+        time.perf_counter() - start,
+    )
 
 
-def _row_seed(seeds: list[int], ep: int) -> int:
+@dataclass
+class _Where:
+    """Where a rollout stands, for the message of an error (built only when one happens)."""
+
+    env: str
+    seeds: Sequence[int]
+    episode_of: np.ndarray
+    step_of: np.ndarray
+
+    def rows(self, rows: Sequence[int], ahead: int = 0, at_reset: bool = False) -> str:
+        """``env X, episode seed S, step T`` for the rows (of the run, idle rows left out)."""
+        playing = [r for r in rows if self.episode_of[r] < len(self.seeds)] or list(rows)
+        parts = []
+        for r in playing[:4]:
+            ep = int(self.episode_of[r])
+            seed = self.seeds[ep] if ep < len(self.seeds) else "none (a filler episode)"
+            step = "at reset" if at_reset else f"step {int(self.step_of[r]) + ahead}"
+            parts.append(f"episode seed {seed}, {step}")
+        more = f" (and {len(playing) - 4} more rows)" if len(playing) > 4 else ""
+        return f"{self.env}, " + "; ".join(parts) + more
+
+    def fail(self, exc: Exception, who: str, ahead: int = 0, at_reset: bool = False) -> NoReturn:
+        """Raise for ``exc``, raised by ``who`` here: a ``RolloutError`` that says where.
+
+        A ``JamrlError`` (bad input, already said in full) goes on as it is.
+        """
+        place = self.rows(range(len(self.step_of)), ahead, at_reset)
+        if isinstance(exc, NonFiniteError):
+            raise NonFiniteError(f"{exc.args[0] if exc.args else exc} ({place})") from exc
+        if isinstance(exc, JamrlError):
+            raise exc
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else "(no message)"
+        raise RolloutError(f"{who} raised {type(exc).__name__}: {text} ({place})") from exc
+
+    def not_finite(
+        self, what: str, values: np.ndarray, at_reset: bool = False, ahead: int = 0
+    ) -> None:
+        """Raise ``NonFiniteError`` for the rows of ``values`` that hold NaN or infinity."""
+        flat = np.asarray(values, float).reshape(len(values), -1)
+        bad = [int(r) for r in np.flatnonzero(~np.isfinite(flat).all(axis=1))]
+        playing = [r for r in bad if self.episode_of[r] < len(self.seeds)]
+        if not playing and len(bad) < len(values):
+            return  # only an idle filler row past the run's last episode
+        kinds = sorted({_kind(float(v)) for v in flat[bad].ravel() if not np.isfinite(v)})
+        raise NonFiniteError(
+            f"a non-finite {what} ({', '.join(kinds)}): "
+            + self.rows(playing or bad, ahead, at_reset)
+        )
+
+
+def _kind(v: float) -> str:
+    return "nan" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+
+
+def _row_seed(seeds: Sequence[int], ep: int) -> int:
     """The attacker's seed for episode ``ep``; an idle row past the last one continues the run."""
     return seeds[ep] if ep < len(seeds) else seeds[-1] + 1 + ep - len(seeds)
 
