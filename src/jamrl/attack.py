@@ -21,6 +21,22 @@ from jamrl.noise import NOISES, Noise, make_noise
 from jamrl.timing import TIMINGS, BlackBoxView, EnvAccess, Timing, check_params, make_timing
 from jamrl.victims import Victim, as_victim, check_compatible
 
+MAX_BUDGET = 10**9
+"""The largest budget H: attacked frames per episode (no episode is longer)."""
+
+
+def check_budget(budget: Any, what: str = "budget") -> None:
+    """``JamrlError`` unless ``budget`` is None or a whole number in [0, MAX_BUDGET]."""
+    if budget is None:
+        return
+    whole = isinstance(budget, (int, np.integer)) or (
+        isinstance(budget, float) and budget.is_integer()
+    )
+    if isinstance(budget, bool) or not whole:
+        raise JamrlError(f"{what} must be a whole number >= 0, got {budget!r}")
+    if not 0 <= budget <= MAX_BUDGET:
+        raise JamrlError(f"{what} must be a whole number in [0, {MAX_BUDGET:_}], got {budget}")
+
 
 class StepDecision(NamedTuple):
     """What the attacker did to a batch of observations (a tuple: cheap to make each step)."""
@@ -76,8 +92,7 @@ class Attacker:
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box):
             raise VictimError(f"jamrl attacks Box observations, not {observation_space}")
-        if budget is not None and budget < 0:
-            raise JamrlError(f"budget must be >= 0, got {budget}")
+        check_budget(budget)
         if timing.needs_preferences and victim.kind == "continuous":
             raise VictimError(
                 f"timing {timing.name!r} reads per-action preferences, but this victim has "
@@ -294,8 +309,7 @@ class AttackSpec:
     ) -> None:
         _check_name(timing, TIMINGS, "timing")
         _check_name(noise, NOISES, "noise")
-        if budget is not None and (isinstance(budget, bool) or int(budget) != budget or budget < 0):
-            raise JamrlError(f"budget must be a whole number >= 0, got {budget}")
+        check_budget(budget)
         merged = {**dict(params), **kwargs}
         split_params(timing, noise, merged)  # TypeError on a parameter nothing takes
         object.__setattr__(self, "timing", timing)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -29,8 +30,22 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from jamrl.errors import VictimError
+from jamrl.errors import JamrlError, VictimError
 from jamrl.victims import Victim
+
+MAX_SIGMA = 1000.0
+"""The widest Gaussian filter: its kernel spans 8 sigma, and past a few hundred
+taps every observation jamrl attacks (at most a few hundred wide) is blurred flat."""
+
+
+def check_size(name: str, value: Any, high: float = math.inf) -> float:
+    """``value`` as a float in (0, high], finite; ``JamrlError`` naming ``name`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise JamrlError(f"{name} must be a number > 0, got {value!r}")
+    if not (math.isfinite(value) and 0 < value <= high):
+        limit = f", finite and <= {high:g}" if math.isfinite(high) else " and finite"
+        raise JamrlError(f"{name} must be > 0{limit}, got {value}")
+    return float(value)
 
 
 def _scale(space: gym.spaces.Box) -> float:
@@ -140,8 +155,7 @@ class GaussianNoise(Noise):
     sigma: float = 1.0
 
     def __post_init__(self) -> None:
-        if not self.sigma > 0:
-            raise ValueError(f"sigma must be > 0, got {self.sigma}")
+        check_size("sigma", self.sigma, MAX_SIGMA)
 
     def __call__(self, obs, space, rng, victim=None):
         x = obs.astype(np.float64)
@@ -188,8 +202,7 @@ class UniformNoise(Noise):
     eps: float = 0.3
 
     def __post_init__(self) -> None:
-        if not self.eps > 0:
-            raise ValueError(f"eps must be > 0, got {self.eps}")
+        check_size("eps", self.eps)
 
     def __call__(self, obs, space, rng, victim=None):
         e = self.eps * _scale(space)
@@ -220,8 +233,7 @@ class FGSMNoise(Noise):
     eps: float = 0.3
 
     def __post_init__(self) -> None:
-        if not self.eps > 0:
-            raise ValueError(f"eps must be > 0, got {self.eps}")
+        check_size("eps", self.eps)
 
     def __call__(self, obs, space, rng, victim=None):
         if victim is None or victim.kind == "continuous":

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from jamrl.errors import VictimError
+from jamrl.errors import NonFiniteError, VictimError
 from jamrl.types import PreferenceKind
 
 __all__ = [
@@ -108,9 +108,14 @@ class TorchVictim:
         return out
 
     def preferences(self, obs: np.ndarray) -> np.ndarray:
+        """Preferences of a batch; ``NonFiniteError`` if one is NaN or infinite."""
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-            return self.torch_preferences(x).cpu().numpy()
+            out = self.torch_preferences(x).cpu().numpy()
+        if not np.isfinite(out).all():
+            what = "Q-values" if self.kind == "q" else "action logits"
+            raise NonFiniteError(f"the victim's {what} are not finite (NaN or infinity)")
+        return out
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self.preferences(obs).argmax(axis=-1))

@@ -49,9 +49,17 @@ import numpy as np
 
 from jamrl import curves
 from jamrl.adversary.optim import PEPG, PEPGConfig
-from jamrl.attack import Attacker, AttackSpec, episode_horizon
+from jamrl.attack import MAX_BUDGET, Attacker, AttackSpec, episode_horizon
 from jamrl.errors import AdversaryError
-from jamrl.evaluation import Batch, EvalResult, evaluate, make_batch, run_episodes
+from jamrl.evaluation import (
+    MAX_EPISODES,
+    MAX_SEED,
+    Batch,
+    EvalResult,
+    evaluate,
+    make_batch,
+    run_episodes,
+)
 from jamrl.manifest import EVAL_SEED, check_writable, write_entry
 from jamrl.noise import NOISES, make_noise
 from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy, PopulationTiming
@@ -66,6 +74,19 @@ REWARDS: dict[str, str] = {
     "neg-abs": "R_adv = -|R_env| per episode (the paper, Section 3.3)",
     "neg": "R_adv = -R_env per episode",
 }
+
+
+LIMITS: dict[str, tuple[int, int]] = {
+    "budget": (1, MAX_BUDGET),
+    "generations": (1, 1_000_000),
+    "population": (1, 10_000),
+    "episodes_per_eval": (1, 10_000),
+    "workers": (1, 1024),
+    "eval_episodes": (1, MAX_EPISODES),
+    "hidden": (0, 65_536),
+    "seed": (0, MAX_SEED),
+}
+"""Each whole-number setting's range: what PEPG can hold in memory and seed."""
 
 
 @dataclass(frozen=True)
@@ -116,12 +137,12 @@ class AdversaryConfig:
             raise AdversaryError(
                 f"unknown reward {self.reward!r}; choose one of: {', '.join(REWARDS)}"
             )
-        minimum = {"budget": 1, "generations": 1, "population": 1, "episodes_per_eval": 1}
-        minimum.update({"workers": 1, "eval_episodes": 1, "hidden": 0})
-        for name, least in minimum.items():
+        for name, (least, most) in LIMITS.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise AdversaryError(f"{name} must be a whole number >= {least}, got {value!r}")
+            if value > most:
+                raise AdversaryError(f"{name} must be <= {most:_}, got {value:_}")
         if self.workers > 1 and not (isinstance(self.env, str) and isinstance(self.victim, str)):
             raise AdversaryError(
                 "workers > 1 rebuild env and victim from spec strings; pass strings"

@@ -1,18 +1,21 @@
 """The ``jamrl`` command: one module per subcommand, nothing in the library imports it.
 
 Bad input anywhere (a ``JamrlError`` from the library, a ``UsageError`` here)
-exits with code 2 and one ``error: ...`` line, never a traceback.
+exits with code 2 and one ``error: ...`` line, never a traceback; any other
+exception is one ``error:`` line too, with exit code 1. ``jamrl --debug ...``
+shows the full traceback instead.
 """
 
 from __future__ import annotations
 
 import sys
+import traceback
 from typing import Annotated
 
 import typer
 
 import jamrl
-from jamrl.cli import attack, catalog, demo, experiments, train
+from jamrl.cli import attack, catalog, common, demo, experiments, train
 from jamrl.cli.common import UsageError, console
 from jamrl.errors import JamrlError
 
@@ -37,8 +40,12 @@ def _root(
     version: Annotated[
         bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
     ] = False,
+    debug: Annotated[
+        bool, typer.Option("--debug", help="Show the full traceback of an error.")
+    ] = False,
 ) -> None:
     """jamrl: strategically-timed sensor-jamming attacks against deep-RL agents."""
+    common.DEBUG = debug
 
 
 app.command("attack")(attack.attack)
@@ -54,6 +61,7 @@ app.command("sweep")(experiments.sweep)
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: bad input exits 2 with one ``error:`` line, never a traceback."""
+    common.DEBUG = False
     try:
         code = app(args=argv, standalone_mode=False)
     except typer.Exit as exc:
@@ -62,12 +70,16 @@ def main(argv: list[str] | None = None) -> None:
         print("aborted", file=sys.stderr)
         code = 130
     except (JamrlError, ValueError) as exc:
-        print(f"error: {exc.args[0] if exc.args else exc}", file=sys.stderr)
+        _report(exc)
+        code = 2
+    except OSError as exc:  # an output path that cannot be written, a file that vanished
+        _report(exc, _os_message(exc))
         code = 2
     except Exception as exc:
         if not _is_usage_error(exc):
-            raise
-        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `jamrl`: show the help
+            _report(exc, f"{type(exc).__name__}: {exc} (jamrl --debug ... shows the traceback)")
+            code = 1
+        elif type(exc).__name__ == "NoArgsIsHelpError":  # bare `jamrl`: show the help
             print(exc.format_message())  # type: ignore[attr-defined]
             code = 0
         else:
@@ -75,6 +87,20 @@ def main(argv: list[str] | None = None) -> None:
             print(f"error: {message} (see --help)", file=sys.stderr)
             code = 2
     raise SystemExit(code if isinstance(code, int) else 0)
+
+
+def _report(exc: BaseException, message: str | None = None) -> None:
+    """One ``error:`` line on stderr, or the whole traceback under ``--debug``."""
+    if common.DEBUG:
+        traceback.print_exception(exc)
+        return
+    text = message if message is not None else str(exc.args[0] if exc.args else exc)
+    print(f"error: {' '.join(text.split())}", file=sys.stderr)
+
+
+def _os_message(exc: OSError) -> str:
+    path = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{path}{exc.strerror or exc}"
 
 
 def _is_usage_error(exc: Exception) -> bool:

@@ -100,9 +100,16 @@ def attack(
     sigma: Annotated[
         float | None, typer.Option(help="Width of the gaussian filter (default 1).")
     ] = None,
-    episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
-    seed: Annotated[int, typer.Option(help="Base seed; episode i uses seed + i.")] = 0,
+    episodes: Annotated[int, typer.Option(help="Episodes to run (at most 1,000,000).")] = 10,
+    seed: Annotated[int, typer.Option(help="Base seed (>= 0); episode i uses seed + i.")] = 0,
     n_envs: Annotated[int, typer.Option("--n-envs", help="Environments stepped together.")] = 1,
+    horizon: Annotated[
+        int | None,
+        typer.Option(
+            help="For an env with no step limit: every episode stops after this many steps "
+            "(and the timings plan over it)."
+        ),
+    ] = None,
     adversary: Annotated[
         str | None, typer.Option(help="pepg's trained adversary: PATH or zoo:NAME.")
     ] = None,
@@ -111,8 +118,8 @@ def attack(
     ] = False,
 ) -> None:
     """Run a victim under a timed attack and report damage with its attack rate."""
-    from jamrl.attack import AttackSpec
-    from jamrl.evaluation import evaluate
+    from jamrl.attack import AttackSpec, check_budget
+    from jamrl.evaluation import check_run, evaluate
     from jamrl.specs import load_victim
 
     given = {
@@ -137,11 +144,20 @@ def attack(
         raise UsageError("--timing pepg needs --adversary PATH or zoo:NAME (see `jamrl zoo`)")
     if budget is not None and budget < 0:
         raise UsageError(f"--budget must be >= 0 attacked frames per episode, got {budget}")
-    if episodes < 1:
-        raise UsageError(f"--episodes must be >= 1, got {episodes}")
-    if n_envs < 1:
-        raise UsageError(f"--n-envs must be >= 1, got {n_envs}")
-    make_env(env).close()
+    check_budget(budget, "--budget")
+    check_run(episodes, seed, n_envs, what="--")
+    if calibration_episodes is not None:
+        check_run(calibration_episodes, what="--calibration-")
+    if horizon is not None and horizon < 1:
+        raise UsageError(f"--horizon must be >= 1 step, got {horizon}")
+    probe = make_env(env)
+    limited = probe.spec is not None and probe.spec.max_episode_steps is not None
+    probe.close()
+    if not limited and horizon is None:
+        raise UsageError(
+            f"{env} has no step limit (max_episode_steps): give --horizon N, the most "
+            "steps an episode may last"
+        )
     agent = load_victim(victim)
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:
@@ -172,7 +188,14 @@ def attack(
     spec = AttackSpec(timing, noise, budget, params)
     with progress_bar(spec.label) as update:
         result = evaluate(
-            agent, env, spec, episodes=episodes, seed=seed, n_envs=n_envs, progress=update
+            agent,
+            env,
+            spec,
+            episodes=episodes,
+            seed=seed,
+            n_envs=n_envs,
+            horizon=horizon,
+            progress=update,
         )
     row = {"env": env, "victim": victim, **result.to_dict()}
     if calibration is not None:

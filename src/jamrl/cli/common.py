@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -11,6 +14,8 @@ from jamrl.errors import JamrlError
 
 console = Console()
 err = Console(stderr=True)
+DEBUG = False
+"""``jamrl --debug``: errors show their traceback instead of one line."""
 
 
 class UsageError(JamrlError):
@@ -34,6 +39,34 @@ def make_env(env_id: str) -> Any:
         raise UsageError(
             f"unknown environment {env_id!r} ({exc}); `jamrl list` shows jamrl's"
         ) from exc
+
+
+def check_out_folder(folder: Path, files: Iterable[str] = (), label: str | None = None) -> None:
+    """``UsageError`` now, before any work, unless ``folder`` can hold ``files``.
+
+    The folder may not exist yet (it is made later): its nearest existing parent
+    must then be a folder that a file can be created in. Nothing is left behind.
+    ``label`` starts the message (default ``--out FOLDER``).
+    """
+    shown = label or f"--out {folder}"
+    existing = folder.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{shown}: {existing} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing, prefix=".jamrl-write-check-"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{shown}: cannot write in {existing} ({exc.strerror or exc})") from exc
+    for name in files:
+        if (folder / name).is_dir():
+            raise UsageError(f"{shown}: {folder / name} is a folder; jamrl writes a file there")
+
+
+def check_out_prefix(prefix: Path, suffixes: Iterable[str]) -> None:
+    """``check_out_folder`` for an entry ``PREFIX``: its folder, and ``PREFIX`` + each suffix."""
+    check_out_folder(prefix.parent, [prefix.name + s for s in suffixes], f"--out {prefix}")
 
 
 def result_table(rows: list[dict[str, Any]], title: str) -> Table:

@@ -1,7 +1,9 @@
 """``jamrl reproduce`` and ``jamrl sweep``: thin shells over ``jamrl.experiments``.
 
-Both check their options, show one progress bar on stderr and print where the
-files went.
+Both check their options and the output folder before any work, show one
+progress bar on stderr and print where the files went. A run in which a task
+failed, or in which no cell could run at all, exits 1 naming the cells and why;
+a rerun with nothing left to do (every episode already stored) exits 0.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from jamrl.cli.common import UsageError
+from jamrl.cli.common import UsageError, check_out_folder
 from jamrl.cli.progress import progress_bar
 
 BACKEND_HELP = "local (a process pool, one worker per core) or ray."
@@ -38,16 +40,48 @@ def _grid(update: Any) -> Any:
     return show
 
 
-def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) -> None:
+SWEEP_FILES = ("results.sqlite", "results.csv", "report.md", "budget_sweep.png")
+REPRODUCE_FILES = (
+    *SWEEP_FILES[:3],
+    "table1.md",
+    "fig1.png",
+    "fig3.png",
+    "oracle.md",
+    "curves.csv",
+    "curves.png",
+    "curves.md",
+)
+"""The files each command writes into its folder: none may be a folder."""
+SHOWN_FAILURES = 10
+
+
+def _print_files(files: dict[str, Path], run: Any, missing: list[str]) -> None:
+    """Where the files went; then exit 1 if a task failed or nothing could run."""
     from rich.console import Console
 
     console = Console()
     for name, path in files.items():
         console.print(f"{name}: {path}")
-    console.print(f"done in {seconds:.1f} s")
+    console.print(f"done in {run.wall_seconds:.1f} s")
+    err = Console(stderr=True, soft_wrap=True, highlight=False)
+    failures = list(dict.fromkeys(run.failures))
     if failures:
-        err = Console(stderr=True)
-        err.print(f"{len(failures)} task(s) failed (see report.md); first: {failures[0]}")
+        err.print(f"error: {len(run.failures)} task(s) failed (listed in report.md):")
+        for line in failures[:SHOWN_FAILURES]:
+            err.print(f"  {line}", markup=False)
+        if len(failures) > SHOWN_FAILURES:
+            err.print(f"  ... and {len(failures) - SHOWN_FAILURES} more")
+        raise typer.Exit(1)
+    cells, n_missing = run.info.get("cells", 0), run.info.get("missing_cells", 0)
+    if cells == n_missing:  # nothing could run: every cell n/a
+        reasons = "; ".join(list(dict.fromkeys(missing))[:SHOWN_FAILURES]) or "no cells"
+        err.print(f"error: no cell could run, 0 episodes: {reasons}", markup=False)
+        raise typer.Exit(1)
+    if n_missing:
+        reasons = "; ".join(list(dict.fromkeys(missing))[:SHOWN_FAILURES])
+        err.print(f"note: {n_missing} of {cells} cell(s) n/a: {reasons}", markup=False)
+    if run.tasks == 0:
+        console.print("nothing to do: every episode was already in the store")
 
 
 def reproduce(
@@ -82,6 +116,7 @@ def reproduce(
     from jamrl.experiments.table1 import reproduce as run
 
     _check(backend, workers, address)
+    check_out_folder(out, REPRODUCE_FILES)
     try:
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
             result = run(
@@ -90,7 +125,8 @@ def reproduce(
             )  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
-    _print_files(result.files, result.run.wall_seconds, result.run.failures)
+    cells = [c for layout in result.layouts for c in layout.all_cells()]
+    _print_files(result.files, result.run, [f"{c.victim}: {c.missing}" for c in cells if c.missing])
 
 
 def sweep(
@@ -110,6 +146,7 @@ def sweep(
     if not grid.is_file():
         raise UsageError(f"grid file {str(grid)!r} not found")
     folder = out if out is not None else Path(f"{grid.stem}-results")
+    check_out_folder(folder, SWEEP_FILES)
     result: Any
     try:
         with progress_bar(grid.stem) as update:
@@ -118,4 +155,5 @@ def sweep(
         raise UsageError(f"{grid}: {exc}") from exc
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
-    _print_files(result.files, result.run.wall_seconds, result.run.failures)
+    missing = [f"{c.victim}: {c.missing}" for c in result.grid.missing]
+    _print_files(result.files, result.run, missing)

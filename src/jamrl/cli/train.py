@@ -8,11 +8,15 @@ from typing import Annotated
 
 import typer
 
-from jamrl.cli.common import UsageError, console, err, make_env
+from jamrl.cli.common import UsageError, check_out_prefix, console, err, make_env
 from jamrl.cli.progress import progress_bar
 from jamrl.noise import NOISES
 
 DEFAULT_WORKERS = min(4, os.cpu_count() or 1)
+ENTRY_FILES = (".json", ".safetensors", ".curve.csv", ".curve.png")
+"""What ``--out PREFIX`` becomes: PREFIX + each suffix."""
+MAX_TRAIN_SEED = 2**32 - 1
+"""Training seeds numpy's legacy generator (inside Stable-Baselines3) can take."""
 
 
 def train(
@@ -35,6 +39,9 @@ def train(
         raise UsageError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
     if steps is not None and steps < 1:
         raise UsageError(f"--steps must be >= 1, got {steps}")
+    if not 0 <= seed <= MAX_TRAIN_SEED:
+        raise UsageError(f"--seed must be in [0, {MAX_TRAIN_SEED}], got {seed}")
+    check_out_prefix(out, ENTRY_FILES)
     make_env(env).close()
     with progress_bar(f"train {algo}", unit="steps") as update:
         meta = train_victim(env, algo, out, steps, seed, progress=update, log=err.print)
@@ -76,6 +83,7 @@ def train_adversary(
     from jamrl.adversary import AdversaryConfig
     from jamrl.adversary import train_adversary as train
 
+    check_out_prefix(out, ENTRY_FILES)
     make_env(env).close()
     config = AdversaryConfig(
         env, victim, noise, budget, generations, population, episodes_per_eval, reward, seed,

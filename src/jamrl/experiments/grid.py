@@ -39,8 +39,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from jamrl.attack import AttackSpec
+from jamrl.attack import MAX_BUDGET, AttackSpec
 from jamrl.errors import GridError
+from jamrl.evaluation import MAX_EPISODES, MAX_N_ENVS, MAX_SEED
 from jamrl.manifest import entry_paths
 from jamrl.specs import adversary_fingerprint, entry_env, parse_victim, victim_fingerprint
 
@@ -385,9 +386,14 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
                 f"rates: only {' and '.join(RATE_TIMINGS)} take a target rate; "
                 f"the grid's timings are {', '.join(timings)}"
             )
-    seeds = [_int(s, f"seeds[{i}]", 0) for i, s in enumerate(_list(data, "seeds", [0]))]
-    episodes = _int(data.get("episodes", 10), "episodes", 1)
-    n_envs = _int(data.get("n_envs", DEFAULT_N_ENVS), "n_envs", 1)
+    seeds = [_int(s, f"seeds[{i}]", 0, MAX_SEED) for i, s in enumerate(_list(data, "seeds", [0]))]
+    episodes = _int(data.get("episodes", 10), "episodes", 1, MAX_EPISODES)
+    for i, s in enumerate(seeds):
+        if s + episodes - 1 > MAX_SEED:
+            raise GridError(
+                f"seeds[{i}]: {s} + {episodes} episodes passes the largest seed, {MAX_SEED}"
+            )
+    n_envs = _int(data.get("n_envs", DEFAULT_N_ENVS), "n_envs", 1, MAX_N_ENVS)
     params = data.get("params", {})
     if not isinstance(params, dict):
         raise GridError(f"params: must be a table of name = value, got {type(params).__name__}")
@@ -454,11 +460,13 @@ def _str(value: Any, where: str) -> str:
     return value
 
 
-def _int(value: Any, where: str, minimum: int) -> int:
+def _int(value: Any, where: str, minimum: int, maximum: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise GridError(f"{where}: must be an integer, got {value!r}")
     if value < minimum:
         raise GridError(f"{where}: must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise GridError(f"{where}: must be <= {maximum:_}, got {value:_}")
     return value
 
 
@@ -474,7 +482,7 @@ def _budget(value: Any, i: int) -> int | None:
         return None
     if isinstance(value, bool) or not isinstance(value, int):
         raise GridError(f'budgets[{i}]: must be an integer >= 0 or "none", got {value!r}')
-    return _int(value, f"budgets[{i}]", 0)
+    return _int(value, f"budgets[{i}]", 0, MAX_BUDGET)
 
 
 def _beta(value: Any, i: int) -> float:
