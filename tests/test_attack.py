@@ -341,3 +341,16 @@ def test_the_wrapper_hands_over_the_victims_action(victim) -> None:
         obs, _, term, trunc, info = wrapped.step(info["victim_action"])
         if term or trunc:
             break
+
+
+@pytest.mark.parametrize("budget", [-1, 2.5, float("inf"), float("nan"), 10**10, True, "40"])
+def test_a_budget_that_is_not_a_frame_count_is_refused(budget) -> None:
+    from jamrl.errors import JamrlError
+
+    with pytest.raises(JamrlError, match="budget must be a whole number"):
+        AttackSpec("random", "zero", budget=budget)
+
+
+def test_a_whole_budget_is_kept() -> None:
+    assert AttackSpec("random", "zero", budget=10**9).budget == 10**9
+    assert AttackSpec("random", "zero", budget=4.0).budget == 4

@@ -270,3 +270,162 @@ def test_continuous_victim_evaluates_with_random_and_zero(ppo_pendulum):
         evaluate(v, "Pendulum-v1", AttackSpec("lin", "zero"), episodes=1)
     with pytest.raises(VictimError):
         evaluate(v, "Pendulum-v1", AttackSpec("random", "fgsm"), episodes=1)
+
+
+# --- finite or an error, a step cap, memory by episodes played ------------------------------
+
+
+class Broken(gym.Env):
+    """Box(4,) and 2 actions; at step ``at`` of an episode it does ``mode``; never ends alone.
+
+    ``mode``: ``nan-obs``, ``inf-obs``, ``nan-reward``, ``raise`` (ZeroDivisionError) or
+    ``ok``. The observation is 0.1 everywhere, the reward 1 a step.
+    """
+
+    def __init__(self, mode: str = "ok", at: int = 3) -> None:
+        self.mode, self.at = mode, at
+        self.observation_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(4, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        obs, reward = np.full(4, 0.1, np.float32), 1.0
+        if self.t == self.at:
+            if self.mode == "raise":
+                raise ZeroDivisionError("the physics divided by zero")
+            if self.mode.endswith("-obs"):
+                obs[2] = np.nan if self.mode == "nan-obs" else np.inf
+            if self.mode == "nan-reward":
+                reward = float("nan")
+        return obs, reward, False, False, {}
+
+
+@pytest.mark.parametrize(
+    ("mode", "what"),
+    [("nan-obs", "observation: nan"), ("inf-obs", "observation: inf"), ("nan-reward", "reward")],
+)
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_a_non_finite_value_stops_the_run_naming_env_seed_and_step(victim, mode, what, n_envs):
+    from jamrl.errors import NonFiniteError
+
+    with pytest.raises(NonFiniteError) as info:
+        evaluate(victim, lambda: Broken(mode), episodes=4, seed=7, n_envs=n_envs, horizon=10)
+    message = str(info.value)
+    assert f"non-finite {what}" in message and "Broken" in message
+    assert "episode seed 7, step 3" in message
+
+
+def test_an_attacked_run_checks_too(victim):
+    from jamrl.errors import NonFiniteError
+
+    spec = AttackSpec("random", "zero", budget=2)
+    with pytest.raises(NonFiniteError, match="episode seed 0, step 3"):
+        evaluate(victim, lambda: Broken("nan-obs"), spec, episodes=1, horizon=10)
+
+
+def test_a_victim_with_nan_outputs_is_an_error_not_action_0(victim):
+    from jamrl.errors import NonFiniteError
+    from jamrl.victims import TorchVictim
+
+    net = torch.nn.Linear(4, 2)
+    with torch.no_grad():
+        net.weight.fill_(float("nan"))
+    nan = TorchVictim(net, "q", victim.observation_space, victim.action_space)
+    for spec in (None, AttackSpec("lin", "zero")):
+        with pytest.raises(NonFiniteError, match="Q-values from the victim.*episode seed 0, step 1"):
+            evaluate(nan, lambda: Broken(), spec, episodes=1, horizon=10)
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_an_env_that_raises_is_a_rollout_error_with_its_type_seed_and_step(victim, n_envs):
+    from jamrl.errors import RolloutError
+
+    with pytest.raises(RolloutError) as info:
+        evaluate(victim, lambda: Broken("raise"), episodes=2, seed=5, n_envs=n_envs, horizon=10)
+    message = str(info.value)
+    assert "the environment raised ZeroDivisionError: the physics divided by zero" in message
+    assert "episode seed 5, step 3" in message
+    assert isinstance(info.value.__cause__, ZeroDivisionError)
+
+
+def test_a_victim_that_raises_is_a_rollout_error(victim):
+    from jamrl.errors import RolloutError
+
+    class Failing:
+        kind = "q"
+        observation_space, action_space = victim.observation_space, victim.action_space
+
+        def act(self, obs):
+            raise RuntimeError("CUDA went away")
+
+        def preferences(self, obs):
+            raise RuntimeError("CUDA went away")
+
+        def torch_preferences(self, obs):
+            raise RuntimeError("CUDA went away")
+
+    with pytest.raises(RolloutError, match=r"the victim raised RuntimeError: CUDA went away"):
+        evaluate(Failing(), lambda: Broken(), episodes=1, horizon=10)
+
+
+@pytest.mark.parametrize("spec", [None, AttackSpec("random", "zero", budget=2)])
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_an_env_that_never_ends_stops_at_the_horizon(victim, spec, n_envs):
+    r = evaluate(victim, lambda: Broken(), spec, episodes=4, n_envs=n_envs, horizon=7)
+    np.testing.assert_array_equal(r.lengths, [7, 7, 7, 7])
+    np.testing.assert_array_equal(r.returns, [7.0] * 4)
+    assert r.extra["horizon"] == 7
+
+
+def test_a_step_limit_in_the_spec_wins_over_horizon(balancer):
+    r = evaluate(balancer, "CartPole-v1", episodes=2, horizon=3, env_kwargs={"max_episode_steps": 9})
+    assert r.lengths.max() == 9
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"episodes": 10**9}, "episodes must be in"),
+        ({"seed": -1}, "seed must be in"),
+        ({"seed": 2**63}, "seed must be in"),
+        ({"seed": 2**63 - 2, "episodes": 3}, "passes the largest seed"),
+        ({"n_envs": 10**6}, "n_envs must be in"),
+        ({"episodes": 2.5}, "episodes must be a whole number"),
+        ({"horizon": 0}, "horizon must be >= 1"),
+        ({"horizon": 2.5}, "horizon must be a whole number"),
+    ],
+)
+def test_counts_and_seeds_that_cannot_be_run_are_refused_before_any_work(victim, kwargs, message):
+    made = []
+
+    def make():
+        made.append(1)
+        return Broken()
+
+    with pytest.raises(ValueError, match=message):
+        evaluate(victim, make, **{"episodes": 1, "horizon": 5, **kwargs})
+    assert made == []
+
+
+def test_memory_grows_with_the_episodes_played_not_the_seeds_asked(victim):
+    """10^15 seeds: preallocating anything per seed would fail at once."""
+    from jamrl.evaluation import make_batch, run_episodes
+
+    class Enough(Exception):
+        pass
+
+    def stop(done: int, total: int) -> None:
+        assert total == 10**15
+        if done == 3:
+            raise Enough
+
+    batch = make_batch(lambda: Broken(), 2)
+    with pytest.raises(Enough):
+        run_episodes(victim, batch, None, range(10**15), stop, max_steps=4)
+    batch.close()

@@ -302,6 +302,12 @@ def test_make_noise_parameters():
         ("fgsm", {"eps": 0.0}),
         ("uniform", {"eps": -1.0}),
         ("gaussian", {"sigma": 0}),
+        ("fgsm", {"eps": float("inf")}),
+        ("fgsm", {"eps": float("nan")}),
+        ("uniform", {"eps": float("inf")}),
+        ("gaussian", {"sigma": float("inf")}),
+        ("gaussian", {"sigma": 1e9}),  # a kernel of 8e9 taps: refused, not allocated
+        ("fgsm", {"eps": "big"}),
     ):
         with pytest.raises(ValueError):
             make_noise(name, **bad)

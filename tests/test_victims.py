@@ -115,6 +115,19 @@ def test_torch_module_via_as_victim():
     assert as_victim(q) is q  # already a victim
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_non_finite_preferences_are_an_error_not_action_0(bad):
+    from jamrl.errors import NonFiniteError
+
+    space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    net = torch.nn.Linear(3, 2)
+    with torch.no_grad():
+        net.bias.copy_(torch.tensor([0.0, bad]))
+    v = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(2))
+    with pytest.raises(NonFiniteError, match="non-finite Q-values"):
+        v.act(np.zeros((2, 3), np.float32))
+
+
 def test_torch_preferences_are_differentiable(linear_victim):
     v = linear_victim(gym.spaces.Box(-1, 1, (4,), np.float32), kind="policy")
     x = torch.zeros(2, 4, requires_grad=True)

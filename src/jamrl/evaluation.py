@@ -502,10 +502,8 @@ class _Where:
         if not playing and len(bad) < len(values):
             return  # only an idle filler row past the run's last episode
         kinds = sorted({_kind(float(v)) for v in flat[bad].ravel() if not np.isfinite(v)})
-        raise NonFiniteError(
-            f"a non-finite {what} ({', '.join(kinds)}): "
-            + self.rows(playing or bad, ahead, at_reset)
-        )
+        place = self.rows(playing or bad, ahead, at_reset)
+        raise NonFiniteError(f"non-finite {what}: {', '.join(kinds)} ({place})")
 
 
 def _kind(v: float) -> str:

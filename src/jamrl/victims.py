@@ -114,7 +114,7 @@ class TorchVictim:
             out = self.torch_preferences(x).cpu().numpy()
         if not np.isfinite(out).all():
             what = "Q-values" if self.kind == "q" else "action logits"
-            raise NonFiniteError(f"the victim's {what} are not finite (NaN or infinity)")
+            raise NonFiniteError(f"non-finite {what} from the victim: NaN or infinity")
         return out
 
     def act(self, obs: np.ndarray) -> np.ndarray:

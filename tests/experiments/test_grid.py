@@ -128,6 +128,13 @@ def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> No
         ({"timings": '["wma"]', "rates": "[0.1, 0]"}, "rates[1]"),
         ({"timings": '["lin"]', "rates": '["high"]'}, "rates[0]"),
         ({"timings": '["lin"]', "rates": "[]"}, "rates"),
+        ({"seeds": "[-1]"}, "seeds[0]"),
+        ({"seeds": "[0, 9223372036854775807]"}, "seeds[1]"),  # 2^63 - 1 + 10 episodes
+        ({"seeds": "[9223372036854775808]"}, "seeds[0]"),  # 2^63: not a 64-bit seed
+        ({"episodes": "1000000000"}, "episodes"),
+        ({"episodes": "1e9"}, "episodes"),
+        ({"n_envs": "100000"}, "n_envs"),
+        ({"budgets": "[10000000000]"}, "budgets[0]"),
     ],
 )
 def test_malformed_grids_are_refused_naming_the_field(
