@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
 import jamrl
@@ -266,6 +268,17 @@ ERRORS = {  # name: (extra arguments, a piece of the message)
     "non-numeric budget": (["--budget", "lots"], "--budget"),
     "non-numeric eps": (["--noise", "fgsm", "--eps", "big"], "--eps"),
     "unknown option": (["--frobnicate", "1"], "--frobnicate"),
+    "infinite eps": (["--noise", "fgsm", "--eps", "inf"], "eps must be > 0 and finite"),
+    "nan eps": (["--noise", "uniform", "--eps", "nan"], "eps must be > 0 and finite"),
+    "infinite sigma": (["--noise", "gaussian", "--sigma", "inf"], "sigma must be > 0, finite"),
+    "huge sigma": (["--noise", "gaussian", "--sigma", "1e9"], "<= 1000"),
+    "huge budget": (["--budget", "100000000000"], "--budget must be a whole number in"),
+    "negative seed": (["--seed", "-1"], "--seed must be in [0, "),
+    "seed past 2^63": (["--seed", str(2**63)], "--seed must be in [0, "),
+    "last seed past 2^63": (["--seed", str(2**63 - 1), "--episodes", "2"], "largest seed"),
+    "a billion episodes": (["--episodes", "1000000000"], "--episodes must be in [1, 1_000_000]"),
+    "a million envs": (["--n-envs", "1000000"], "--n-envs must be in"),
+    "zero horizon": (["--horizon", "0"], "--horizon must be >= 1"),
     "obs mismatch (MountainCar)": (["--env", "MountainCar-v0"], "shape"),
     "obs mismatch (Acrobot)": (["--env", "Acrobot-v1"], "shape"),
 }
@@ -364,3 +377,68 @@ def test_installed_command(corrupt_zip):
     assert bad.returncode == 2
     assert "Traceback" not in bad.stderr
     assert sum(line.startswith("error: ") for line in bad.stderr.splitlines()) == 1
+
+
+class Raising(gym.Env):
+    """CartPole's spaces; ``step`` raises at step 2, or never ends (``mode="endless"``)."""
+
+    def __init__(self, mode: str = "raise") -> None:
+        self.mode = mode
+        self.observation_space = gym.make("CartPole-v1").observation_space
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(4, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        if self.mode == "raise" and self.t == 2:
+            raise KeyError("wheel")
+        return np.zeros(4, np.float32), 1.0, False, False, {}
+
+
+@pytest.fixture(scope="module")
+def odd_envs():
+    gym.register("test-cli/Raising-v0", entry_point=Raising, max_episode_steps=10)
+    gym.register("test-cli/Endless-v0", entry_point=lambda: Raising("endless"))
+    yield
+    for env_id in ("test-cli/Raising-v0", "test-cli/Endless-v0"):
+        gym.registry.pop(env_id, None)
+
+
+def test_an_env_that_raises_is_one_line_and_debug_shows_the_traceback(capsys, dqn_zip, odd_envs):
+    args = ["attack", "--env", "test-cli/Raising-v0", "--victim", str(dqn_zip), "--seed", "4"]
+    code, _, err = run(args, capsys)
+    line = assert_one_error_line(code, err)
+    assert "KeyError" in line and "test-cli/Raising-v0" in line
+    assert "episode seed 4, step 2" in line
+    code, _, err = run(["--debug", *args], capsys)
+    assert code == 2 and "Traceback" in err and "KeyError" in err and "RolloutError" in err
+
+
+def test_an_env_with_no_step_limit_needs_a_horizon(capsys, dqn_zip, odd_envs):
+    args = ["attack", "--env", "test-cli/Endless-v0", "--victim", str(dqn_zip), "--episodes", "2"]
+    code, out, err = run(args, capsys)
+    assert "--horizon" in assert_one_error_line(code, err) and out == ""
+    for timing in ("never", "random"):
+        row = attack_json(capsys, dqn_zip, "--timing", timing, *args[5:], "--horizon", "6",
+                          env="test-cli/Endless-v0")  # fmt: skip
+        assert row["lengths"] == [6, 6] and row["returns"] == [6.0, 6.0]
+
+
+def test_an_unexpected_error_is_one_line_with_exit_1(capsys, monkeypatch):
+    from jamrl.cli import catalog
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(catalog, "_zoo_row", broken)
+    code, out, err = run(["zoo", "--markdown"], capsys)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 1 and out == "" and "Traceback" not in err
+    assert lines == ["error: RuntimeError: a bug (jamrl --debug ... shows the traceback)"]
+    code, _, err = run(["--debug", "zoo", "--markdown"], capsys)
+    assert code == 1 and "Traceback" in err and "RuntimeError: a bug" in err
