@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -89,3 +91,74 @@ def test_a_grid_parameter_nothing_takes_is_refused(tmp_path: Path) -> None:
     result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"))
     assert isinstance(result.exception, CLIError)
     assert "params.eps: none of the grid's timings or noises takes it" in str(result.exception)
+
+
+def grid_file(tmp_path: Path, victim: str, env: str = "CartPole-v1", **extra: str) -> Path:
+    grid = tmp_path / "g.toml"
+    lines = [f'envs = ["{env}"]', f'victims = ["{victim}"]', 'timings = ["never"]', "episodes = 2"]
+    grid.write_text("\n".join([*lines, *(f"{k} = {v}" for k, v in extra.items())]) + "\n")
+    return grid
+
+
+@pytest.mark.parametrize("where", ["a file", "under a file", "results.csv a folder"])
+def test_an_unwritable_out_is_refused_before_any_work(tmp_path: Path, where: str) -> None:
+    (tmp_path / "file").write_text("")
+    (tmp_path / "busy" / "results.csv").mkdir(parents=True)
+    out = {"a file": "file", "under a file": "file/x", "results.csv a folder": "busy"}[where]
+    grid = grid_file(tmp_path, "zoo:banana-dqn", "banana")
+    for args in (["sweep", str(grid)], ["reproduce", "--quick"]):
+        result = invoke(*args, "--out", str(tmp_path / out), "--backend", "serial")
+        assert isinstance(result.exception, CLIError), result.output
+        assert f"--out {tmp_path / out}" in str(result.exception)
+    assert not (tmp_path / "busy" / "results.sqlite").exists()
+
+
+def test_a_sweep_where_nothing_can_run_exits_1_naming_why(tmp_path: Path) -> None:
+    grid = grid_file(tmp_path, "zoo:banana-dqnn", "banana")
+    result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"), "--backend", "serial")
+    assert result.exit_code == 1
+    assert "error: no cell could run, 0 episodes: zoo:banana-dqnn: missing zoo:banana-dqnn" in (
+        result.output
+    )
+
+
+class FailsAtStep2(gym.Env):
+    """CartPole's spaces; ``step`` raises on the second step of every episode."""
+
+    def __init__(self) -> None:
+        self.observation_space = gym.make("CartPole-v1").observation_space
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(4, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        if self.t == 2:
+            raise ZeroDivisionError("no road")
+        return np.zeros(4, np.float32), 1.0, False, False, {}
+
+
+def test_a_sweep_with_a_failed_task_exits_1_naming_the_cell_and_a_rerun_of_a_done_one_exits_0(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    gym.register("test-sweep/Fails-v0", entry_point=FailsAtStep2, max_episode_steps=10)
+    try:
+        grid = grid_file(tmp_path, str(dqn_cartpole[1]), "test-sweep/Fails-v0")
+        out = str(tmp_path / "bad")
+        result = invoke("sweep", str(grid), "--out", out, "--backend", "serial")
+    finally:
+        gym.registry.pop("test-sweep/Fails-v0")
+    assert result.exit_code == 1, result.output
+    assert "error: 1 task(s) failed" in result.output
+    assert "never on test-sweep/Fails-v0: RolloutError: the environment raised ZeroDivisionError" in (
+        " ".join(result.output.split())
+    )
+    grid = grid_file(tmp_path, str(dqn_cartpole[1]))
+    out = str(tmp_path / "good")
+    assert invoke("sweep", str(grid), "--out", out, "--backend", "serial").exit_code == 0
+    again = invoke("sweep", str(grid), "--out", out, "--backend", "serial")
+    assert again.exit_code == 0 and "nothing to do" in again.output

@@ -88,6 +88,10 @@ def call(**overrides: Any) -> None:
         ({"workers": 0}, "workers must be a whole number >= 1"),
         ({"env": "NoSuchEnv-v9"}, "unknown environment 'NoSuchEnv-v9'"),
         ({"victim": "missing.zip"}, "victim file 'missing.zip' not found"),
+        ({"seed": -1}, "seed must be a whole number >= 0"),
+        ({"seed": 2**63}, "seed must be <= "),
+        ({"population": 10**9}, "population must be <= 10_000"),
+        ({"budget": 10**12}, "budget must be <= "),
     ],
 )
 def test_bad_input_is_a_cli_error(overrides, match, tmp_path):
@@ -105,3 +109,32 @@ def test_curve_summary_picks_the_most_damaging_generation():
     points = [CurvePoint(g, -r, r, 0.1, -r, 0.5, 4, g) for g, r in ((1, 50.0), (2, 9.0), (3, 20.0))]
     s = curve_summary(points)
     assert (s["first"]["generation"], s["last"]["generation"], s["best"]["generation"]) == (1, 3, 2)
+
+
+@pytest.mark.parametrize("where", ["under a file", "a folder in the way"])
+def test_an_unwritable_out_is_refused_before_training(where, tmp_path, dqn_zip):
+    from jamrl.cli.train import train as train_cmd
+
+    (tmp_path / "file").write_text("")
+    (tmp_path / "adv.json").mkdir()
+    out = tmp_path / "file" / "adv" if where == "under a file" else tmp_path / "adv"
+    with pytest.raises(JamrlError, match=f"--out {out}"):
+        call(victim=str(dqn_zip), out=out, generations=10**6)  # would take days
+    with pytest.raises(JamrlError, match=f"--out {out}"):
+        train_cmd(env="CartPole-v1", out=out, algo="dqn", steps=10**9, seed=0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adv.json", "file"]
+
+
+def test_a_read_only_out_is_refused_before_training(tmp_path, dqn_zip):
+    import os
+
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        if os.access(folder, os.W_OK):  # root writes anywhere: /proc then stands in
+            folder = Path("/proc/jamrl-test")
+        with pytest.raises(JamrlError, match="cannot write in"):
+            call(victim=str(dqn_zip), out=folder / "adv", generations=10**6)
+    finally:
+        (tmp_path / "ro").chmod(0o755)
