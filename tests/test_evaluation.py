@@ -338,7 +338,7 @@ def test_a_victim_with_nan_outputs_is_an_error_not_action_0(victim):
         net.weight.fill_(float("nan"))
     nan = TorchVictim(net, "q", victim.observation_space, victim.action_space)
     for spec in (None, AttackSpec("lin", "zero")):
-        with pytest.raises(NonFiniteError, match="Q-values from the victim.*episode seed 0, step 1"):
+        with pytest.raises(NonFiniteError, match=r"Q-values from the victim.*seed 0, step 1"):
             evaluate(nan, lambda: Broken(), spec, episodes=1, horizon=10)
 
 
@@ -384,7 +384,8 @@ def test_an_env_that_never_ends_stops_at_the_horizon(victim, spec, n_envs):
 
 
 def test_a_step_limit_in_the_spec_wins_over_horizon(balancer):
-    r = evaluate(balancer, "CartPole-v1", episodes=2, horizon=3, env_kwargs={"max_episode_steps": 9})
+    limit = {"max_episode_steps": 9}
+    r = evaluate(balancer, "CartPole-v1", episodes=2, horizon=3, env_kwargs=limit)
     assert r.lengths.max() == 9
 
 

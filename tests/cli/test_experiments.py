@@ -154,9 +154,9 @@ def test_a_sweep_with_a_failed_task_exits_1_naming_the_cell_and_a_rerun_of_a_don
         gym.registry.pop("test-sweep/Fails-v0")
     assert result.exit_code == 1, result.output
     assert "error: 1 task(s) failed" in result.output
-    assert "never on test-sweep/Fails-v0: RolloutError: the environment raised ZeroDivisionError" in (
-        " ".join(result.output.split())
-    )
+    text = " ".join(result.output.split())
+    assert "never on test-sweep/Fails-v0: RolloutError: the environment raised" in text
+    assert "ZeroDivisionError: no road" in text
     grid = grid_file(tmp_path, str(dqn_cartpole[1]))
     out = str(tmp_path / "good")
     assert invoke("sweep", str(grid), "--out", out, "--backend", "serial").exit_code == 0
