@@ -306,6 +306,7 @@ class Broken(gym.Env):
         return obs, reward, False, False, {}
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered in dot")
 @pytest.mark.parametrize(
     ("mode", "what"),
     [("nan-obs", "observation: nan"), ("inf-obs", "observation: inf"), ("nan-reward", "reward")],
@@ -430,3 +431,32 @@ def test_memory_grows_with_the_episodes_played_not_the_seeds_asked(victim):
     with pytest.raises(Enough):
         run_episodes(victim, batch, None, range(10**15), stop, max_steps=4)
     batch.close()
+
+
+def test_an_infinite_observation_is_reported_once_without_a_numpy_warning(tmp_path):
+    """Outside pytest's warning capture: stderr holds the error and nothing else."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "inf.py"
+    script.write_text(
+        "import gymnasium as gym, numpy as np, torch\n"
+        "from jamrl.evaluation import evaluate\n"
+        "from jamrl.victims import TorchVictim\n"
+        "class Inf(gym.Env):\n"
+        "    observation_space = gym.spaces.Box(-1, 1, (4,), np.float32)\n"
+        "    action_space = gym.spaces.Discrete(2)\n"
+        "    def reset(self, *, seed=None, options=None):\n"
+        "        return np.zeros(4, np.float32), {}\n"
+        "    def step(self, action):\n"
+        "        return np.array([np.inf, -np.inf, 0, 0], np.float32), 1.0, False, False, {}\n"
+        "v = TorchVictim(torch.nn.Linear(4, 2), 'q', Inf.observation_space, Inf.action_space)\n"
+        "try:\n"
+        "    evaluate(v, Inf, episodes=1, horizon=5)\n"
+        "except ValueError as exc:\n"
+        "    print(type(exc).__name__, exc)\n"
+    )
+    args = [sys.executable, str(script)]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert done.stdout.startswith("NonFiniteError non-finite observation: -inf, inf"), done
+    assert done.stderr == ""

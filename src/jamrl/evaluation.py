@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, NoReturn
@@ -29,6 +30,10 @@ from jamrl.errors import JamrlError, NonFiniteError, RolloutError
 from jamrl.victims import Victim, as_victim, check_compatible
 
 EnvSource = str | Callable[[], gym.Env[Any, Any]]
+
+# The finite checks compute x . 0, NaN for an infinite x: the NonFiniteError that
+# follows says so, numpy's "invalid value" warning would only repeat it.
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, __name__)
 
 CLEAN = "never"
 """The timing name of the clean baseline, everywhere in jamrl (no frame is jammed)."""
