@@ -162,3 +162,33 @@ def test_a_sweep_with_a_failed_task_exits_1_naming_the_cell_and_a_rerun_of_a_don
     assert invoke("sweep", str(grid), "--out", out, "--backend", "serial").exit_code == 0
     again = invoke("sweep", str(grid), "--out", out, "--backend", "serial")
     assert again.exit_code == 0 and "nothing to do" in again.output
+
+
+@pytest.mark.parametrize(
+    ("failures", "info", "code", "message"),
+    [
+        (["lin/zero on jamrl/Banana-v0: RolloutError: boom"], {"cells": 3}, 1, "1 task(s) failed"),
+        ([], {"cells": 2, "missing_cells": 2}, 1, "no cell could run, 0 episodes: zoo:x: gone"),
+        ([], {"cells": 2, "missing_cells": 0}, 0, "nothing to do"),
+    ],
+)
+def test_reproduce_exits_1_when_a_task_failed_or_nothing_ran(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failures, info, code, message
+) -> None:
+    from jamrl.experiments import table1
+    from jamrl.experiments.engine import RunSummary
+    from jamrl.experiments.grid import Cell
+    from jamrl.experiments.report import Layout
+    from jamrl.experiments.table1 import ReproduceResult
+
+    gone = Cell("jamrl/Banana-v0", "zoo:x", missing="gone")
+    layout = Layout("t", [], [], {("r", "c"): [gone]})
+
+    def fake(out, *args, **kwargs):
+        run = RunSummary(Path(out), 1.0, 0, 0, failures, info)
+        return ReproduceResult(run, {}, (layout, layout))
+
+    monkeypatch.setattr(table1, "reproduce", fake)
+    result = invoke("reproduce", "--quick", "--out", str(tmp_path / "out"))
+    assert result.exit_code == code, result.output
+    assert message in result.output

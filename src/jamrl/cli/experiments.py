@@ -59,27 +59,27 @@ def _print_files(files: dict[str, Path], run: Any, missing: list[str]) -> None:
     """Where the files went; then exit 1 if a task failed or nothing could run."""
     from rich.console import Console
 
-    console = Console()
+    console = Console(markup=False, emoji=False)
     for name, path in files.items():
         console.print(f"{name}: {path}")
     console.print(f"done in {run.wall_seconds:.1f} s")
-    err = Console(stderr=True, soft_wrap=True, highlight=False)
+    err = Console(stderr=True, soft_wrap=True, highlight=False, markup=False, emoji=False)
     failures = list(dict.fromkeys(run.failures))
     if failures:
         err.print(f"error: {len(run.failures)} task(s) failed (listed in report.md):")
         for line in failures[:SHOWN_FAILURES]:
-            err.print(f"  {line}", markup=False)
+            err.print(f"  {line}")
         if len(failures) > SHOWN_FAILURES:
             err.print(f"  ... and {len(failures) - SHOWN_FAILURES} more")
         raise typer.Exit(1)
     cells, n_missing = run.info.get("cells", 0), run.info.get("missing_cells", 0)
     if cells == n_missing:  # nothing could run: every cell n/a
         reasons = "; ".join(list(dict.fromkeys(missing))[:SHOWN_FAILURES]) or "no cells"
-        err.print(f"error: no cell could run, 0 episodes: {reasons}", markup=False)
+        err.print(f"error: no cell could run, 0 episodes: {reasons}")
         raise typer.Exit(1)
     if n_missing:
         reasons = "; ".join(list(dict.fromkeys(missing))[:SHOWN_FAILURES])
-        err.print(f"note: {n_missing} of {cells} cell(s) n/a: {reasons}", markup=False)
+        err.print(f"note: {n_missing} of {cells} cell(s) n/a: {reasons}")
     if run.tasks == 0:
         console.print("nothing to do: every episode was already in the store")
 
