@@ -6,10 +6,11 @@ parallel: ``n_envs > 1`` runs a Gymnasium vector env and batches the victim's
 inference, and gives the same episodes as ``n_envs = 1``.
 
 Every observation, reward and continuous action is checked for NaN and
-infinity as it enters (one ``np.isfinite`` per batch); a non-finite value, or
-an exception inside the env or the victim, stops the run with a ``RolloutError``
-naming the env, the episode's seed and the step. An env with no step limit
-needs ``horizon``: every episode stops there.
+infinity as it enters (one cheap check per batch, not per row; a victim's
+preferences are checked by the victim); a non-finite value, or an exception
+inside the env or the victim, stops the run with a ``RolloutError`` naming the
+env, the episode's seed and the step. An env with no step limit needs
+``horizon``: every episode stops there.
 """
 
 from __future__ import annotations
