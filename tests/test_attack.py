@@ -354,3 +354,26 @@ def test_a_budget_that_is_not_a_frame_count_is_refused(budget) -> None:
 def test_a_whole_budget_is_kept() -> None:
     assert AttackSpec("random", "zero", budget=10**9).budget == 10**9
     assert AttackSpec("random", "zero", budget=4.0).budget == 4
+
+
+def test_a_custom_victim_with_nan_preferences_is_an_error_under_attack() -> None:
+    from jamrl.errors import NonFiniteError
+
+    env = gym.make("CartPole-v1")
+
+    class NaNVictim:
+        kind = "q"
+        observation_space, action_space = env.observation_space, env.action_space
+
+        def preferences(self, obs):
+            return np.full((len(obs), 2), np.nan)
+
+        def act(self, obs):
+            return np.zeros(len(obs), int)
+
+        def torch_preferences(self, obs):
+            raise NotImplementedError
+
+    attacker = build_attacker(NaNVictim(), env, "lin", "zero")
+    with pytest.raises(NonFiniteError, match="non-finite preferences"):
+        attacker.act(np.zeros((1, 4), np.float32), np.zeros(1, int), np.zeros(1, int))

@@ -16,10 +16,10 @@ from typing import Any, NamedTuple, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from jamrl.errors import JamrlError, VictimError
+from jamrl.errors import JamrlError, NonFiniteError, VictimError
 from jamrl.noise import NOISES, Noise, make_noise
 from jamrl.timing import TIMINGS, BlackBoxView, EnvAccess, Timing, check_params, make_timing
-from jamrl.victims import Victim, as_victim, check_compatible
+from jamrl.victims import TorchVictim, Victim, as_victim, check_compatible
 
 MAX_BUDGET = 10**9
 """The largest budget H: attacked frames per episode (no episode is longer)."""
@@ -113,6 +113,7 @@ class Attacker:
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
         self._seen_key, self._seen_actions = b"", np.zeros(0, int)
         self._obs = np.zeros((0, *observation_space.shape))
+        self._check_prefs = not isinstance(victim, TorchVictim)  # a TorchVictim checks its own
 
     def params(self) -> dict[str, Any]:
         """Every attack parameter in force: the timing's, the noise's and the budget."""
@@ -157,6 +158,8 @@ class Attacker:
         """Decide and apply the attack for a batch of rows at their episode steps."""
         self._obs = obs
         prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
+        if prefs is not None and self._check_prefs and not np.isfinite(prefs).all():
+            raise NonFiniteError("non-finite preferences from the victim: NaN or infinity")
         attacked, potential = self._decide(rows, steps, prefs)
         out = obs
         if _any(attacked):
