@@ -321,7 +321,7 @@ def test_an_unknown_keyword_is_a_type_error_naming_it_and_the_valid_ones(victim)
     v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
     with pytest.raises(TypeError, match=r"beat; it takes: beta, temperature"):
         TimedAttack(env, v, timing="lin", noise="zero", beat=0.99)
-    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, spend, sigma"):
+    with pytest.raises(TypeError, match=r"eps; it takes: beta, temperature, spend, log_gap, sigma"):
         AttackSpec("lin", "gaussian", eps=0.1)
     with pytest.raises(TypeError, match="budget=H"):
         AttackSpec("random", "zero", params={"budget": 3})
@@ -341,3 +341,39 @@ def test_the_wrapper_hands_over_the_victims_action(victim) -> None:
         obs, _, term, trunc, info = wrapped.step(info["victim_action"])
         if term or trunc:
             break
+
+
+@pytest.mark.parametrize("budget", [-1, 2.5, float("inf"), float("nan"), 10**10, True, "40"])
+def test_a_budget_that_is_not_a_frame_count_is_refused(budget) -> None:
+    from jamrl.errors import JamrlError
+
+    with pytest.raises(JamrlError, match="budget must be a whole number"):
+        AttackSpec("random", "zero", budget=budget)
+
+
+def test_a_whole_budget_is_kept() -> None:
+    assert AttackSpec("random", "zero", budget=10**9).budget == 10**9
+    assert AttackSpec("random", "zero", budget=4.0).budget == 4
+
+
+def test_a_custom_victim_with_nan_preferences_is_an_error_under_attack() -> None:
+    from jamrl.errors import NonFiniteError
+
+    env = gym.make("CartPole-v1")
+
+    class NaNVictim:
+        kind = "q"
+        observation_space, action_space = env.observation_space, env.action_space
+
+        def preferences(self, obs):
+            return np.full((len(obs), 2), np.nan)
+
+        def act(self, obs):
+            return np.zeros(len(obs), int)
+
+        def torch_preferences(self, obs):
+            raise NotImplementedError
+
+    attacker = build_attacker(NaNVictim(), env, "lin", "zero")
+    with pytest.raises(NonFiniteError, match="non-finite preferences"):
+        attacker.act(np.zeros((1, 4), np.float32), np.zeros(1, int), np.zeros(1, int))
