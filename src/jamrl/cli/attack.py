@@ -183,6 +183,7 @@ def attack(
             refine_episodes=n_cal,  # the refinement, and the seeds reported
             params=params,
             n_envs=n_envs,
+            horizon=horizon,
         )
         params.update(calibration.threshold)
     spec = AttackSpec(timing, noise, budget, params)

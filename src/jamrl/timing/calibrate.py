@@ -275,6 +275,7 @@ def calibrate_beta(
     refine_iter: int = 2,
     n_envs: int = 1,
     env_kwargs: dict[str, Any] | None = None,
+    horizon: int | None = None,
 ) -> Calibration:
     """The threshold at which ``timing`` attacks a fraction ``rate`` of the frames.
 
@@ -297,6 +298,7 @@ def calibrate_beta(
         refine_iter: at most this many refinement runs (0: none).
         n_envs: environments stepped together.
         env_kwargs: keyword arguments for ``gym.make``.
+        horizon: the step cap of an env without a step limit (as ``evaluate``'s).
 
     Example:
         >>> import torch
@@ -330,8 +332,9 @@ def calibrate_beta(
         recorder = _Recorder(inner)
         spec = AttackSpec(recorder, noise, budget, np_)
         res = evaluate(
-            victim, env, spec, episodes=n, seed=seed, n_envs=n_envs, env_kwargs=env_kwargs
-        )
+            victim, env, spec, episodes=n, seed=seed, n_envs=n_envs, env_kwargs=env_kwargs,
+            horizon=horizon,
+        )  # fmt: skip
         return res.attack_rate, [e for e in recorder.episodes if e]
 
     # Everything below works on the score s = -log(1 - c) (beta = 0 is s = 0, beta = 1 is
@@ -503,6 +506,7 @@ def calibrate_rates(
     params: Mapping[str, Any] | None = None,
     n_envs: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
+    horizon: int | None = None,
 ) -> dict[float, Calibration]:
     """Thresholds for several target rates at once, cheaper and rougher than ``calibrate_beta``.
 
@@ -534,7 +538,7 @@ def calibrate_rates(
     total = len(rates) * episodes
     evaluate(
         victim, env, AttackSpec(mux, noise, budget, np_), episodes=total, seed=seed,
-        n_envs=n_envs or min(total, 2 * len(rates)), env_kwargs=env_kwargs,
+        n_envs=n_envs or min(total, 2 * len(rates)), env_kwargs=env_kwargs, horizon=horizon,
     )  # fmt: skip
     for row in range(len(mux._route)):
         mux.finish(row)
