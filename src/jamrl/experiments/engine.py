@@ -5,6 +5,14 @@ every cell's attack before any work starts; ``run_grid`` plans the episodes the
 store does not have yet as tasks (longest first), runs them on a backend and
 commits each result as it arrives. ``sweep`` adds a ``GRID.toml``, a report,
 ``results.csv`` and, for a grid with several budgets, ``budget_sweep.png``.
+
+Two guarantees sit here. A folder has one writer: both hold its lock
+(``jamrl.experiments.lock``), so a second run into a folder a live run holds is
+refused naming that run's PID. And stored episodes made with other package
+versions than the running ones are stale (``jamrl.experiments.provenance``):
+``plan`` runs them again and the store replaces them, so a folder never mixes
+builds silently; the run's info counts them (``stale_episodes``, ``stale_changes``)
+and the report lists the builds behind its episodes.
 """
 
 from __future__ import annotations
@@ -20,7 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from jamrl.errors import GridError
+from jamrl.experiments import provenance
 from jamrl.experiments.grid import Cell, Grid, load_grid, make_cell
+from jamrl.experiments.lock import folder_lock
 from jamrl.experiments.runners import Task, execute
 from jamrl.experiments.store import STORE_NAME, Store
 
@@ -125,12 +135,23 @@ def check_cells(cells: Sequence[Cell]) -> dict[str, str]:
     return problems
 
 
-def plan(cells: Sequence[Cell], store: Store, n_envs: int) -> list[Task]:
-    """Tasks for the episodes the store lacks, one per run of consecutive seeds.
+def plan(
+    cells: Sequence[Cell],
+    store: Store,
+    n_envs: int,
+    build: dict[str, str] | None = None,
+    stale: dict[str, int] | None = None,
+) -> list[Task]:
+    """Tasks for the episodes the store lacks or holds stale, one per run of consecutive seeds.
 
-    A seed wanted by several cells with the same key is run once. Tasks are
-    sorted longest first, so the pool's last minutes are not one long cell.
+    An episode is stale when the package versions that made it differ from
+    ``build``'s (default: this process's, ``provenance.build()``); ``stale``, if
+    given, is filled with how many of them each change (``"numpy 1.26.4 (now
+    2.1.0)"``) covers. A seed wanted by several cells with the same key is run
+    once. Tasks are sorted longest first, so the pool's last minutes are not one
+    long cell.
     """
+    now = build if build is not None else provenance.build()
     wanted: dict[str, tuple[Cell, set[int]]] = {}
     for cell in cells:
         if cell.missing is not None:
@@ -139,8 +160,17 @@ def plan(cells: Sequence[Cell], store: Store, n_envs: int) -> list[Task]:
         entry[1].update(cell.seeds)
     tasks = []
     for key, (cell, seeds) in wanted.items():
-        todo = sorted(seeds - store.done_seeds(key))
-        for start, count in _runs(todo):
+        done = set()
+        for seed, made in store.seed_builds(key).items():
+            if seed not in seeds:
+                continue
+            change = provenance.changes(made, now)
+            if not change:
+                done.add(seed)
+            elif stale is not None:
+                reason = ", ".join(change)
+                stale[reason] = stale.get(reason, 0) + 1
+        for start, count in _runs(sorted(seeds - done)):
             tasks.append(Task(cell, start, count, n_envs))
     return sorted(tasks, key=cost, reverse=True)
 
@@ -181,16 +211,35 @@ def run_grid(
     """Run the grid's missing episodes into ``out_dir/results.sqlite``.
 
     Results are committed as each task finishes; a run stopped at any point
-    and started again picks up where it was. Cells whose ``missing`` is set are
-    not run (the reports list them as n/a).
+    and started again picks up where it was. Episodes stored by other package
+    versions are run again (``plan``). Cells whose ``missing`` is set are not
+    run (the reports list them as n/a).
+
+    Raises:
+        FolderBusy: another live run holds ``out_dir`` (``jamrl.experiments.lock``).
+        StoreError: ``out_dir/results.sqlite`` is not a jamrl store.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):
+        return _run_grid(grid, out, backend, workers, address, progress)
+
+
+def _run_grid(
+    grid: Grid,
+    out: Path,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    progress: ProgressCallback | None,
+) -> RunSummary:
     start = time.perf_counter()
     with Store(out / STORE_NAME) as store:
         runnable = grid.runnable
         store.register(runnable)
-        tasks = plan(runnable, store, grid.n_envs)
+        build = provenance.build()
+        stale: dict[str, int] = {}
+        tasks = plan(runnable, store, grid.n_envs, build, stale)
         keys = {c.key for c in runnable}
         open_tasks: dict[str, int] = {}
         for t in tasks:
@@ -202,6 +251,9 @@ def run_grid(
             "requested_backend": backend,
             "address": address,
             "versions": versions(),
+            "build": build,
+            "stale_episodes": sum(stale.values()),
+            "stale_changes": stale,
             "machine": machine(),
             "cells": len(grid.cells),
             "missing_cells": len(grid.missing),
@@ -241,6 +293,7 @@ def run_grid(
                         r.seconds,
                         r.worker,
                         r.cpu_seconds,
+                        r.build,
                     )
                 else:
                     store.fail(key, r.task.seeds, r.error)
@@ -299,6 +352,7 @@ def sweep(
 
     Raises:
         GridError: the file is malformed, or a cell cannot be built (before any work).
+        FolderBusy: another live run writes into ``out_dir``.
     """
     from jamrl.experiments import figures, report
 
@@ -312,14 +366,18 @@ def sweep(
         raise GridError(
             f"cell {first.label} on {first.env} with {first.victim}: {problems[first.key]}"
         )
-    summary = run_grid(grid, out_dir, backend, workers, address, progress)
     out = Path(out_dir)
-    files = {"store": summary.store_path}
-    with Store(summary.store_path) as store:
-        files["csv"] = report.write_results_csv(store, grid.cells, out / "results.csv")
-        if budget_sweep:
-            files["budget_sweep"] = figures.budget_sweep(
-                store, grid.cells, out / "budget_sweep.png"
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):  # the run and the files derived from it: one writer
+        summary = run_grid(grid, out, backend, workers, address, progress)
+        files = {"store": summary.store_path}
+        with Store(summary.store_path) as store:
+            files["csv"] = report.write_results_csv(store, grid.cells, out / "results.csv")
+            if budget_sweep:
+                files["budget_sweep"] = figures.budget_sweep(
+                    store, grid.cells, out / "budget_sweep.png"
+                )
+            files["report"] = report.write_sweep_report(
+                store, grid, summary, files, out / "report.md"
             )
-        files["report"] = report.write_sweep_report(store, grid, summary, files, out / "report.md")
     return SweepResult(grid, summary, files)

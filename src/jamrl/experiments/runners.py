@@ -11,6 +11,12 @@ alone writes the store.
   starts a local Ray when no address is given, or connects to a cluster (whose
   nodes need jamrl and the victims' files installed).
 * ``serial`` — in this process, one task after another (debugging, tests).
+
+Nothing outlives the driver: pool workers watch their parent and exit when it
+is gone (``jamrl.lifeline``), SIGTERM during a run unwinds it like an exception
+(pools stopped, Ray shut down), and the local Ray's temporary folder
+(``/tmp/jamrl-ray-PID-*``) is removed on exit — or, after a SIGKILL, by the next
+Ray run, which removes the folders of drivers that are no longer alive.
 """
 
 from __future__ import annotations
@@ -25,9 +31,11 @@ import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from jamrl.experiments.grid import Cell
+from jamrl.lifeline import sigterm_exits, watch_parent
 
 BACKENDS = ("local", "ray", "serial")
 
@@ -58,14 +66,19 @@ class TaskResult:
     worker: str = ""
     error: str | None = None
     cpu_seconds: float = 0.0
+    build: dict[str, str] = field(default_factory=dict)
 
 
 _VICTIMS: dict[str, Any] = {}
 
 
 def _worker_init() -> None:
-    """Each worker uses one core: torch intra-op threads would fight each other."""
+    """Each worker uses one core (torch intra-op threads would fight each other) and ends
+    with its parent."""
     import torch
+
+    if multiprocessing.parent_process() is not None:  # a pool worker, not the driver
+        watch_parent()
 
     torch.set_num_threads(1)
     from jamrl.envs import register_scenarios
@@ -76,9 +89,11 @@ def _worker_init() -> None:
 def run_task(task: Task) -> TaskResult:
     """Run one task; the victim is loaded once per worker process and kept."""
     from jamrl.evaluation import evaluate
+    from jamrl.experiments.provenance import build
     from jamrl.specs import load_victim
 
     _worker_init()
+    made = build()
     worker = f"{socket.gethostname()}:{os.getpid()}"
     cell = task.cell
     start, cpu = time.perf_counter(), time.process_time()
@@ -102,6 +117,7 @@ def run_task(task: Task) -> TaskResult:
             worker=worker,
             error=f"{type(exc).__name__}: {exc}",
             cpu_seconds=time.process_time() - cpu,
+            build=made,
         )
     return TaskResult(
         task,
@@ -111,6 +127,7 @@ def run_task(task: Task) -> TaskResult:
         time.perf_counter() - start,
         worker,
         cpu_seconds=time.process_time() - cpu,
+        build=made,
     )
 
 
@@ -166,24 +183,29 @@ def execute(
 def _local(tasks: Sequence[Task], workers: int) -> Iterator[TaskResult]:
     if not tasks:
         return
-    pool = ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_worker_init,
-    )
-    pending: set[Future[TaskResult]] = {pool.submit(run_task, t) for t in tasks}
-    try:
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield fut.result()
-    finally:
-        if pending:  # stopped early: drop the queue, stop the busy workers now
-            for fut in pending:
-                fut.cancel()
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
+    with sigterm_exits():
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init,
+        )
+        pending: set[Future[TaskResult]] = {pool.submit(run_task, t) for t in tasks}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
+        finally:
+            if pending:  # stopped early: drop the queue, stop the busy workers now
+                for fut in pending:
+                    fut.cancel()
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+RAY_TEMP_PREFIX = "jamrl-ray-"
+"""The local Ray's temporary folder: ``/tmp/jamrl-ray-PID-XXXX`` (PID: the driver's)."""
 
 
 def _ray(
@@ -198,38 +220,64 @@ def _ray(
         ) from exc
     info["ray"] = ray.__version__
     started, temp_dir = False, None
-    try:
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {
-                "include_dashboard": False,
-                "logging_level": "ERROR",
-                "log_to_driver": False,
-            }
-            if address is None:
-                kwargs["num_cpus"] = workers or default_workers()
-                temp_dir = tempfile.mkdtemp(prefix="jamrl-ray-", dir="/tmp")
-                kwargs["_temp_dir"] = temp_dir
-            else:
-                kwargs["address"] = address
-            ray.init(**kwargs)
-            started = True
-        info["workers"] = int(ray.cluster_resources().get("CPU", 0))
-        info["ray_address"] = address or "local"
-        remote = ray.remote(num_cpus=1)(run_task)
-        pending = [remote.remote(t) for t in tasks]
+    with sigterm_exits():
         try:
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                for ref in done:
-                    yield ray.get(ref)
+            if not ray.is_initialized():
+                kwargs: dict[str, Any] = {
+                    "include_dashboard": False,
+                    "logging_level": "ERROR",
+                    "log_to_driver": False,
+                }
+                if address is None:
+                    kwargs["num_cpus"] = workers or default_workers()
+                    remove_orphaned_ray_folders()
+                    temp_dir = tempfile.mkdtemp(
+                        prefix=f"{RAY_TEMP_PREFIX}{os.getpid()}-", dir="/tmp"
+                    )
+                    kwargs["_temp_dir"] = temp_dir
+                else:
+                    kwargs["address"] = address
+                ray.init(**kwargs)
+                started = True
+            info["workers"] = int(ray.cluster_resources().get("CPU", 0))
+            info["ray_address"] = address or "local"
+            remote = ray.remote(num_cpus=1)(run_task)
+            pending = [remote.remote(t) for t in tasks]
+            try:
+                while pending:
+                    done, pending = ray.wait(pending, num_returns=1)
+                    for ref in done:
+                        yield ray.get(ref)
+            finally:
+                for ref in pending:
+                    ray.cancel(ref, force=True)
         finally:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-    finally:
-        if started:
-            ray.shutdown()
-        if temp_dir is not None:
-            _remove(temp_dir)
+            if started:
+                ray.shutdown()
+            if temp_dir is not None:
+                _remove(temp_dir)
+
+
+def remove_orphaned_ray_folders(root: str = "/tmp") -> list[str]:
+    """Remove the ``jamrl-ray-PID-*`` folders of drivers that are no longer alive."""
+    removed = []
+    for path in Path(root).glob(f"{RAY_TEMP_PREFIX}*"):
+        pid_text = path.name[len(RAY_TEMP_PREFIX) :].split("-", 1)[0]
+        if not pid_text.isdigit() or _alive(int(pid_text)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(str(path))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
 
 
 def _remove(folder: str, patience: float = 5.0) -> None:

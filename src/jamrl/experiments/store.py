@@ -1,9 +1,15 @@
 """The results store: one SQLite file, one row per episode, committed per cell.
 
 Rows are keyed by ``(cell key, episode seed)`` — the primary key — and written
-with ``INSERT OR IGNORE`` in one transaction per finished piece of work, so a
-run killed at any moment and started again loses nothing and counts nothing
-twice. Tables, reports and ``results.csv`` are all derived from this file.
+in one transaction per finished piece of work, so a run killed at any moment and
+started again loses nothing and counts nothing twice. Each row records the build
+that made it (``jamrl.experiments.provenance``): a row arriving for a stored
+``(key, seed)`` is ignored when its build is the stored one and replaces it when
+the build differs (a stale episode run again). Tables, reports and
+``results.csv`` are all derived from this file.
+
+A file that is not a jamrl store (not SQLite, or SQLite without jamrl's tables)
+is refused with a ``StoreError``, never written into.
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import json
 import os
 import sqlite3
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from jamrl.errors import JamrlError
 from jamrl.experiments.grid import Cell
 
 SCHEMA = """
@@ -36,7 +43,12 @@ CREATE TABLE IF NOT EXISTS episodes (
     seconds REAL NOT NULL,
     cpu_seconds REAL NOT NULL,
     worker TEXT NOT NULL,
+    build INTEGER REFERENCES builds(id),
     PRIMARY KEY (key, seed)
+);
+CREATE TABLE IF NOT EXISTS builds (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    info TEXT NOT NULL UNIQUE
 );
 CREATE TABLE IF NOT EXISTS failures (
     key TEXT NOT NULL,
@@ -53,6 +65,23 @@ CREATE TABLE IF NOT EXISTS runs (
 """
 
 STORE_NAME = "results.sqlite"
+TABLES = ("cells", "episodes", "failures", "runs")
+"""The tables every jamrl store has had (``builds`` and ``episodes.build`` came later)."""
+APPLICATION_ID = 0x6A616D72
+"""SQLite's ``PRAGMA application_id`` of a jamrl store: "jamr"."""
+
+UPSERT = (
+    "INSERT INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) "
+    "ON CONFLICT (key, seed) DO UPDATE SET return = excluded.return, "
+    "attacks = excluded.attacks, steps = excluded.steps, seconds = excluded.seconds, "
+    "cpu_seconds = excluded.cpu_seconds, worker = excluded.worker, build = excluded.build "
+    "WHERE episodes.build IS NOT excluded.build"
+)
+"""A new ``(key, seed)`` is inserted; a stored one is replaced only by another build's row."""
+
+
+class StoreError(JamrlError):
+    """A ``results.sqlite`` that cannot be opened as a jamrl store."""
 
 PAUSE_ENV = "JAMRL_TEST_STORE_PAUSE"
 """Test-only (``tests/experiments/test_kill.py``): seconds for :meth:`Store.add` to wait
@@ -114,7 +143,8 @@ class Store:
 
     Example:
         >>> import tempfile, pathlib
-        >>> from jamrl.experiments.grid import Cell
+        >>> from jamrl.errors import JamrlError
+from jamrl.experiments.grid import Cell
         >>> store = Store(pathlib.Path(tempfile.mkdtemp()) / "results.sqlite")
         >>> cell = Cell("CartPole-v1", "dqn.zip", episodes=2)
         >>> store.add(cell, [0, 1], [10.0, 12.0], [0, 0], [10, 12], 0.1, "pid1")
@@ -128,11 +158,44 @@ class Store:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(self.path, timeout=60)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")
-        self.db.executescript(SCHEMA)
-        self.db.commit()
+        if self.path.is_dir():
+            raise StoreError(f"{self.path} is a folder, not a jamrl results store")
+        try:
+            self.db = sqlite3.connect(self.path, timeout=60)
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.path}: cannot open it as a results store ({exc})") from exc
+        try:
+            self._open()
+        except sqlite3.DatabaseError as exc:
+            self.db.close()
+            raise StoreError(
+                f"{self.path} is not a jamrl results store ({exc}); move it away or use "
+                "a new --out"
+            ) from exc
+        except StoreError:
+            self.db.close()
+            raise
+
+    def _open(self) -> None:
+        """Check that the file is a jamrl store (or empty), then create or upgrade its tables."""
+        db = self.db
+        tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        app = int(db.execute("PRAGMA application_id").fetchone()[0])
+        ours = app == APPLICATION_ID or set(TABLES) <= tables
+        if tables and not ours:
+            raise StoreError(
+                f"{self.path} is an SQLite file but not a jamrl results store (its tables: "
+                f"{', '.join(sorted(tables))}); move it away or use a new --out"
+            )
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=NORMAL")
+        db.executescript(SCHEMA)
+        columns = {r[1] for r in db.execute("PRAGMA table_info(episodes)")}
+        if "build" not in columns:  # a store written before builds were recorded
+            db.execute("ALTER TABLE episodes ADD COLUMN build INTEGER REFERENCES builds(id)")
+        if app != APPLICATION_ID:
+            db.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+        db.commit()
 
     def close(self) -> None:
         self.db.close()
@@ -166,26 +229,30 @@ class Store:
         seconds: float,
         worker: str,
         cpu_seconds: float = 0.0,
+        build: Mapping[str, str] | None = None,
     ) -> int:
-        """Store a finished piece of a cell in one transaction; return the rows added.
+        """Store a finished piece of a cell in one transaction; return the rows written.
 
         ``seconds`` and ``cpu_seconds`` (the worker's wall and CPU time for the
-        piece) are shared out evenly over its episodes.
+        piece) are shared out evenly over its episodes. ``build`` is what made
+        them (``provenance.build()`` of the worker); a stored row of the same
+        ``(key, seed)`` is kept if it has the same build, replaced otherwise.
         """
         key = cell if isinstance(cell, str) else cell.key
         per, cpu = seconds / max(len(seeds), 1), cpu_seconds / max(len(seeds), 1)
-        rows = [
-            (key, int(s), float(r), int(a), int(n), per, cpu, worker)
-            for s, r, a, n in zip(seeds, returns, attacks, steps, strict=True)
-        ]
         with self._transaction() as db:
+            made = self._build_id(db, build)
+            rows = [
+                (key, int(s), float(r), int(a), int(n), per, cpu, worker, made)
+                for s, r, a, n in zip(seeds, returns, attacks, steps, strict=True)
+            ]
             if not isinstance(cell, str):
                 db.execute(
                     "INSERT OR IGNORE INTO cells (key, config) VALUES (?, ?)",
                     (key, json.dumps(cell.config(), sort_keys=True, default=str)),
                 )
             before = db.total_changes
-            db.executemany("INSERT OR IGNORE INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?)", rows)
+            db.executemany(UPSERT, rows)
             added = db.total_changes - before
             db.executemany(
                 "DELETE FROM failures WHERE key = ? AND seed = ?", [(key, int(s)) for s in seeds]
@@ -193,6 +260,39 @@ class Store:
             if os.environ.get(PAUSE_ENV):
                 self._pause_before_commit(float(os.environ[PAUSE_ENV]), key, seeds)
         return added
+
+    def _build_id(self, db: sqlite3.Connection, build: Mapping[str, str] | None) -> int | None:
+        if not build:
+            return None
+        info = json.dumps(dict(build), sort_keys=True)
+        db.execute("INSERT OR IGNORE INTO builds (info) VALUES (?)", (info,))
+        return int(db.execute("SELECT id FROM builds WHERE info = ?", (info,)).fetchone()[0])
+
+    def seed_builds(self, key: str) -> dict[int, dict[str, str] | None]:
+        """Each stored seed of ``key`` and the build that made it (None: not recorded)."""
+        rows = self.db.execute(
+            "SELECT e.seed, b.info FROM episodes e LEFT JOIN builds b ON e.build = b.id "
+            "WHERE e.key = ?",
+            (key,),
+        )
+        return {int(s): (json.loads(info) if info else None) for s, info in rows}
+
+    def made_with(self, cells: Iterable[Cell]) -> list[tuple[dict[str, str] | None, int]]:
+        """The builds behind the stored episodes of ``cells`` and how many each made, most first."""
+        counts: dict[str | None, int] = {}
+        seen: set[tuple[str, int]] = set()
+        for cell in cells:
+            rows = self.db.execute(
+                "SELECT e.seed, b.info FROM episodes e LEFT JOIN builds b ON e.build = b.id "
+                "WHERE e.key = ? AND e.seed >= ? AND e.seed < ?",
+                (cell.key, cell.seed, cell.seed + cell.episodes),
+            )
+            for seed, info in rows:
+                if (cell.key, seed) not in seen:
+                    seen.add((cell.key, seed))
+                    counts[info] = counts.get(info, 0) + 1
+        ranked = sorted(counts.items(), key=lambda kv: -kv[1])
+        return [(json.loads(k) if k else None, n) for k, n in ranked]
 
     def _pause_before_commit(self, seconds: float, key: str, seeds: list[int]) -> None:
         """Test-only: wait ``seconds`` inside the open transaction (see ``PAUSE_ENV``)."""

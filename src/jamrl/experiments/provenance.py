@@ -1,0 +1,110 @@
+"""Which code made a result: the package versions that can change a number, and the commit.
+
+Every stored episode carries the *build* of the process that ran it: the versions
+of ``NUMBER_PACKAGES`` (jamrl, gymnasium, numpy, torch, stable-baselines3,
+mujoco; ``"absent"`` when one is not installed) and, when jamrl runs from a git
+checkout, its commit (``jamrl_commit``, with ``+dirty`` when the checkout's
+``src/jamrl`` has uncommitted changes).
+
+The policy (``jamrl.experiments.engine.plan``): an episode whose package
+versions differ from the running ones is **stale** and is run again, its row
+replaced; an episode stored by a jamrl that recorded no build counts as stale.
+The commit is informational — recorded and reported, never a reason to rerun —
+because it changes with every commit, most of which change no number. A change
+that does change numbers bumps jamrl's version or, for an environment, its id
+(``-v0`` to ``-v1``, Gymnasium's convention; the id is part of a cell's key).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import subprocess
+from collections.abc import Mapping
+from functools import cache
+from pathlib import Path
+
+NUMBER_PACKAGES = ("jamrl", "gymnasium", "numpy", "torch", "stable-baselines3", "mujoco")
+"""The packages whose version can change an episode's numbers."""
+
+COMMIT = "jamrl_commit"
+"""The build's key for jamrl's git commit (informational: never makes an episode stale)."""
+
+ABSENT = "absent"
+
+
+@cache
+def build() -> dict[str, str]:
+    """This process's build: ``NUMBER_PACKAGES``' versions and, in a git checkout, the commit."""
+    out = {}
+    for name in NUMBER_PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = ABSENT
+    commit = git_commit(Path(__file__).resolve().parents[1])
+    if commit is not None:
+        out[COMMIT] = commit
+    return out
+
+
+def git_commit(package: Path) -> str | None:
+    """The commit of the git checkout holding ``package`` (``+dirty`` if it has edits), or None."""
+    root = package.parent.parent  # src/jamrl -> the checkout
+    if not (root / ".git").exists():
+        return None
+    with contextlib.suppress(OSError, subprocess.SubprocessError):
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--", str(package)],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        return head + ("+dirty" if dirty else "") if head else None
+    return None
+
+
+def packages(made: Mapping[str, str] | None) -> dict[str, str]:
+    """The part of a build that decides staleness (the versions, not the commit)."""
+    return {k: str(v) for k, v in (made or {}).items() if k != COMMIT}
+
+
+def changes(made: Mapping[str, str] | None, now: Mapping[str, str]) -> list[str]:
+    """What differs between the build ``made`` and ``now``: ``"numpy 1.26.4 (now 2.1.0)"``...
+
+    Empty when the versions agree (the commit may differ); ``["no recorded versions"]``
+    for an episode stored without a build.
+
+    Example:
+        >>> changes({"numpy": "1.26.4", COMMIT: "a"}, {"numpy": "2.1.0", COMMIT: "b"})
+        ['numpy 1.26.4 (now 2.1.0)']
+    """
+    if not made:
+        return ["no recorded versions"]
+    old, new = packages(made), packages(now)
+    return [
+        f"{name} {old.get(name, ABSENT)} (now {new.get(name, ABSENT)})"
+        for name in sorted(set(old) | set(new))
+        if old.get(name, ABSENT) != new.get(name, ABSENT)
+    ]
+
+
+def describe(made: Mapping[str, str] | None) -> str:
+    """One line: ``jamrl 0.1.0 (commit 1a2b3c4d), gymnasium 1.1.1, ...``."""
+    if not made:
+        return "versions not recorded"
+    commit = made.get(COMMIT)
+    parts = []
+    for name, version in packages(made).items():
+        if name == "jamrl" and commit:
+            version += f" (commit {commit[:12]}{'+dirty' if commit.endswith('+dirty') else ''})"
+        parts.append(f"{name} {version}")
+    return ", ".join(parts)
