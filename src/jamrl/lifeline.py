@@ -6,16 +6,27 @@ started it is gone, however it went (SIGKILL included). With its workers gone,
 multiprocessing's resource tracker sees its pipe close and exits too.
 ``sigterm_exits`` turns SIGTERM into ``SystemExit`` for a block, so the
 ``finally`` clauses that stop pools and remove Ray's temporary folder run.
+
+A local Ray's processes do not all end with the driver (its dashboard and
+runtime-env agents outlive a SIGKILLed one), so ``start_reaper`` starts a small
+process (``python -m jamrl.lifeline DRIVER_PID FOLDER``) that waits for the
+driver to die, then kills every process holding a file under Ray's temporary
+``FOLDER`` and removes the folder. A driver that cleans up itself stops it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
 
 POLL_SECONDS = 0.5
@@ -58,3 +69,72 @@ def sigterm_exits(code: int = 128 + signal.SIGTERM) -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def start_reaper(folder: str | Path) -> subprocess.Popen[bytes]:
+    """A process that cleans up after this one if it dies: see the module docstring."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "jamrl.lifeline", str(os.getpid()), str(folder)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def stop_reaper(reaper: subprocess.Popen[bytes]) -> None:
+    """Stop a reaper whose driver cleaned up itself."""
+    reaper.kill()
+    reaper.wait()
+
+
+def holders(folder: Path) -> list[int]:
+    """PIDs (other than this one) with an open file, or their working folder, under ``folder``."""
+    inside = str(folder.resolve())
+    found = []
+    for proc in Path("/proc").iterdir():
+        mine = not proc.name.isdigit() or int(proc.name) == os.getpid()
+        if not mine and any(t.startswith(inside) for t in _targets(proc)):
+            found.append(int(proc.name))
+    return found
+
+
+def _targets(proc: Path) -> Iterator[str]:
+    links = [proc / "cwd"]
+    with contextlib.suppress(OSError):
+        links += list((proc / "fd").iterdir())
+    for link in links:
+        with contextlib.suppress(OSError):
+            yield os.readlink(link)
+
+
+def reap(driver: int, folder: Path, patience: float = 10.0) -> None:
+    """Wait for ``driver`` to end, then kill what holds ``folder`` and remove it."""
+    while alive(driver):
+        time.sleep(POLL_SECONDS)
+    deadline = time.monotonic() + patience
+    while time.monotonic() < deadline:
+        pids = holders(folder)
+        for pid in pids:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        shutil.rmtree(folder, ignore_errors=True)
+        if not pids and not folder.exists():
+            return
+        time.sleep(0.2)
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's process
+        return True
+    with contextlib.suppress(OSError):  # a zombie is dead
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    return True
+
+
+if __name__ == "__main__":  # pragma: no cover - run by start_reaper
+    reap(int(sys.argv[1]), Path(sys.argv[2]))

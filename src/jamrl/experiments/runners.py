@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from jamrl.experiments.grid import Cell
-from jamrl.lifeline import sigterm_exits, watch_parent
+from jamrl.lifeline import alive, sigterm_exits, start_reaper, stop_reaper, watch_parent
 
 BACKENDS = ("local", "ray", "serial")
 
@@ -219,7 +219,7 @@ def _ray(
             "the ray backend needs Ray: pip install 'jamrl[ray]' (or pip install ray)"
         ) from exc
     info["ray"] = ray.__version__
-    started, temp_dir = False, None
+    started, temp_dir, reaper = False, None, None
     with sigterm_exits():
         try:
             if not ray.is_initialized():
@@ -235,6 +235,7 @@ def _ray(
                         prefix=f"{RAY_TEMP_PREFIX}{os.getpid()}-", dir="/tmp"
                     )
                     kwargs["_temp_dir"] = temp_dir
+                    reaper = start_reaper(temp_dir)  # if this process is killed
                 else:
                     kwargs["address"] = address
                 ray.init(**kwargs)
@@ -256,6 +257,8 @@ def _ray(
                 ray.shutdown()
             if temp_dir is not None:
                 _remove(temp_dir)
+            if reaper is not None:
+                stop_reaper(reaper)
 
 
 def remove_orphaned_ray_folders(root: str = "/tmp") -> list[str]:
@@ -263,21 +266,11 @@ def remove_orphaned_ray_folders(root: str = "/tmp") -> list[str]:
     removed = []
     for path in Path(root).glob(f"{RAY_TEMP_PREFIX}*"):
         pid_text = path.name[len(RAY_TEMP_PREFIX) :].split("-", 1)[0]
-        if not pid_text.isdigit() or _alive(int(pid_text)):
+        if not pid_text.isdigit() or alive(int(pid_text)):
             continue
         shutil.rmtree(path, ignore_errors=True)
         removed.append(str(path))
     return removed
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process
-        return True
-    return True
 
 
 def _remove(folder: str, patience: float = 5.0) -> None:

@@ -83,6 +83,7 @@ UPSERT = (
 class StoreError(JamrlError):
     """A ``results.sqlite`` that cannot be opened as a jamrl store."""
 
+
 PAUSE_ENV = "JAMRL_TEST_STORE_PAUSE"
 """Test-only (``tests/experiments/test_kill.py``): seconds for :meth:`Store.add` to wait
 inside its transaction, its rows written but not committed, so that a test can kill the
@@ -141,18 +142,18 @@ class CellStats:
 class Store:
     """The SQLite results file of an experiment folder.
 
-    Example:
-        >>> import tempfile, pathlib
-        >>> from jamrl.errors import JamrlError
-from jamrl.experiments.grid import Cell
-        >>> store = Store(pathlib.Path(tempfile.mkdtemp()) / "results.sqlite")
-        >>> cell = Cell("CartPole-v1", "dqn.zip", episodes=2)
-        >>> store.add(cell, [0, 1], [10.0, 12.0], [0, 0], [10, 12], 0.1, "pid1")
-        2
-        >>> store.add(cell, [1], [99.0], [0], [12], 0.1, "pid2")  # already there: ignored
-        0
-        >>> store.stats(cell).mean
-        11.0
+        Example:
+            >>> import tempfile, pathlib
+            >>> from jamrl.errors import JamrlError
+    from jamrl.experiments.grid import Cell
+            >>> store = Store(pathlib.Path(tempfile.mkdtemp()) / "results.sqlite")
+            >>> cell = Cell("CartPole-v1", "dqn.zip", episodes=2)
+            >>> store.add(cell, [0, 1], [10.0, 12.0], [0, 0], [10, 12], 0.1, "pid1")
+            2
+            >>> store.add(cell, [1], [99.0], [0], [12], 0.1, "pid2")  # already there: ignored
+            0
+            >>> store.stats(cell).mean
+            11.0
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -169,8 +170,7 @@ from jamrl.experiments.grid import Cell
         except sqlite3.DatabaseError as exc:
             self.db.close()
             raise StoreError(
-                f"{self.path} is not a jamrl results store ({exc}); move it away or use "
-                "a new --out"
+                f"{self.path} is not a jamrl results store ({exc}); move it away or use a new --out"
             ) from exc
         except StoreError:
             self.db.close()
