@@ -11,6 +11,11 @@ marker file present, and the test kills the process while the marker is there.
 The grid is the zoo's Banana DQN, clean and randomly jammed, 4 base seeds x 2
 episodes: 8 tasks, 16 episodes, one commit per task; a run takes about 7 s on two
 cores, the module about 45 s.
+
+Nothing left behind: a sweep on two pool workers (or on a local Ray) is killed by
+SIGKILL or SIGTERM once it has stored a task, without touching its process
+group, and every process it had started (found by walking ``/proc``) must be gone
+within ``GONE_WITHIN`` seconds, and Ray's temporary folder with them.
 """
 
 from __future__ import annotations
@@ -58,13 +63,16 @@ n_envs = 2
     return path
 
 
-def start(grid: Path, out: Path, log: Path, pause: float | None = None) -> subprocess.Popen[bytes]:
+def start(
+    grid: Path, out: Path, log: Path, pause: float | None = None, *extra: str
+) -> subprocess.Popen[bytes]:
     env = {k: v for k, v in os.environ.items() if k != PAUSE_ENV}
     if pause is not None:
         env[PAUSE_ENV] = str(pause)
+    args = ["--workers", "1", *extra] if "--workers" not in extra else list(extra)
     with log.open("ab") as f:
         return subprocess.Popen(
-            [str(JAMRL), "sweep", str(grid), "--out", str(out), "--workers", "1"],
+            [str(JAMRL), "sweep", str(grid), "--out", str(out), *args],
             stdout=f,
             stderr=subprocess.STDOUT,
             env=env,
@@ -235,3 +243,71 @@ def test_killed_inside_a_store_transaction(
     marker.unlink()
     rerun_and_check(grid_path, out, log, reference, stored)
     assert held <= {(r[0], r[1]) for r in episode_rows(out)}  # and the rerun wrote them
+
+
+GONE_WITHIN = 8.0
+"""Seconds that a killed sweep's processes may take to end (workers poll every 0.5 s)."""
+
+
+def descendants(pid: int) -> set[int]:
+    """The live processes under ``pid``, read from ``/proc`` (children of children...)."""
+    parents: dict[int, int] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if fields[0] != "Z":
+                parents[int(stat.parent.name)] = int(fields[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, parent in parents.items() if parent in frontier} - found
+        found |= frontier
+    return found
+
+
+def living(pids: set[int]) -> set[int]:
+    """Those of ``pids`` still running (a zombie has ended)."""
+    out = set()
+    for pid in pids:
+        with contextlib.suppress(OSError, IndexError):
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                out.add(pid)
+    return out
+
+
+def ray_folders(pid: int) -> list[Path]:
+    return sorted(Path("/tmp").glob(f"jamrl-ray-{pid}-*"))
+
+
+@pytest.mark.parametrize(
+    ("sig", "backend"),
+    [(signal.SIGKILL, "local"), (signal.SIGTERM, "local"), (signal.SIGKILL, "ray")],
+    ids=["sigkill-pool", "sigterm-pool", "sigkill-ray"],
+)
+def test_a_killed_sweep_leaves_no_process_behind(
+    grid_path: Path, tmp_path: Path, sig: signal.Signals, backend: str
+) -> None:
+    if backend == "ray":
+        pytest.importorskip("ray")
+    out, log = tmp_path / "out", tmp_path / "log.txt"
+    proc = start(grid_path, out, log, None, "--workers", "2", "--backend", backend)
+    children: set[int] = set()
+    try:
+        wait_for(proc, lambda: (committed(out) or 0) >= EPISODES, "a task was stored")
+        children = descendants(proc.pid)
+        assert len(children) >= 2, children  # the workers (and the resource tracker / Ray)
+        folders = ray_folders(proc.pid)
+        assert bool(folders) == (backend == "ray")
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + GONE_WITHIN
+        while living(children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not living(children), [
+            Path(f"/proc/{p}/cmdline").read_bytes()[:80] for p in living(children)
+        ]
+        assert not any(f.exists() for f in folders)
+    finally:
+        if proc.poll() is None:
+            sigkill(proc)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the test's own cleanup, after the checks
