@@ -7,6 +7,13 @@ unpickles anything. ``zoo:NAME`` refers to an entry shipped in ``jamrl/zoo/``.
 
 Scores use one naming everywhere: ``{"episodes", "seed", "mean_return",
 "std_return"}`` (plus ``attack_rate`` and ``mean_attacks`` for attacked runs).
+
+Every field is covered by a hash: ``sha256`` is the weights', ``manifest_sha256``
+the SHA-256 of the canonical JSON of every other field (``manifest_digest``), so
+an edited score, env or architecture is refused, as is a manifest without one
+(``scripts/hash_manifests.py`` records it for an entry you have checked). An
+adversary records the victim it was trained against and that victim's weights
+hash (``victim_sha256``). Every refusal is one ``JamrlError`` naming the file.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -26,11 +34,26 @@ from jamrl.errors import JamrlError
 EVAL_SEED = 10_000
 """Base seed of every entry's held-out scoring episodes (training draws its own seeds)."""
 
+MANIFEST_HASH = "manifest_sha256"
+"""The manifest field holding the SHA-256 of its other fields (``manifest_digest``)."""
+
+ZOO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""What ``zoo:NAME`` may name: a file name in the zoo, no folder, no ``..``."""
+
+REQUIRED: dict[str, dict[str, str]] = {
+    "victim": {"sha256": "its weights' hash", "arch": "its network's architecture"},
+    "adversary": {"sha256": "its weights' hash", "arch": "its policy's architecture"},
+}
+"""The fields each kind of manifest must have, and what they are."""
+ARCH_FIELDS = {"victim": ("kind", "n_actions", "obs_shape"), "adversary": ("obs_shape",)}
+
 __all__ = [
     "EVAL_SEED",
+    "MANIFEST_HASH",
     "Entry",
     "check_writable",
     "entry_paths",
+    "manifest_digest",
     "names",
     "read_entry",
     "read_manifest",
@@ -43,6 +66,18 @@ __all__ = [
 def sha256(path: Path) -> str:
     """The SHA-256 of a file's bytes, hex."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def manifest_digest(meta: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON (sorted keys, no spaces) of every field but its own.
+
+    Example:
+        >>> manifest_digest({"b": 1, "a": [1.5]}) == manifest_digest({"a": [1.5], "b": 1})
+        True
+    """
+    fields = {k: v for k, v in meta.items() if k != MANIFEST_HASH}
+    text = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def entry_paths(prefix: str | Path) -> tuple[Path, Path]:
@@ -76,7 +111,13 @@ def resolve(spec: str | Path, kind: str) -> Path:
     """
     text = str(spec)
     if text.startswith("zoo:"):
-        path = entry_paths(zoo.ZOO_DIR / text[4:])[0]
+        name = text[4:]
+        if not ZOO_NAME.fullmatch(name) or ".." in name:
+            raise JamrlError(
+                f"zoo:{name}: a zoo name is a plain name (letters, digits, '-', '_', '.'), "
+                f"not a path; `jamrl zoo` lists them, and a path is given without zoo:"
+            )
+        path = entry_paths(zoo.ZOO_DIR / name)[0]
         if not path.is_file():
             known = ", ".join(names(kind)) or "none yet"
             raise JamrlError(f"no zoo {kind} {text[4:]!r}; the zoo's {kind}s: {known}")
@@ -122,9 +163,8 @@ def _a(noun: str) -> str:
     return f"{'an' if noun[:1] in 'aeiou' else 'a'} {noun}"
 
 
-def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
-    """The manifest ``spec`` names, as a dict, checked to be of ``kind`` (weights not read)."""
-    path = resolve(spec, kind)
+def _load(path: Path, kind: str) -> dict[str, Any]:
+    """The manifest at ``path``, checked to be a JSON object of ``kind`` with its fields."""
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -134,6 +174,42 @@ def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
     found = meta.get("kind", "victim")
     if found != kind:
         raise JamrlError(f"{path} is {_a(str(found))}, not {_a(kind)}")
+    for name, what in REQUIRED.get(kind, {}).items():
+        if name not in meta:
+            if name == "sha256":
+                raise JamrlError(f"{path} records no sha256 of its weights; it cannot be verified")
+            raise JamrlError(f"{path} records no {name!r} ({what}); it cannot be rebuilt")
+    if not isinstance(meta["sha256"], str):
+        raise JamrlError(f"{path}: its sha256 must be a hex string")
+    arch = meta["arch"]
+    missing = [f for f in ARCH_FIELDS.get(kind, ()) if not isinstance(arch, dict) or f not in arch]
+    if missing:
+        raise JamrlError(f"{path}: its 'arch' lacks {', '.join(missing)}; it cannot be rebuilt")
+    return meta
+
+
+def _check_digest(path: Path, meta: Mapping[str, Any]) -> None:
+    recorded = meta.get(MANIFEST_HASH)
+    if recorded is None:
+        raise JamrlError(
+            f"{path} records no {MANIFEST_HASH}, so an edit could not be detected; once you "
+            f"have checked it, `python scripts/hash_manifests.py {path}` records one"
+        )
+    if recorded != manifest_digest(meta):
+        raise JamrlError(
+            f"{path} was edited after it was written: its fields do not match its "
+            f"{MANIFEST_HASH}; restore the file (or retrain the entry)"
+        )
+
+
+def read_manifest(spec: str | Path, kind: str) -> dict[str, Any]:
+    """The manifest ``spec`` names, as a dict, checked (kind, fields, ``manifest_sha256``).
+
+    The weights are not read; ``read_entry`` checks them too.
+    """
+    path = resolve(spec, kind)
+    meta = _load(path, kind)
+    _check_digest(path, meta)
     return meta
 
 
@@ -141,17 +217,20 @@ def read_entry(spec: str | Path, kind: str) -> Entry:
     """Read and verify the entry ``spec`` names (``zoo:NAME`` or a path prefix).
 
     Checks that the manifest is JSON of the expected ``kind`` (manifests without
-    one are victims), that its weights exist and match the recorded SHA-256.
+    one are victims) with the fields it needs, that its weights exist and match
+    the recorded SHA-256, and that no field was edited (``manifest_sha256``).
     """
     path = resolve(spec, kind)
-    meta = read_manifest(path, kind)
-    weights = path.parent / str(meta.get("weights", f"{path.stem}.safetensors"))
+    meta = _load(path, kind)
+    name = str(meta.get("weights", f"{path.stem}.safetensors"))
+    if Path(name).name != name or name in ("", ".", ".."):
+        raise JamrlError(f"{path}: its 'weights' must be a file name beside it, not {name!r}")
+    weights = path.parent / name
     if not weights.is_file():
         raise JamrlError(f"{kind} {path.name} has no weights file {weights.name}")
-    if "sha256" not in meta:
-        raise JamrlError(f"{path} records no sha256 of its weights; it cannot be verified")
     if sha256(weights) != meta["sha256"]:
         raise JamrlError(f"{weights.name} does not match the hash recorded in {path.name}")
+    _check_digest(path, meta)
     return Entry(meta, path, weights)
 
 
@@ -171,7 +250,8 @@ def check_writable(prefix: str | Path) -> None:
 def write_entry(prefix: str | Path, tensors: Mapping[str, Any], meta: Mapping[str, Any]) -> Path:
     """Save ``tensors`` (torch tensors or numpy arrays) and ``meta`` with the weights' hash.
 
-    Returns the manifest's path. ``meta`` gains ``name``, ``weights`` and ``sha256``.
+    Returns the manifest's path. ``meta`` gains ``name``, ``weights``, ``sha256`` and
+    ``manifest_sha256`` (over all the others).
     """
     manifest_path, weights = entry_paths(prefix)
     weights.parent.mkdir(parents=True, exist_ok=True)
@@ -184,5 +264,7 @@ def write_entry(prefix: str | Path, tensors: Mapping[str, Any], meta: Mapping[st
 
         save_torch({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(weights))
     data = {**meta, "name": weights.stem, "weights": weights.name, "sha256": sha256(weights)}
+    data.pop(MANIFEST_HASH, None)
+    data[MANIFEST_HASH] = manifest_digest(data)
     manifest_path.write_text(json.dumps(data, indent=2) + "\n")
     return manifest_path

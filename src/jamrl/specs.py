@@ -10,6 +10,10 @@ Victim specs:
 Adversary specs: ``zoo:NAME`` or the prefix / ``.json`` / ``.safetensors`` that
 ``jamrl train-adversary --out PREFIX`` wrote.
 
+``check_provenance`` refuses a victim on another env than its manifest names and
+an adversary against a victim whose weights differ from those it was trained
+against, unless told to allow it (``--allow-env-mismatch``).
+
 Warning:
     SB3 ``.zip`` files contain pickles: load only files you trust.
 """
@@ -36,6 +40,7 @@ __all__ = [
     "SB3_ALGOS",
     "SpecKind",
     "adversary_fingerprint",
+    "check_provenance",
     "entry_env",
     "load_adversary",
     "load_victim",
@@ -193,3 +198,43 @@ def check_spec(spec: str) -> None:
     parsed = parse_victim(spec)
     if parsed.path is None or not parsed.path.is_file():
         raise SpecError(f"victim {spec!r} not found")
+
+
+OVERRIDE = "pass --allow-env-mismatch (allow_env_mismatch = true in a grid) to run it anyway"
+
+
+def check_provenance(
+    env: str, victim: str, adversary: str | None = None, allow_mismatch: bool = False
+) -> None:
+    """``SpecError`` unless ``victim`` was made for ``env`` and ``adversary`` against ``victim``.
+
+    A zoo or ``.json`` victim names its env; an SB3 file names none and passes.
+    An adversary records its env and its victim's weights hash (``victim_sha256``;
+    older ones only the victim's spec, whose current hash is used); one that
+    records neither passes. ``allow_mismatch`` skips every check.
+    """
+    if allow_mismatch:
+        return
+    made_for = entry_env(victim)
+    if made_for is not None and made_for != env:
+        raise SpecError(f"victim {victim} was trained on {made_for}, not {env}; {OVERRIDE}")
+    if adversary is None:
+        return
+    try:
+        meta = json.loads(resolve(adversary, "adversary").read_text())
+    except (JamrlError, OSError, ValueError):
+        return  # loading it gives the error
+    if not isinstance(meta, dict):
+        return
+    adv_env = meta.get("env")
+    if adv_env and adv_env != env:
+        raise SpecError(f"adversary {adversary} was trained on {adv_env}, not {env}; {OVERRIDE}")
+    trained = meta.get("victim_sha256")
+    if not trained and isinstance(meta.get("victim"), str):
+        trained = victim_fingerprint(meta["victim"])
+    attacked = victim_fingerprint(victim)
+    if trained and attacked and trained != attacked:
+        raise SpecError(
+            f"adversary {adversary} was trained against {meta.get('victim', '?')} (weights "
+            f"sha256 {trained[:12]}), not {victim} (weights sha256 {attacked[:12]}); {OVERRIDE}"
+        )

@@ -466,6 +466,7 @@ def train_adversary(
         "timing": "pepg",
         "env": str(config.env),
         "victim": str(config.victim),
+        "victim_sha256": _victim_sha256(config.victim),
         "noise": config.noise,
         "noise_params": dict(config.noise_params),
         "budget": config.budget,
@@ -493,6 +494,15 @@ def train_adversary(
         write_curve(curve, out, title + f"H={config.budget}")
     trained = AdversaryPolicy(policy.arch, policy.theta, manifest)
     return TrainedAdversary(trained, curve, manifest, path)
+
+
+def _victim_sha256(victim: VictimSource) -> str | None:
+    """The weights hash of the victim trained against (None for a factory or a missing file)."""
+    if not isinstance(victim, str):
+        return None
+    from jamrl.specs import victim_fingerprint
+
+    return victim_fingerprint(victim)
 
 
 def save_adversary(

@@ -109,11 +109,19 @@ def attack(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
+    allow_env_mismatch: Annotated[
+        bool,
+        typer.Option(
+            "--allow-env-mismatch",
+            help="Run a zoo / .json victim on another env than its manifest's, or an "
+            "adversary against another victim than it was trained against.",
+        ),
+    ] = False,
 ) -> None:
     """Run a victim under a timed attack and report damage with its attack rate."""
     from jamrl.attack import AttackSpec
     from jamrl.evaluation import evaluate
-    from jamrl.specs import load_victim
+    from jamrl.specs import check_provenance, load_victim
 
     given = {
         "--beta": beta,
@@ -143,6 +151,7 @@ def attack(
         raise UsageError(f"--n-envs must be >= 1, got {n_envs}")
     make_env(env).close()
     agent = load_victim(victim)
+    check_provenance(env, victim, adversary, allow_env_mismatch)
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:
         params["adversary"] = adversary

@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from jamrl.cli.common import console, first_line
+from jamrl.cli.common import console, err, first_line
 from jamrl.noise import NOISES
 from jamrl.timing import TIMINGS
 
@@ -76,6 +76,8 @@ def envs(
 
 def _zoo_row(name: str, m: dict[str, Any]) -> tuple[str, str, str, str, str]:
     """One zoo entry as table cells: name, kind, env, score, training."""
+    if "error" in m:
+        return name, "DAMAGED", "", str(m["error"]), ""
     env = str(m.get("env", "")).removeprefix("jamrl/")
     t = m.get("train", {})
     if m.get("kind") == "adversary":
@@ -100,18 +102,36 @@ def zoo(
     as_json: Annotated[bool, typer.Option("--json", help="Print the manifests as JSON.")] = False,
     markdown: Annotated[bool, typer.Option("--markdown", help="Print a Markdown table.")] = False,
 ) -> None:
-    """List the shipped victims and adversaries (use them as --victim zoo:NAME)."""
+    """List the shipped victims and adversaries (use them as --victim zoo:NAME).
+
+    Every entry is verified (fields, ``manifest_sha256``, the weights' hash); a
+    damaged one is listed as DAMAGED with its reason, named on stderr, and the
+    command exits 1 after listing the good ones.
+    """
     from jamrl.errors import JamrlError
-    from jamrl.manifest import names, read_manifest
+    from jamrl.manifest import names, read_entry
 
     entries: dict[str, dict[str, Any]] = {}
     for kind in ("victim", "adversary"):
         for name in names(kind):
             try:
-                entries[name] = read_manifest(f"zoo:{name}", kind)
+                entries[name] = read_entry(f"zoo:{name}", kind).manifest
             except JamrlError as exc:  # one bad entry does not hide the others
                 entries[name] = {"kind": kind, "error": str(exc)}
     entries = dict(sorted(entries.items()))
+    damaged = [
+        f"error: zoo entry {n} is damaged: {m['error']}" for n, m in entries.items() if "error" in m
+    ]
+    try:
+        _print_zoo(entries, as_json, markdown)
+    finally:
+        if damaged:
+            err.print("\n".join(damaged), highlight=False, soft_wrap=True)
+    if damaged:
+        raise typer.Exit(1)
+
+
+def _print_zoo(entries: dict[str, dict[str, Any]], as_json: bool, markdown: bool) -> None:
     if as_json:
         sys.stdout.write(json.dumps(entries) + "\n")
         return

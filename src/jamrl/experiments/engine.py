@@ -98,15 +98,17 @@ def machine() -> str:
     return f"{platform.node()} · {platform.platform()} · {platform.machine()} · {cores} cores"
 
 
-def check_cells(cells: Sequence[Cell]) -> dict[str, str]:
+def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> dict[str, str]:
     """Why each cell that cannot run cannot (by cell key); builds every attack once.
 
-    Loads each victim, makes each environment, checks they fit, and builds each
-    cell's attacker, so a grid that would fail half-way fails before it starts.
+    Checks provenance (``specs.check_provenance``: the victim's env, the adversary's
+    victim; ``allow_mismatch`` skips it), loads each victim, makes each environment,
+    checks they fit, and builds each cell's attacker, so a grid that would fail
+    half-way fails before it starts.
     """
     import gymnasium as gym
 
-    from jamrl.specs import load_victim
+    from jamrl.specs import check_provenance, load_victim
     from jamrl.victims import check_compatible
 
     problems: dict[str, str] = {}
@@ -117,6 +119,8 @@ def check_cells(cells: Sequence[Cell]) -> dict[str, str]:
             if cell.missing is not None or cell.key in problems:
                 continue
             try:
+                adversary = cell.param("adversary") if cell.timing == "pepg" else None
+                check_provenance(cell.env, cell.victim, adversary, allow_mismatch)
                 if cell.victim not in victims:
                     victims[cell.victim] = load_victim(cell.victim)
                 env_key = (cell.env, cell.env_kwargs)
@@ -321,7 +325,9 @@ def with_baselines(grid: Grid) -> Grid:
         for c in grid.cells
         if c.attacked
     ]
-    return Grid([*grid.cells, *extra], grid.name, grid.n_envs, grid.budgets)
+    return Grid(
+        [*grid.cells, *extra], grid.name, grid.n_envs, grid.budgets, grid.allow_env_mismatch
+    )
 
 
 @dataclass
@@ -360,7 +366,7 @@ def sweep(
     budget_sweep = len(set(grid.budgets)) > 1
     if budget_sweep:
         grid = with_baselines(grid)
-    problems = check_cells(grid.runnable)
+    problems = check_cells(grid.runnable, grid.allow_env_mismatch)
     if problems:
         first = next(c for c in grid.runnable if c.key in problems)
         raise GridError(

@@ -20,6 +20,8 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     seeds = [0]                           # base seeds; episode i uses seed + i
     episodes = 5
     n_envs = 5                            # environments stepped together in a cell
+    # allow_env_mismatch = true           # run zoo victims off their env, adversaries
+    #                                     # against other victims (refused by default)
 
     [params]                              # more attack parameters (eps, sigma, adversary...)
     eps = 0.3
@@ -77,6 +79,7 @@ KEYS = (
     "episodes",
     "n_envs",
     "params",
+    "allow_env_mismatch",
 )
 
 
@@ -239,6 +242,7 @@ class Grid:
     name: str = "grid"
     n_envs: int = DEFAULT_N_ENVS
     budgets: list[int | None] = field(default_factory=list)
+    allow_env_mismatch: bool = False
 
     def __post_init__(self) -> None:
         seen: set[tuple[str, int, int, str | None]] = set()
@@ -432,7 +436,10 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             pairs, seeds, timings, noises, budgets, betas, rates
         )
     ]
-    return Grid(cells, name=name, n_envs=n_envs, budgets=budgets)
+    allow = data.get("allow_env_mismatch", False)
+    if not isinstance(allow, bool):
+        raise GridError(f"allow_env_mismatch: must be true or false, got {allow!r}")
+    return Grid(cells, name=name, n_envs=n_envs, budgets=budgets, allow_env_mismatch=allow)
 
 
 def _list(data: Mapping[str, Any], key: str, default: list[Any] | None) -> list[Any]:
