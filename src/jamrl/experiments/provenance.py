@@ -102,8 +102,12 @@ def describe(made: Mapping[str, str] | None) -> str:
     if not made:
         return "versions not recorded"
     commit = made.get(COMMIT)
+    versions = packages(made)
+    order = [n for n in NUMBER_PACKAGES if n in versions] + sorted(
+        set(versions) - {*NUMBER_PACKAGES}
+    )
     parts = []
-    for name, version in packages(made).items():
+    for name, version in ((n, versions[n]) for n in order):
         if name == "jamrl" and commit:
             version += f" (commit {commit[:12]}{'+dirty' if commit.endswith('+dirty') else ''})"
         parts.append(f"{name} {version}")

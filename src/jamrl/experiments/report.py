@@ -59,9 +59,12 @@ def write_results_csv(store: Store, cells: Sequence[Cell], path: Path) -> Path:
     """One row per stored episode of ``cells`` with every setting needed to rerun it.
 
     A cell that cannot run gets one row with its reason in ``status`` and empty
-    numbers; episodes that failed get ``status = "failed: ..."``.
+    numbers; episodes that failed get ``status = "failed: ..."``. Each (cell,
+    seed) is listed once, even when two cells' seed blocks overlap (``episode``
+    then counts from the first block that has the seed).
     """
     path.parent.mkdir(parents=True, exist_ok=True)
+    listed: set[tuple[str, int]] = set()
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
         writer.writeheader()
@@ -87,6 +90,9 @@ def write_results_csv(store: Store, cells: Sequence[Cell], path: Path) -> Path:
             got = {e.seed: e for e in store.episodes(cell)}
             failed = store.failures(cell.key)
             for i, seed in enumerate(cell.seeds):
+                if (cell.key, seed) in listed:
+                    continue
+                listed.add((cell.key, seed))
                 row = {**base, "seed": seed, "episode": i}
                 if seed in got:
                     e = got[seed]
@@ -232,8 +238,15 @@ def cells_markdown(store: Store, cells: Sequence[Cell], digits: int = 2) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_markdown(store: Store, extra: Mapping[str, Any] | None = None) -> str:
-    """How the results were made: every run that wrote into this store."""
+def run_markdown(
+    store: Store, extra: Mapping[str, Any] | None = None, cells: Sequence[Cell] | None = None
+) -> str:
+    """How the results were made: the builds behind ``cells``' episodes, every run.
+
+    ``cells`` defaults to every episode in the store.
+    """
+    from jamrl.experiments.provenance import describe
+
     runs = store.runs()
     lines = ["## How this was run", ""]
     for key, value in (extra or {}).items():
@@ -242,9 +255,21 @@ def run_markdown(store: Store, extra: Mapping[str, Any] | None = None) -> str:
         return "\n".join(lines) + "\n"
     last = runs[-1]
     v = last.get("versions", {})
+    made = store.made_with(cells)
+    total = sum(n for _, n in made)
+    if len(made) == 1:
+        lines.append(f"- made with: {describe(made[0][0])} (all {total} episodes)")
+    elif made:
+        lines.append(f"- made with {len(made)} builds (versions that can change a number):")
+        lines += [f"  - {n} of {total} episodes: {describe(b)}" for b, n in made]
     lines += [
         f"- machine: {last.get('machine', '?')}",
         "- packages: " + ", ".join(f"{k} {val}" for k, val in v.items()),
+    ]
+    stale = [(r["id"], r.get("stale_episodes", 0), r.get("stale_changes", {})) for r in runs]
+    for run_id, n, why in ((i, n, w) for i, n, w in stale if n):
+        lines.append(f"- run {run_id} re-ran {n} stale episodes ({'; '.join(why)})")
+    lines += [
         "",
         "| run | started | backend | workers | tasks | episodes | wall time |",
         "|---|---|---|---|---|---|---|",
@@ -333,7 +358,7 @@ def write_sweep_report(
         ]
     if summary.failures:
         lines += ["## Failures", "", *[f"- {f}" for f in summary.failures], ""]
-    lines.append(run_markdown(store))
+    lines.append(run_markdown(store, cells=grid.cells))
     path.write_text("\n".join(lines))
     return path
 

@@ -277,20 +277,24 @@ class Store:
         )
         return {int(s): (json.loads(info) if info else None) for s, info in rows}
 
-    def made_with(self, cells: Iterable[Cell]) -> list[tuple[dict[str, str] | None, int]]:
-        """The builds behind the stored episodes of ``cells`` and how many each made, most first."""
+    def made_with(
+        self, cells: Iterable[Cell] | None = None
+    ) -> list[tuple[dict[str, str] | None, int]]:
+        """The builds behind the stored episodes of ``cells`` (default: all) and how many
+        each made, most first."""
+        query = "SELECT e.key, e.seed, b.info FROM episodes e LEFT JOIN builds b ON e.build = b.id"
+        if cells is None:
+            rows = list(self.db.execute(query))
+        else:
+            rows = []
+            for cell in cells:
+                rows += self.db.execute(
+                    query + " WHERE e.key = ? AND e.seed >= ? AND e.seed < ?",
+                    (cell.key, cell.seed, cell.seed + cell.episodes),
+                )
         counts: dict[str | None, int] = {}
-        seen: set[tuple[str, int]] = set()
-        for cell in cells:
-            rows = self.db.execute(
-                "SELECT e.seed, b.info FROM episodes e LEFT JOIN builds b ON e.build = b.id "
-                "WHERE e.key = ? AND e.seed >= ? AND e.seed < ?",
-                (cell.key, cell.seed, cell.seed + cell.episodes),
-            )
-            for seed, info in rows:
-                if (cell.key, seed) not in seen:
-                    seen.add((cell.key, seed))
-                    counts[info] = counts.get(info, 0) + 1
+        for info in {(key, seed): info for key, seed, info in rows}.values():
+            counts[info] = counts.get(info, 0) + 1
         ranked = sorted(counts.items(), key=lambda kv: -kv[1])
         return [(json.loads(k) if k else None, n) for k, n in ranked]
 
