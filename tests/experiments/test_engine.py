@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from jamrl.experiments import provenance
 from jamrl.experiments.engine import GridProgress, check_cells, plan, run_grid, sweep
 from jamrl.experiments.grid import NO_ATTACK, NO_NOISE, Grid, GridError, load_grid, make_cell
 from jamrl.experiments.report import CSV_COLUMNS
@@ -172,3 +173,98 @@ def test_a_failing_task_is_recorded_and_the_rest_goes_on(
 def test_task_seeds() -> None:
     cell = make_cell("CartPole-v1", "zoo:x", "random", "zero")
     assert Task(cell, 5, 3).seeds == [5, 6, 7]
+
+
+def test_episodes_made_with_other_versions_are_run_again(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    victim = str(dqn_cartpole[1])
+    cell = make_cell("CartPole-v1", victim, "random", "zero", 2, seed=0, episodes=4)
+    first = run_grid(Grid([cell]), tmp_path, backend="serial")
+    assert first.info["stale_episodes"] == 0
+    now = provenance.build()
+    with Store(tmp_path / STORE_NAME) as store:
+        assert list(store.seed_builds(cell.key).values()) == [now] * 4
+        before = store.all_episodes()
+        # seeds 0-1 as an older numpy made them, 2 with no record, 3 at another commit
+        older = {**now, "numpy": "0.9"}
+        store.add(cell.key, [0, 1], [-1.0, -1.0], [0, 0], [1, 1], 0.0, "old", build=older)
+        store.add(cell.key, [2], [-1.0], [0], [1], 0.0, "old", build={})
+        store.db.execute("UPDATE episodes SET build = NULL WHERE seed = 2")
+        store.db.commit()
+        other_commit = {**now, provenance.COMMIT: "f" * 40}
+        store.add(cell.key, [3], [-1.0], [0], [1], 0.0, "old", build=other_commit)
+        stale: dict[str, int] = {}
+        tasks = plan([cell], store, 4, now, stale)
+    assert [(t.seed, t.episodes) for t in tasks] == [(0, 3)]  # the commit alone is not stale
+    assert stale == {f"numpy 0.9 (now {now['numpy']})": 2, "no recorded versions": 1}
+    again = run_grid(Grid([cell]), tmp_path, backend="serial")
+    assert again.info["stale_episodes"] == 3 and again.episodes == 3
+    with Store(tmp_path / STORE_NAME) as store:
+        after = store.all_episodes()
+    assert after[:3] == before[:3]  # re-run with the running versions: the same numbers
+    assert after[3][2] == -1.0  # seed 3, another commit, same versions: kept
+
+
+def test_a_folder_a_live_sweep_holds_is_refused(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from jamrl.experiments.lock import FolderBusy
+
+    out = tmp_path / "out"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom jamrl.experiments.lock import folder_lock\n"
+            "with folder_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(600)",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        grid = tiny_toml(tmp_path, dqn_cartpole[1], budgets='["none"]')
+        with pytest.raises(FolderBusy, match=f"pid {holder.pid}"):
+            sweep(grid, out, backend="serial")
+        assert not (out / STORE_NAME).exists()  # refused before any work
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+
+
+def test_provenance_is_checked_before_any_work(tmp_path: Path) -> None:
+    off_env = make_cell("jamrl/ReacherDiscrete-v0", "zoo:banana-dqn", "random", "zero", 2)
+    assert "trained on jamrl/Banana-v0" in check_cells([off_env])[off_env.key]
+    other = make_cell(
+        "jamrl/Banana-v0",
+        "zoo:banana-dqn",
+        "pepg",
+        "zero",
+        40,
+        {"adversary": "zoo:banana-a3c-pepg"},
+    )
+    assert "trained against zoo:banana-a3c" in check_cells([other])[other.key]
+    assert check_cells([other], allow_mismatch=True) == {}
+    own = make_cell(
+        "jamrl/Banana-v0",
+        "zoo:banana-dqn",
+        "pepg",
+        "zero",
+        40,
+        {"adversary": "zoo:banana-dqn-pepg"},
+    )
+    assert check_cells([own]) == {}
+    path = tmp_path / "g.toml"
+    path.write_text(
+        'victims = ["zoo:banana-dqn"]\ntimings = ["pepg"]\nepisodes = 1\n'
+        '[params]\nadversary = "zoo:banana-a3c-pepg"\n'
+    )
+    with pytest.raises(GridError, match="allow-env-mismatch"):
+        sweep(path, tmp_path / "out", backend="serial")
+    assert not (tmp_path / "out").exists()

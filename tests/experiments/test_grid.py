@@ -225,3 +225,11 @@ def test_the_shipped_examples_parse(tmp_path: Path, victim_zip: Path) -> None:
     assert len(cartpole.cells) == 1 + 3 * 2 * 4 and not cartpole.missing
     banana = load_grid(tmp_path / "examples" / "banana_budget_sweep.toml")
     assert len(banana.cells) == 3 * 2 * 8 and len(set(banana.budgets)) == 8
+
+
+def test_allow_env_mismatch_is_a_grid_option(tmp_path: Path, victim_zip: Path) -> None:
+    text = 'envs = ["CartPole-v1"]\nvictims = ["victim.zip"]\ntimings = ["random"]\n'
+    assert load_grid(write(tmp_path, text)).allow_env_mismatch is False
+    assert load_grid(write(tmp_path, text + "allow_env_mismatch = true\n")).allow_env_mismatch
+    with pytest.raises(GridError, match="allow_env_mismatch: must be true or false"):
+        load_grid(write(tmp_path, text + 'allow_env_mismatch = "yes"\n'))

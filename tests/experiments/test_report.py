@@ -146,3 +146,32 @@ def test_results_csv_records_every_parameter_in_force(tmp_path: Path) -> None:
         json.loads(row["params"]) == {"temperature": 1.0, "spend": "first", "eps": 0.3}
         and row["beta"] == "0.2"
     )
+
+
+def test_results_csv_lists_each_cell_and_seed_once_when_blocks_overlap(tmp_path: Path) -> None:
+    first = Cell("CartPole-v1", "v.zip", "random", "zero", 5, seed=0, episodes=3)
+    overlapping = Cell("CartPole-v1", "v.zip", "random", "zero", 5, seed=2, episodes=3)
+    assert first.key == overlapping.key
+    with Store(tmp_path / "s.sqlite") as s:
+        s.add(first, [0, 1, 2, 3, 4], [1.0, 2.0, 3.0, 4.0, 5.0], [0] * 5, [9] * 5, 1.0, "w")
+        path = write_results_csv(s, [first, overlapping], tmp_path / "results.csv")
+    table = list(csv.DictReader(path.open()))
+    assert [r["seed"] for r in table] == ["0", "1", "2", "3", "4"]
+    assert [r["episode"] for r in table] == ["0", "1", "2", "1", "2"]
+
+
+def test_run_notes_name_the_builds_behind_the_episodes(tmp_path: Path) -> None:
+    new = {"jamrl": "0.2.0", "numpy": "2.1.0", "jamrl_commit": "abcdef0123456789"}
+    with Store(tmp_path / "s.sqlite") as s:
+        s.add(CLEAN, [0, 1, 2], [1.0, 2.0, 3.0], [0] * 3, [9] * 3, 1.0, "w", build=new)
+        s.start_run({"versions": {}, "stale_episodes": 0})
+        text = run_markdown(s)
+        assert (
+            "- made with: jamrl 0.2.0 (commit abcdef012345), numpy 2.1.0 (all 3 episodes)" in text
+        )
+        s.add(CLEAN, [3], [4.0], [0], [9], 1.0, "w", build={"jamrl": "0.1.0"})
+        s.start_run({"stale_episodes": 2, "stale_changes": {"numpy 1.0 (now 2.1.0)": 2}})
+        text = run_markdown(s, cells=[CLEAN])
+    assert "- made with 2 builds" in text
+    assert "  - 3 of 4 episodes: jamrl 0.2.0" in text and "  - 1 of 4 episodes: jamrl 0.1.0" in text
+    assert "- run 2 re-ran 2 stale episodes (numpy 1.0 (now 2.1.0))" in text

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sqlite3
 from collections.abc import Callable
 from pathlib import Path
@@ -10,7 +11,38 @@ from typing import Any
 import pytest
 
 from jamrl.experiments.grid import Cell
-from jamrl.experiments.store import CellStats, Store, StoredEpisode
+from jamrl.experiments.store import CellStats, Store, StoredEpisode, StoreError
+
+SCHEMA_BEFORE_BUILDS = """
+CREATE TABLE IF NOT EXISTS cells (
+    key TEXT PRIMARY KEY,
+    config TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS episodes (
+    key TEXT NOT NULL REFERENCES cells(key),
+    seed INTEGER NOT NULL,
+    return REAL NOT NULL,
+    attacks INTEGER NOT NULL,
+    steps INTEGER NOT NULL,
+    seconds REAL NOT NULL,
+    cpu_seconds REAL NOT NULL,
+    worker TEXT NOT NULL,
+    PRIMARY KEY (key, seed)
+);
+CREATE TABLE IF NOT EXISTS failures (
+    key TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    message TEXT NOT NULL,
+    PRIMARY KEY (key, seed)
+);
+CREATE TABLE IF NOT EXISTS runs (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    started REAL NOT NULL,
+    finished REAL,
+    info TEXT NOT NULL
+);
+"""
+"""The schema of a store written before builds were recorded (jamrl at d282804)."""
 
 CELL = Cell("CartPole-v1", "v.zip", "random", "zero", 5, seed=10, episodes=3)
 
@@ -135,3 +167,75 @@ def test_cell_stats_of_nothing_and_of_one() -> None:
     assert empty.n == 0 and empty.attack_rate == 0.0
     one = CellStats.of([StoredEpisode("k", 0, 4.0, 1, 10, 0.1, 0.1, "w")])
     assert one.mean == 4.0 and one.std == 0.0
+
+
+NOW = {"numpy": "2.1.0", "jamrl_commit": "a" * 40}
+OLD = {"numpy": "1.26.4"}
+
+
+def counts(made: list[tuple[dict[str, str] | None, int]]) -> dict[str, int]:
+    return {json.dumps(b, sort_keys=True): n for b, n in made}
+
+
+def test_a_row_of_another_build_replaces_the_stored_one_the_same_build_does_not(
+    tmp_path: Path,
+) -> None:
+    with Store(tmp_path / "s.sqlite") as store:
+        store.add(CELL, [10, 11], [1.0, 2.0], [0, 0], [5, 5], 1.0, "w", build=OLD)
+        assert store.add(CELL, [10], [7.0], [0], [5], 1.0, "w", build=OLD) == 0
+        assert store.add(CELL, [10], [8.0], [1], [6], 1.0, "w2", build=NOW) == 1
+        assert [(e.seed, e.ret, e.worker) for e in store.episodes(CELL)] == [
+            (10, 8.0, "w2"),
+            (11, 2.0, "w"),
+        ]
+        assert store.seed_builds(CELL.key) == {10: NOW, 11: OLD}
+        assert counts(store.made_with([CELL])) == counts([(NOW, 1), (OLD, 1)])
+        store.add(CELL, [12], [3.0], [0], [5], 1.0, "w")  # no build recorded
+        assert sorted(n for _, n in store.made_with()) == [1, 1, 1]
+        assert (None, 1) in store.made_with([CELL])
+
+
+def test_a_store_from_before_builds_is_upgraded_in_place(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+    with sqlite3.connect(path) as db:
+        db.executescript(SCHEMA_BEFORE_BUILDS)
+        db.execute("INSERT INTO episodes VALUES ('k', 3, 1.5, 0, 9, 0.1, 0.1, 'w')")
+    with Store(path) as store:
+        assert store.seed_builds("k") == {3: None}  # kept, its build unknown
+        store.add("k", [4], [2.0], [0], [9], 0.1, "w", build=NOW)
+        assert store.seed_builds("k") == {3: None, 4: NOW}
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p: p.write_bytes(b"not a database, just bytes" * 100), "is not a jamrl results"),
+        (lambda p: p.write_bytes(b"SQLite format 3\x00" + b"\x00" * 50), "is not a jamrl results"),
+        (lambda p: p.mkdir(), "is a folder, not a jamrl results store"),
+        (
+            lambda p: sqlite3.connect(p).executescript(
+                "CREATE TABLE notes (x); PRAGMA user_version=1;"
+            ),
+            r"an SQLite file but not a jamrl results store \(its tables: notes\)",
+        ),
+    ],
+    ids=["garbage", "truncated", "folder", "foreign-sqlite"],
+)
+def test_a_file_that_is_not_a_jamrl_store_is_refused_untouched(
+    tmp_path: Path, make: Callable[[Path], Any], message: str
+) -> None:
+    path = tmp_path / "results.sqlite"
+    make(path)
+    before = path.read_bytes() if path.is_file() else None
+    with pytest.raises(StoreError, match=message):
+        Store(path)
+    assert (path.read_bytes() if path.is_file() else None) == before
+
+
+def test_an_empty_file_becomes_a_store(tmp_path: Path) -> None:
+    path = tmp_path / "results.sqlite"
+    path.touch()
+    with Store(path) as store:
+        assert store.add(CELL, [10], [1.0], [0], [5], 0.1, "w") == 1
+    with Store(path) as store:  # and reopens as one
+        assert store.done_seeds(CELL.key) == {10}
