@@ -186,3 +186,33 @@ def test_load_victim_corrupt_files(tmp_path, dqn_cartpole):
                 dst.writestr(item, src.read(item.filename))
     with pytest.raises(VictimError):
         load_victim(str(gutted))
+
+
+def test_provenance_refuses_a_victim_off_its_env_and_a_foreign_adversary() -> None:
+    from jamrl.errors import SpecError
+    from jamrl.specs import check_provenance
+
+    check_provenance("jamrl/Banana-v0", "zoo:banana-dqn", "zoo:banana-dqn-pepg")
+    with pytest.raises(SpecError, match="zoo:banana-dqn was trained on jamrl/Banana-v0, not"):
+        check_provenance("jamrl/ReacherDiscrete-v0", "zoo:banana-dqn")
+    with pytest.raises(SpecError, match=r"trained against zoo:banana-a3c .*--allow-env-mismatch"):
+        check_provenance("jamrl/Banana-v0", "zoo:banana-dqn", "zoo:banana-a3c-pepg")
+    with pytest.raises(SpecError, match="adversary zoo:donkey-dqn-pepg was trained on jamrl/Donk"):
+        check_provenance("jamrl/Banana-v0", "zoo:banana-dqn", "zoo:donkey-dqn-pepg")
+    check_provenance("jamrl/ReacherDiscrete-v0", "zoo:banana-dqn", "zoo:banana-a3c-pepg", True)
+
+
+def test_provenance_of_an_adversary_without_victim_sha256_uses_its_victims_spec(
+    tmp_path: Path, monkeypatch
+) -> None:
+    from jamrl.errors import SpecError
+    from jamrl.specs import check_provenance
+
+    meta = json.loads((zoo.ZOO_DIR / "banana-a3c-pepg.json").read_text())
+    meta.pop("victim_sha256")
+    (tmp_path / "old-pepg.json").write_text(json.dumps(meta))
+    old = str(tmp_path / "old-pepg")
+    check_provenance("jamrl/Banana-v0", "zoo:banana-a3c", old)
+    with pytest.raises(SpecError, match="trained against zoo:banana-a3c"):
+        check_provenance("jamrl/Banana-v0", "zoo:banana-dqn", old)
+    check_provenance("CartPole-v1", str(tmp_path / "model.zip"))  # an SB3 file names no env
