@@ -364,3 +364,22 @@ def test_installed_command(corrupt_zip):
     assert bad.returncode == 2
     assert "Traceback" not in bad.stderr
     assert sum(line.startswith("error: ") for line in bad.stderr.splitlines()) == 1
+
+
+def test_provenance_refusals_and_their_override(capsys) -> None:
+    base = ["attack", "--env", "jamrl/Banana-v0", "--victim", "zoo:banana-dqn", "--episodes", "1"]
+    code, _, err = run([*base, "--timing", "pepg", "--adversary", "zoo:banana-a3c-pepg"], capsys)
+    assert code == 2 and err.startswith("error: adversary zoo:banana-a3c-pepg was trained against")
+    assert len(err.strip().splitlines()) == 1
+    code, _, err = run(
+        ["attack", "--env", "jamrl/Reacher-v0", "--victim", "zoo:reacher-dqn"], capsys
+    )
+    assert code == 2 and "trained on jamrl/ReacherDiscrete-v0, not jamrl/Reacher-v0" in err
+    code, _, err = run(
+        ["attack", "--env", "jamrl/Banana-v0", "--victim", "zoo:../zoo/banana-dqn"], capsys
+    )
+    assert code == 2 and "a zoo name is a plain name" in err
+    allowed = [*base, "--timing", "pepg", "--adversary", "zoo:banana-a3c-pepg", "--json"]
+    code, out, err = run([*allowed, "--allow-env-mismatch", "--budget", "5"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["episodes"] == 1
