@@ -89,3 +89,25 @@ def test_a_grid_parameter_nothing_takes_is_refused(tmp_path: Path) -> None:
     result = invoke("sweep", str(grid), "--out", str(tmp_path / "out"))
     assert isinstance(result.exception, CLIError)
     assert "params.eps: none of the grid's timings or noises takes it" in str(result.exception)
+
+
+def test_a_rerun_says_it_re_ran_stale_episodes(
+    tmp_path: Path, dqn_cartpole: tuple[Any, Path]
+) -> None:
+    import json
+    import sqlite3
+
+    grid = tmp_path / "g.toml"
+    grid.write_text(
+        f'envs = ["CartPole-v1"]\nvictims = ["{dqn_cartpole[1]}"]\n'
+        'timings = ["never"]\nepisodes = 2\n'
+    )
+    out = tmp_path / "out"
+    assert invoke("sweep", str(grid), "--out", str(out), "--backend", "serial").exit_code == 0
+    with sqlite3.connect(out / "results.sqlite") as db:  # as if an older numpy made them
+        for i, info in list(db.execute("SELECT id, info FROM builds")):
+            old = {**json.loads(info), "numpy": "0.9"}
+            db.execute("UPDATE builds SET info = ? WHERE id = ?", (json.dumps(old), i))
+    result = invoke("sweep", str(grid), "--out", str(out), "--backend", "serial")
+    assert result.exit_code == 0, result.output
+    assert "re-ran 2 stored episodes made with other versions (numpy 0.9 (now " in result.stderr

@@ -38,6 +38,18 @@ def _grid(update: Any) -> Any:
     return show
 
 
+def _print_stale(info: dict[str, Any]) -> None:
+    """Say that stored episodes made with other package versions were run again."""
+    if info.get("stale_episodes"):
+        from rich.console import Console
+
+        why = "; ".join(info.get("stale_changes", {}))
+        Console(stderr=True).print(
+            f"re-ran {info['stale_episodes']} stored episodes made with other versions ({why})",
+            highlight=False,
+        )
+
+
 def _print_files(files: dict[str, Path], seconds: float, failures: list[str]) -> None:
     from rich.console import Console
 
@@ -90,6 +102,7 @@ def reproduce(
             )  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    _print_stale(result.run.info)
     _print_files(result.files, result.run.wall_seconds, result.run.failures)
 
 
@@ -118,4 +131,5 @@ def sweep(
         raise UsageError(f"{grid}: {exc}") from exc
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    _print_stale(result.run.info)
     _print_files(result.files, result.run.wall_seconds, result.run.failures)
