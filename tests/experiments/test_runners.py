@@ -44,3 +44,44 @@ def test_serial_backend_and_argument_checks(dqn_cartpole: tuple[Any, Path]) -> N
     with pytest.raises(ValueError, match="ray"):
         execute([], "local", address="ray://x:1")
     assert default_workers() >= 1
+
+
+def test_run_task_reports_the_build_that_ran_it(dqn_cartpole: tuple[Any, Path]) -> None:
+    from jamrl.experiments.provenance import build
+
+    cell = make_cell("CartPole-v1", str(dqn_cartpole[1]), "random", "zero", 2)
+    assert run_task(Task(cell, 0, 1)).build == build()
+
+
+def test_a_ray_task_whose_retries_ran_out_is_a_failed_result_not_a_crash() -> None:
+    from types import SimpleNamespace
+
+    exceptions = pytest.importorskip("ray.exceptions")
+    from jamrl.experiments.runners import _ray_result
+
+    def lost(ref: object) -> None:
+        raise exceptions.NodeDiedError("node 1a2b died\nand more detail")
+
+    task = Task(make_cell("CartPole-v1", "zoo:x", "random", "zero"), 0, 2)
+    result = _ray_result(SimpleNamespace(get=lost, exceptions=exceptions), object(), task)
+    assert result.task is task and result.returns == []
+    assert result.error is not None and result.error.startswith("NodeDiedError: ")
+    assert "\n" not in result.error
+
+
+def test_orphaned_ray_folders_of_dead_drivers_are_removed(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from jamrl.experiments.runners import remove_orphaned_ray_folders
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    mine = tmp_path / f"jamrl-ray-{os.getpid()}-live"
+    gone = tmp_path / f"jamrl-ray-{dead.pid}-gone"
+    other = tmp_path / "jamrl-ray-abc"
+    for folder in (mine, gone, other):
+        (folder / "session").mkdir(parents=True)
+    assert remove_orphaned_ray_folders(str(tmp_path)) == [str(gone)]
+    assert mine.exists() and other.exists() and not gone.exists()

@@ -242,13 +242,16 @@ def _ray(
                 started = True
             info["workers"] = int(ray.cluster_resources().get("CPU", 0))
             info["ray_address"] = address or "local"
-            remote = ray.remote(num_cpus=1)(run_task)
-            pending = [remote.remote(t) for t in tasks]
+            # a task whose worker or node dies is retried elsewhere (it is pure: same seeds,
+            # same numbers); one that still fails is reported, and the grid goes on
+            remote = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_task)
+            by_ref = {remote.remote(t): t for t in tasks}
+            pending = list(by_ref)
             try:
                 while pending:
                     done, pending = ray.wait(pending, num_returns=1)
                     for ref in done:
-                        yield ray.get(ref)
+                        yield _ray_result(ray, ref, by_ref[ref])
             finally:
                 for ref in pending:
                     ray.cancel(ref, force=True)
@@ -259,6 +262,19 @@ def _ray(
                 _remove(temp_dir)
             if reaper is not None:
                 stop_reaper(reaper)
+
+
+RAY_RETRIES = 3
+"""How often Ray reruns a task whose worker process or node died (Ray's default)."""
+
+
+def _ray_result(ray: Any, ref: Any, task: Task) -> TaskResult:
+    try:
+        result: TaskResult = ray.get(ref)
+    except ray.exceptions.RayError as exc:  # the retries ran out: the worker or node is gone
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return TaskResult(task, worker="ray", error=f"{type(exc).__name__}: {first}")
+    return result
 
 
 def remove_orphaned_ray_folders(root: str = "/tmp") -> list[str]:
