@@ -225,20 +225,8 @@ def run_grid(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with folder_lock(out):
-        return _run_grid(grid, out, backend, workers, address, progress)
-
-
-def _run_grid(
-    grid: Grid,
-    out: Path,
-    backend: str,
-    workers: int | None,
-    address: str | None,
-    progress: ProgressCallback | None,
-) -> RunSummary:
     start = time.perf_counter()
-    with Store(out / STORE_NAME) as store:
+    with folder_lock(out), Store(out / STORE_NAME) as store:
         runnable = grid.runnable
         store.register(runnable)
         build = provenance.build()
