@@ -58,3 +58,14 @@ def test_the_lock_is_reentrant_within_a_process_and_released_after(tmp_path: Pat
     start = time.monotonic()
     with folder_lock(tmp_path):
         assert time.monotonic() - start < 5
+
+
+def test_a_folder_that_cannot_be_written_is_one_error(tmp_path: Path) -> None:
+    from jamrl.errors import JamrlError
+
+    (tmp_path / "file").write_text("x")
+    with (
+        pytest.raises(JamrlError, match="cannot lock it for writing"),
+        folder_lock(tmp_path / "file"),
+    ):
+        pass

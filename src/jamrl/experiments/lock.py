@@ -57,8 +57,11 @@ def folder_lock(folder: str | Path) -> Iterator[Path]:
     except ImportError:  # pragma: no cover - not POSIX
         yield path
         return
-    folder.mkdir(parents=True, exist_ok=True)
-    f = path.open("a+")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        f = path.open("a+")
+    except OSError as exc:
+        raise JamrlError(f"{folder}: cannot lock it for writing ({exc.strerror or exc})") from exc
     try:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
