@@ -40,6 +40,18 @@ def _grid(update: Any) -> Any:
     return show
 
 
+def _print_stale(info: dict[str, Any]) -> None:
+    """Say that stored episodes made with other package versions were run again."""
+    if info.get("stale_episodes"):
+        from rich.console import Console
+
+        why = "; ".join(info.get("stale_changes", {}))
+        Console(stderr=True).print(
+            f"re-ran {info['stale_episodes']} stored episodes made with other versions ({why})",
+            highlight=False,
+        )
+
+
 SWEEP_FILES = ("results.sqlite", "results.csv", "report.md", "budget_sweep.png")
 REPRODUCE_FILES = (
     *SWEEP_FILES[:3],
@@ -126,6 +138,7 @@ def reproduce(
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     cells = [c for layout in result.layouts for c in layout.all_cells()]
+    _print_stale(result.run.info)
     _print_files(result.files, result.run, [f"{c.victim}: {c.missing}" for c in cells if c.missing])
 
 
@@ -156,4 +169,5 @@ def sweep(
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     missing = [f"{c.victim}: {c.missing}" for c in result.grid.missing]
+    _print_stale(result.run.info)
     _print_files(result.files, result.run, missing)

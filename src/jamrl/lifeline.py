@@ -1,0 +1,140 @@
+"""Nothing left behind: worker processes that end with their parent, SIGTERM that cleans up.
+
+``watch_parent`` runs in a worker's initializer: a daemon thread polls
+``os.getppid()`` and ends the worker (``os._exit``) once the process that
+started it is gone, however it went (SIGKILL included). With its workers gone,
+multiprocessing's resource tracker sees its pipe close and exits too.
+``sigterm_exits`` turns SIGTERM into ``SystemExit`` for a block, so the
+``finally`` clauses that stop pools and remove Ray's temporary folder run.
+
+A local Ray's processes do not all end with the driver (its dashboard and
+runtime-env agents outlive a SIGKILLed one), so ``start_reaper`` starts a small
+process (``python -m jamrl.lifeline DRIVER_PID FOLDER``) that waits for the
+driver to die, then kills every process holding a file under Ray's temporary
+``FOLDER`` and removes the folder. A driver that cleans up itself stops it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import FrameType
+
+POLL_SECONDS = 0.5
+"""How often a worker checks that its parent is alive."""
+
+_WATCHING: list[int] = []
+
+
+def watch_parent(poll: float = POLL_SECONDS) -> None:
+    """End this process within ``poll`` seconds of its parent's death (once per process)."""
+    if _WATCHING:
+        return
+    parent = os.getppid()
+    _WATCHING.append(parent)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll)
+        os._exit(1)  # orphaned: reparented to init or a subreaper
+
+    threading.Thread(target=watch, name="jamrl-watch-parent", daemon=True).start()
+
+
+@contextmanager
+def sigterm_exits(code: int = 128 + signal.SIGTERM) -> Iterator[None]:
+    """Within the block, SIGTERM raises ``SystemExit(code)`` (main thread, default handler only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous not in (signal.SIG_DFL, None):
+        yield  # someone else handles SIGTERM: leave it to them
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise SystemExit(code)
+
+    signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def start_reaper(folder: str | Path) -> subprocess.Popen[bytes]:
+    """A process that cleans up after this one if it dies: see the module docstring."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "jamrl.lifeline", str(os.getpid()), str(folder)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def stop_reaper(reaper: subprocess.Popen[bytes]) -> None:
+    """Stop a reaper whose driver cleaned up itself."""
+    reaper.kill()
+    reaper.wait()
+
+
+def holders(folder: Path) -> list[int]:
+    """PIDs (other than this one) with an open file, or their working folder, under ``folder``."""
+    inside = str(folder.resolve())
+    found = []
+    for proc in Path("/proc").iterdir():
+        mine = not proc.name.isdigit() or int(proc.name) == os.getpid()
+        if not mine and any(t.startswith(inside) for t in _targets(proc)):
+            found.append(int(proc.name))
+    return found
+
+
+def _targets(proc: Path) -> Iterator[str]:
+    links = [proc / "cwd"]
+    with contextlib.suppress(OSError):
+        links += list((proc / "fd").iterdir())
+    for link in links:
+        with contextlib.suppress(OSError):
+            yield os.readlink(link)
+
+
+def reap(driver: int, folder: Path, patience: float = 10.0) -> None:
+    """Wait for ``driver`` to end, then kill what holds ``folder`` and remove it."""
+    while alive(driver):
+        time.sleep(POLL_SECONDS)
+    deadline = time.monotonic() + patience
+    while time.monotonic() < deadline:
+        pids = holders(folder)
+        for pid in pids:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        shutil.rmtree(folder, ignore_errors=True)
+        if not pids and not folder.exists():
+            return
+        time.sleep(0.2)
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's process
+        return True
+    with contextlib.suppress(OSError):  # a zombie is dead
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    return True
+
+
+if __name__ == "__main__":  # pragma: no cover - run by start_reaper
+    reap(int(sys.argv[1]), Path(sys.argv[2]))
