@@ -186,8 +186,32 @@ def reproduce(
     timing's damage as a fraction of the oracle's).
 
     The local backend spawns worker processes: from a script, call this under
-    ``if __name__ == "__main__":``.
+    ``if __name__ == "__main__":``. The folder is locked for the whole run, reports and
+    curves included (``jamrl.experiments.lock``).
     """
+    from jamrl.experiments.lock import folder_lock
+
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    with folder_lock(out_dir):
+        return _reproduce(
+            out_dir, quick, backend, workers, address, progress, victims, adversaries,
+            env_kwargs, curves, oracle,
+        )  # fmt: skip
+
+
+def _reproduce(
+    out_dir: str | Path,
+    quick: bool,
+    backend: str,
+    workers: int | None,
+    address: str | None,
+    progress: ProgressCallback | None,
+    victims: Mapping[tuple[str, str], str] | None,
+    adversaries: Mapping[tuple[str, str, str], str] | None,
+    env_kwargs: Mapping[str, Mapping[str, object]] | None,
+    curves: bool,
+    oracle: bool,
+) -> ReproduceResult:
     from jamrl.experiments import figures, report
 
     episodes = QUICK_EPISODES if quick else FULL_EPISODES
