@@ -90,14 +90,16 @@ def main() -> None:
                     episodes=args.calibration_episodes,
                     refine_episodes=args.refine_episodes,
                     tol=args.tol,
+                    n_envs=8,
                 )
                 seconds = time.perf_counter() - start
                 res = evaluate(
                     victim,
                     env,
-                    AttackSpec(timing, args.noise, args.budget, beta=cal.beta),
+                    AttackSpec(timing, args.noise, args.budget, **cal.threshold),
                     episodes=args.episodes,
                     seed=args.seed,
+                    n_envs=10,
                 )
                 miss = 100 * (res.attack_rate - rate)
                 per_episode = res.attacks / res.lengths
@@ -107,9 +109,10 @@ def main() -> None:
                     long_rate = evaluate(
                         victim,
                         env,
-                        AttackSpec(timing, args.noise, args.budget, beta=cal.beta),
+                        AttackSpec(timing, args.noise, args.budget, **cal.threshold),
                         episodes=args.long_episodes,
                         seed=args.seed,
+                        n_envs=10,
                     ).attack_rate
                 misses.append(abs(miss))
                 row = {
