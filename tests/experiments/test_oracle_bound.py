@@ -68,3 +68,10 @@ def test_the_fraction_table_pairs_every_timing_with_the_oracle_by_seed(tmp_path:
     assert "| 2 | 10 | 5 (30.0, 2) |" in row
     assert "0.40 [0.40, 0.40]" in row and "0.20 [0.20, 0.20]" in row
     assert "| CartPole · DQN · fgsm | 0 |" in text  # the oracle's fgsm cell never ran
+
+
+def test_resamples_where_the_oracle_did_nothing_leave_the_interval_finite():
+    # only the third seed carries the oracle's damage: a third of the resamples miss it
+    f = damage_fraction(np.array([10.0, 10, 10]), np.array([9.0, 10, 10]), np.array([10.0, 10, 5]))
+    assert f.fraction == pytest.approx(0.2)
+    assert math.isfinite(f.low) and math.isfinite(f.high) and f.low <= f.fraction <= f.high

@@ -67,27 +67,19 @@ def damage_fraction(
 ) -> Fraction:
     """``mean(clean - attacked) / mean(clean - oracle)`` over paired seeds, with an interval.
 
-    Percentile bootstrap (``scipy.stats.bootstrap``, paired, 2000 resamples, seeded); NaN
-    where the oracle did no damage.
+    Percentile bootstrap over the seeds (2000 resamples, seeded), the three returns of a
+    seed drawn together; resamples in which the oracle did no damage have no ratio and
+    are left out. NaN where the oracle did no damage at all.
     """
-    from scipy import stats
-
     c, a, o = (np.asarray(x, float) for x in (clean, attacked, oracle))
     damage, bound = float(np.mean(c - a)), float(np.mean(c - o))
     if len(c) == 0 or bound <= 0:
         return Fraction(damage, math.nan, math.nan, math.nan, len(c))
-
-    def ratio(c_: np.ndarray, a_: np.ndarray, o_: np.ndarray, axis: int = -1) -> np.ndarray:
-        den = np.mean(c_ - o_, axis=axis)
-        return np.asarray(np.mean(c_ - a_, axis=axis) / np.where(den > 0, den, np.nan))
-
-    low = high = damage / bound
-    if len(c) > 1 and np.ptp(np.stack([c - a, c - o])) > 0:
-        res = stats.bootstrap(
-            (c, a, o), ratio, paired=True, vectorized=True, n_resamples=2000,
-            confidence_level=confidence, method="percentile", random_state=np.random.default_rng(0),
-        )  # fmt: skip
-        low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    idx = np.random.default_rng(0).integers(0, len(c), (2000, len(c)))
+    den = (c - o)[idx].mean(axis=1)
+    ratios = (c - a)[idx].mean(axis=1)[den > 0] / den[den > 0]
+    tail = 100 * (1 - confidence) / 2
+    low, high = (float(q) for q in np.percentile(ratios, [tail, 100 - tail]))
     return Fraction(damage, damage / bound, low, high, len(c))
 
 
