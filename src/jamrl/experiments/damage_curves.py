@@ -517,7 +517,7 @@ def run_curves(
         f"{seed + job.episodes - 1}, so every episode has a clean twin); lin and wma "
         f"thresholds calibrated together, {job.calibration_episodes} episodes a rate, seeded "
         "from 900000 (`calibrate_rates`); 95% BCa bootstrap intervals on the paired "
-        "difference. Calibration "
+        "difference. This run (a resumed one counts only what it did): calibration "
         f"{calibration_seconds:.0f} s, episodes {summary.wall_seconds:.0f} s.\n\n"
         "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])
