@@ -204,6 +204,47 @@ def ppo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
     return _actor_critic("ppo", "Pendulum-v1", sb3_dir)
 
 
+def _off_policy(algo: str, sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a tiny continuous off-policy model trained 32 steps on Pendulum."""
+    import stable_baselines3 as sb3
+
+    cls = {"sac": sb3.SAC, "td3": sb3.TD3, "ddpg": sb3.DDPG}[algo]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = cls(
+            "MlpPolicy",
+            "Pendulum-v1",
+            learning_starts=0,
+            batch_size=16,
+            buffer_size=100,
+            seed=0,
+            device="cpu",
+            policy_kwargs={"net_arch": [8]},
+        )
+        model.learn(32)
+    path = sb3_dir / f"{algo}-pendulum.zip"
+    model.save(path)
+    return model, path
+
+
+@pytest.fixture(scope="session")
+def sac_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a SAC trained 32 steps on Pendulum-v1."""
+    return _off_policy("sac", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def td3_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a TD3 trained 32 steps on Pendulum-v1."""
+    return _off_policy("td3", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def ddpg_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a DDPG trained 32 steps on Pendulum-v1."""
+    return _off_policy("ddpg", sb3_dir)
+
+
 @pytest.fixture(scope="session")
 def image_dqn() -> Any:
     """An untrained SB3 CnnPolicy DQN on the channel-last ``ImageEnv`` (SB3 transposes it)."""

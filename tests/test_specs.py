@@ -3,6 +3,7 @@ pickle, and acts as recorded."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import pickle
 import zipfile
@@ -140,6 +141,40 @@ def test_load_victim_actor_critic(fixture, request, cartpole_states):
 def test_load_victim_continuous(ppo_pendulum):
     _, path = ppo_pendulum
     assert load_victim(str(path)).kind == "continuous"
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ddpg"])
+def test_load_victim_reads_continuous_off_policy_algorithms(algo, request) -> None:
+    model, path = request.getfixturevalue(f"{algo}_pendulum")
+    obs = np.zeros((3, 3), np.float32)
+    expected, _ = model.predict(obs, deterministic=True)
+    for spec in (str(path), f"{algo}:{path}", f"{algo.upper()}:{path}"):
+        v = load_victim(spec)
+        assert v.kind == "continuous"
+        np.testing.assert_allclose(v.act(obs), expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(VictimError, match="use a timing that does not read them"):
+        v.preferences(obs)
+
+
+def test_load_victim_refuses_a_prefix_that_contradicts_the_file(sac_pendulum, td3_pendulum):
+    _, sac = sac_pendulum
+    for prefix in ("dqn", "td3", "ppo"):
+        with pytest.raises(VictimError, match=f"was saved by SAC, not {prefix.upper()}"):
+            load_victim(f"{prefix}:{sac}")
+    _, td3 = td3_pendulum
+    assert load_victim(f"ddpg:{td3}").kind == "continuous"  # DDPG saves a TD3Policy
+
+
+def test_load_victim_names_sb3_contrib_when_it_is_missing(tmp_path: Path) -> None:
+    if importlib.util.find_spec("sb3_contrib") is not None:
+        pytest.skip("sb3-contrib is installed")
+    fake = tmp_path / "qrdqn.zip"
+    with zipfile.ZipFile(fake, "w") as z:
+        z.writestr("data", json.dumps({"policy_class": {"__module__": "sb3_contrib.qrdqn.x"}}))
+    with pytest.raises(VictimError, match="needs sb3-contrib"):
+        load_victim(str(fake))
+    with pytest.raises(VictimError, match="needs sb3-contrib"):
+        load_victim(f"qrdqn:{fake}")
 
 
 def test_load_victim_missing_file(tmp_path):

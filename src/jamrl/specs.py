@@ -5,7 +5,9 @@ Victim specs:
 * ``zoo:NAME`` — a shipped victim (safetensors, no pickle);
 * ``PREFIX.json`` — a victim that ``jamrl train --out PREFIX`` wrote;
 * ``PATH.zip`` — a Stable-Baselines3 model, its algorithm read from the file;
-* ``dqn:PATH``, ``ppo:PATH``, ``a2c:PATH`` — the same, the algorithm named.
+* ``ALGO:PATH`` (``dqn:``, ``ppo:``, ``a2c:``, ``sac:``, ``td3:``, ``ddpg:``; with
+  sb3-contrib installed also ``qrdqn:``, ``trpo:``) — the same, the algorithm named;
+  a name that contradicts the file is refused.
 
 Adversary specs: ``zoo:NAME`` or the prefix / ``.json`` / ``.safetensors`` that
 ``jamrl train-adversary --out PREFIX`` wrote.
@@ -49,7 +51,23 @@ __all__ = [
     "victim_from_entry",
 ]
 
-SB3_ALGOS = ("dqn", "ppo", "a2c")
+SB3_ALGOS = ("dqn", "ppo", "a2c", "sac", "td3", "ddpg")
+"""The Stable-Baselines3 algorithms a ``.zip`` victim may be saved by."""
+CONTRIB_ALGOS = ("qrdqn", "trpo", "recurrentppo")
+"""The sb3-contrib algorithms a ``.zip`` may name (loaded only when sb3-contrib imports)."""
+ALGO_NAMES = {
+    "dqn": "DQN",
+    "ppo": "PPO",
+    "a2c": "A2C",
+    "sac": "SAC",
+    "td3": "TD3",
+    "ddpg": "DDPG",
+    "qrdqn": "QRDQN",
+    "trpo": "TRPO",
+    "recurrentppo": "RecurrentPPO",
+}
+_SAME_NETWORKS = {"ddpg": "td3"}
+"""DDPG saves a ``TD3Policy``: either name loads the other's file."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +100,7 @@ def parse_victim(spec: str) -> SpecKind:
     if spec.endswith(".json"):
         return SpecKind("entry", Path(spec))
     algo, _, rest = spec.partition(":")
-    if rest and algo.lower() in SB3_ALGOS:
+    if rest and algo.lower() in (*SB3_ALGOS, *CONTRIB_ALGOS):
         return SpecKind("sb3", Path(rest), algo.lower())
     return SpecKind("sb3", Path(spec))
 
@@ -120,12 +138,56 @@ def _sb3_algo_of(path: Path) -> str:
     if not isinstance(policy_class, dict):  # valid JSON, but not SB3's layout
         raise VictimError(f"{path} is not a Stable-Baselines3 model file (bad 'data' entry)")
     module = str(policy_class.get("__module__", ""))
+    if module.startswith("sb3_contrib."):
+        if ".recurrent." in module or ".ppo_recurrent." in module:
+            return "recurrentppo"
+        for algo in CONTRIB_ALGOS:
+            if f".{algo}." in module:
+                return algo
     for algo in SB3_ALGOS:
         if f".{algo}." in module:
             return algo
-    if "common.policies" in module:  # A2C and PPO share ActorCriticPolicy;
+    if "common.policies" in module:  # A2C, PPO and TRPO share ActorCriticPolicy;
+        if "cg_max_steps" in data:  # only TRPO saves conjugate-gradient steps
+            return "trpo"
         return "ppo" if "clip_range" in data else "a2c"  # only PPO saves a clip range
     raise VictimError(f"{path}: cannot tell which algorithm saved it; prefix it, e.g. dqn:{path}")
+
+
+def _algo_class(algo: str) -> Any:
+    """The class that loads ``algo``'s files (``VictimError`` if sb3-contrib is missing)."""
+    name = ALGO_NAMES[algo]
+    if algo in CONTRIB_ALGOS:
+        if algo == "recurrentppo":
+            raise VictimError(
+                "RecurrentPPO victims are not supported: jamrl does not feed an LSTM state"
+            )
+        try:
+            import sb3_contrib
+        except ImportError as exc:
+            raise VictimError(
+                f"a {name} model needs sb3-contrib (pip install sb3-contrib)"
+            ) from exc
+        return getattr(sb3_contrib, name)
+    import stable_baselines3 as sb3
+
+    return getattr(sb3, name)
+
+
+def _pick_algo(path: Path, named: str) -> str:
+    """The algorithm to load ``path`` with: read from the file, checked against ``named``."""
+    if not named:
+        return _sb3_algo_of(path)
+    try:
+        saved = _sb3_algo_of(path)
+    except VictimError:
+        return named  # unreadable here: loading it gives the error
+    if _SAME_NETWORKS.get(named, named) != _SAME_NETWORKS.get(saved, saved):
+        raise VictimError(
+            f"{path} was saved by {ALGO_NAMES[saved]}, not {ALGO_NAMES[named]}; "
+            f"use {saved}:{path} or no prefix"
+        )
+    return named
 
 
 def load_victim(spec: str) -> Victim:
@@ -143,14 +205,12 @@ def load_victim(spec: str) -> Victim:
     assert path is not None
     if not path.is_file():
         raise VictimError(f"victim file {str(path)!r} not found")
-    algo = parsed.algo or _sb3_algo_of(path)
-    import stable_baselines3 as sb3
-
-    cls: Any = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C}[algo]
+    algo = _pick_algo(path, parsed.algo)
+    cls = _algo_class(algo)
     try:
         model = cls.load(str(path), device="cpu")
     except Exception as exc:  # SB3 raises many kinds on a corrupt file
-        raise VictimError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
+        raise VictimError(f"cannot load {path} as an SB3 {ALGO_NAMES[algo]} model: {exc}") from exc
     return from_sb3(model)
 
 
@@ -217,7 +277,10 @@ def check_provenance(
         return
     made_for = entry_env(victim)
     if made_for is not None and made_for != env:
-        raise SpecError(f"victim {victim} was trained on {made_for}, not {env}; {OVERRIDE}")
+        raise SpecError(
+            f"victim {victim} was trained on {made_for}, not {env}; use --env {made_for}, "
+            f"or {OVERRIDE}"
+        )
     if adversary is None:
         return
     try:

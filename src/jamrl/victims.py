@@ -201,7 +201,12 @@ def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
 
 
 def from_sb3(model: Any) -> Victim:
-    """Wrap a Stable-Baselines3 DQN, A2C or PPO model as a victim."""
+    """Wrap a Stable-Baselines3 model as a victim.
+
+    Discrete actions: DQN (Q-values), A2C, PPO and sb3-contrib's TRPO (log-probabilities).
+    Continuous actions (SAC, TD3, DDPG, or an actor-critic on a Box): a
+    ``ContinuousSB3Victim``, which acts but has no preferences.
+    """
     from stable_baselines3 import A2C, DQN, PPO
 
     policy = model.policy
@@ -214,13 +219,13 @@ def from_sb3(model: Any) -> Victim:
     transform = _SB3Transform(policy)
     if isinstance(model, DQN):
         return TorchVictim(policy.q_net, "q", obs_space, model.action_space, transform)
-    if isinstance(model, (A2C, PPO)):
+    if isinstance(model, (A2C, PPO)) or type(model).__name__ == "TRPO":
         return TorchVictim(
             _SB3PolicyLogits(policy), "policy", obs_space, model.action_space, transform
         )
     raise VictimError(
         f"unsupported Stable-Baselines3 algorithm {type(model).__name__}; "
-        "jamrl adapts DQN, A2C and PPO"
+        "jamrl adapts DQN, A2C, PPO and TRPO on discrete actions"
     )
 
 

@@ -453,6 +453,7 @@ def test_provenance_refusals_and_their_override(capsys) -> None:
         ["attack", "--env", "jamrl/Reacher-v0", "--victim", "zoo:reacher-dqn"], capsys
     )
     assert code == 2 and "trained on jamrl/ReacherDiscrete-v0, not jamrl/Reacher-v0" in err
+    assert "use --env jamrl/ReacherDiscrete-v0" in err and len(err.strip().splitlines()) == 1
     code, _, err = run(
         ["attack", "--env", "jamrl/Banana-v0", "--victim", "zoo:../zoo/banana-dqn"], capsys
     )
@@ -461,3 +462,36 @@ def test_provenance_refusals_and_their_override(capsys) -> None:
     code, out, err = run([*allowed, "--allow-env-mismatch", "--budget", "5"], capsys)
     assert code == 0, err
     assert json.loads(out)["episodes"] == 1
+
+
+def test_a_zoo_or_json_victim_runs_on_its_manifests_env_without_env(capsys) -> None:
+    code, out, err = run(
+        ["attack", "--victim", "zoo:banana-dqn", "--episodes", "1", "--budget", "3", "--json"],
+        capsys,
+    )
+    assert code == 0, err
+    assert json.loads(out)["env"] == "jamrl/Banana-v0"
+
+
+def test_a_victim_without_a_manifest_needs_env(capsys, dqn_zip) -> None:
+    code, out, err = run(["attack", "--victim", str(dqn_zip), "--episodes", "1"], capsys)
+    assert code == 2 and out == ""
+    assert err.startswith("error: give --env ENV_ID") and len(err.strip().splitlines()) == 1
+    code, _, err = run(["attack", "--victim", "zoo:nope", "--episodes", "1"], capsys)
+    assert code == 2 and "no zoo victim" in err and "--env" not in err
+
+
+def test_sac_and_td3_victims_attack_from_the_cli(capsys, sac_pendulum, td3_pendulum) -> None:
+    for spec in (str(sac_pendulum[1]), f"sac:{sac_pendulum[1]}", f"td3:{td3_pendulum[1]}"):
+        row = attack_json(capsys, spec, "--timing", "random", "--episodes", "1", env="Pendulum-v1")
+        assert row["episodes"] == 1
+    code, _, err = run(
+        ["attack", "--env", "Pendulum-v1", "--victim", f"dqn:{sac_pendulum[1]}"], capsys
+    )
+    assert code == 2 and "was saved by SAC, not DQN" in err
+    assert len(err.strip().splitlines()) == 1
+    code, _, err = run(
+        ["attack", "--env", "Pendulum-v1", "--victim", str(sac_pendulum[1]), "--timing", "lin"],
+        capsys,
+    )
+    assert code == 2 and "continuous" in err and len(err.strip().splitlines()) == 1

@@ -56,10 +56,20 @@ def check_flags(timing: str, noise: str, given: dict[str, object]) -> None:
 
 
 def attack(
-    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],
     victim: Annotated[
-        str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or dqn:PATH.")
+        str,
+        typer.Option(
+            help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3, its algorithm read from "
+            "the file) or ALGO:PATH (dqn, ppo, a2c, sac, td3, ddpg...)."
+        ),
     ],
+    env: Annotated[
+        str | None,
+        typer.Option(
+            help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; optional for a zoo:NAME "
+            "or .json victim, which runs on its manifest's env."
+        ),
+    ] = None,
     timing: Annotated[str, typer.Option(help="When to strike: " + ", ".join(TIMINGS))] = "random",
     noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))] = "zero",
     budget: Annotated[
@@ -128,7 +138,7 @@ def attack(
     """Run a victim under a timed attack and report damage with its attack rate."""
     from jamrl.attack import AttackSpec, check_budget
     from jamrl.evaluation import check_run, evaluate
-    from jamrl.specs import check_provenance, load_victim
+    from jamrl.specs import check_provenance, entry_env, load_victim, parse_victim
 
     given = {
         "--beta": beta,
@@ -158,6 +168,16 @@ def attack(
         check_run(calibration_episodes, what="--calibration-")
     if horizon is not None and horizon < 1:
         raise UsageError(f"--horizon must be >= 1 step, got {horizon}")
+    agent = None
+    if env is None:
+        if parse_victim(victim).kind != "sb3":
+            agent = load_victim(victim)  # a missing or broken manifest says so here
+        env = entry_env(victim)
+        if env is None:
+            raise UsageError(
+                f"give --env ENV_ID: victim {victim} has no manifest that names its env "
+                "(only zoo:NAME and .json victims do)"
+            )
     probe = make_env(env)
     limited = probe.spec is not None and probe.spec.max_episode_steps is not None
     probe.close()
@@ -166,7 +186,8 @@ def attack(
             f"{env} has no step limit (max_episode_steps): give --horizon N, the most "
             "steps an episode may last"
         )
-    agent = load_victim(victim)
+    if agent is None:
+        agent = load_victim(victim)
     check_provenance(env, victim, adversary, allow_env_mismatch)
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:

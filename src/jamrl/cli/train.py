@@ -56,7 +56,7 @@ def train_adversary(
     *,
     env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],
     victim: Annotated[
-        str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or dqn:PATH.")
+        str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or ALGO:PATH.")
     ],
     noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))],
     budget: Annotated[int, typer.Option(help="H: max attacked frames per episode.")] = 40,
