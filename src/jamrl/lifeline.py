@@ -36,11 +36,21 @@ _WATCHING: list[int] = []
 
 
 def watch_parent(poll: float = POLL_SECONDS) -> None:
-    """End this process within ``poll`` seconds of its parent's death (once per process)."""
+    """End this process within ``poll`` seconds of its parent's death (once per process).
+
+    The parent is the process that spawned this one (``multiprocessing.parent_process``),
+    not whoever ``getppid`` names now: a parent killed while this worker was still
+    starting up (importing torch takes seconds) has already been replaced by init.
+    """
+    import multiprocessing
+
     if _WATCHING:
         return
-    parent = os.getppid()
+    spawner = multiprocessing.parent_process()
+    parent = spawner.pid if spawner is not None and spawner.pid else os.getppid()
     _WATCHING.append(parent)
+    if os.getppid() != parent:
+        os._exit(1)  # orphaned before the watch began
 
     def watch() -> None:
         while os.getppid() == parent:

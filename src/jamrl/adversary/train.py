@@ -293,11 +293,11 @@ def _torch_threads(n: int) -> Iterator[None]:
 
 
 def _init_worker(*args: Any) -> None:
-    import torch
-
     from jamrl.lifeline import watch_parent
 
     watch_parent()  # a killed trainer takes its workers with it
+    import torch
+
     torch.set_num_threads(1)
     global _RUNNER
     _RUNNER = EpisodeRunner(*args)

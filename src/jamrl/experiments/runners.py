@@ -75,10 +75,9 @@ _VICTIMS: dict[str, Any] = {}
 def _worker_init() -> None:
     """Each worker uses one core (torch intra-op threads would fight each other) and ends
     with its parent."""
-    import torch
-
     if multiprocessing.parent_process() is not None:  # a pool worker, not the driver
         watch_parent()
+    import torch
 
     torch.set_num_threads(1)
     from jamrl.envs import register_scenarios
