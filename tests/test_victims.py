@@ -171,3 +171,12 @@ def test_check_compatible(dqn_cartpole, ppo_pendulum):
         check_compatible(c, pendulum.observation_space, gym.spaces.Box(-1, 1, (2,)))
     with pytest.raises(VictimError):
         check_compatible(c, pendulum.observation_space, gym.spaces.Discrete(2))
+
+
+@pytest.mark.parametrize("width", [1, 3])
+def test_a_module_whose_output_width_is_not_the_action_count_is_refused(width):
+    space = gym.spaces.Box(-1, 1, (4,))
+    with pytest.raises(VictimError, match=f"shape \\({width},\\) per observation; the action"):
+        TorchVictim(torch.nn.Linear(4, width), "q", space, gym.spaces.Discrete(2))
+    with pytest.raises(VictimError, match="fails on one observation of shape"):
+        TorchVictim(torch.nn.Linear(5, 2), "q", space, gym.spaces.Discrete(2))

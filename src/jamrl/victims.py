@@ -99,6 +99,32 @@ class TorchVictim:
         self.action_space: gym.Space[Any] = action_space
         self._transform = obs_transform
         self.device = next(iter(module.parameters()), torch.zeros(0)).device
+        self._check_width()
+
+    def _check_width(self) -> None:
+        """One forward pass on a zero observation: the module gives one value per action."""
+        shape = self.observation_space.shape
+        if shape is None:
+            return
+        probe = np.zeros((1, *shape), np.float32)
+        space = self.observation_space
+        if isinstance(space, gym.spaces.Box):
+            probe = np.clip(probe, space.low, space.high).astype(np.float32)
+        try:
+            with torch.inference_mode():
+                x = torch.as_tensor(probe, dtype=torch.float32, device=self.device)
+                out = self.torch_preferences(x)
+        except Exception as exc:
+            raise VictimError(
+                f"the module fails on one observation of shape {tuple(shape)}: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+        n = int(self.action_space.n)  # type: ignore[attr-defined]
+        if out.dim() != 2 or out.shape[1] != n:
+            raise VictimError(
+                f"the module gives outputs of shape {tuple(out.shape[1:])} per observation; "
+                f"the action space has {n} actions, so it must give {n} values"
+            )
 
     def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs if self._transform is None else self._transform(obs)
