@@ -34,7 +34,9 @@ def _grid(update: Any) -> Any:
     """Show a grid run's progress (``GridProgress``) on the one progress bar."""
 
     def show(p: Any) -> None:
-        status = f"{p.cells_done}/{p.cells_total} cells, {p.episodes_per_second:.1f} ep/s"
+        status = f"{p.cells_done}/{p.cells_total} {p.unit}"
+        if p.unit == "cells":
+            status += f", {p.episodes_per_second:.1f} ep/s"
         update(p.work_done, p.work_total, status)
 
     return show

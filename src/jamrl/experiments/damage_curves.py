@@ -496,7 +496,15 @@ def run_curves(
     ]
     start = time.perf_counter()
     one = functools.partial(calibrate_one, episodes=job.calibration_episodes)
-    calibrate_all(requests, cache, one, workers or os.cpu_count() or 1)
+
+    def calibrated(done: int, total: int) -> None:
+        if progress is not None:
+            from jamrl.experiments.engine import GridProgress
+
+            seconds = time.perf_counter() - start
+            progress(GridProgress(done, total, 0, 0, done, total, seconds, "calibrations"))
+
+    calibrate_all(requests, cache, one, workers or os.cpu_count() or 1, calibrated)
     calibration_seconds = time.perf_counter() - start
     if log is not None:
         log(f"calibrated {len(requests)} thresholds in {calibration_seconds:.0f} s")

@@ -52,6 +52,8 @@ class GridProgress:
     work_done: float
     work_total: float
     elapsed: float
+    unit: str = "cells"
+    """What ``cells_done`` counts (``damage_curves`` reports its calibrations the same way)."""
 
     @property
     def episodes_per_second(self) -> float:
