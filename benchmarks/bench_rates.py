@@ -93,13 +93,9 @@ def main() -> None:
                     n_envs=8,
                 )
                 seconds = time.perf_counter() - start
+                spec_at = AttackSpec(timing, args.noise, args.budget, **cal.threshold)
                 res = evaluate(
-                    victim,
-                    env,
-                    AttackSpec(timing, args.noise, args.budget, **cal.threshold),
-                    episodes=args.episodes,
-                    seed=args.seed,
-                    n_envs=10,
+                    victim, env, spec_at, episodes=args.episodes, seed=args.seed, n_envs=10
                 )
                 miss = 100 * (res.attack_rate - rate)
                 per_episode = res.attacks / res.lengths
@@ -107,13 +103,9 @@ def main() -> None:
                 long_rate = None
                 if args.long_episodes > 0:
                     long_rate = evaluate(
-                        victim,
-                        env,
-                        AttackSpec(timing, args.noise, args.budget, **cal.threshold),
-                        episodes=args.long_episodes,
-                        seed=args.seed,
+                        victim, env, spec_at, episodes=args.long_episodes, seed=args.seed,
                         n_envs=10,
-                    ).attack_rate
+                    ).attack_rate  # fmt: skip
                 misses.append(abs(miss))
                 row = {
                     "victim": spec,

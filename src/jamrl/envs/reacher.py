@@ -27,6 +27,16 @@ import mujoco
 
 __all__ = ["ReacherEnv", "ReacherState", "reference_action"]
 
+_GOAL_FIELDS = (
+    "orbit_radius",
+    "goal_height",
+    "goal_speed",
+    "goal_phase",
+    "bob_amplitude",
+    "bob_frequency",
+    "bob_phase",
+)
+"""The episode's goal motion, drawn at reset: what a snapshot keeps besides the physics."""
 _PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 """What MuJoCo must save to integrate on exactly: time, qpos, qvel, act, warm start,
 controls, applied forces, mocap poses, equality flags, userdata, plugin state."""
@@ -330,30 +340,15 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         m, d = self.model, self.data
         physics = np.empty(mujoco.mj_stateSize(m, _PHYSICS_STATE))
         mujoco.mj_getState(m, d, physics, _PHYSICS_STATE)
-        goal = (
-            self.orbit_radius,
-            self.goal_height,
-            self.goal_speed,
-            self.goal_phase,
-            self.bob_amplitude,
-            self.bob_frequency,
-            self.bob_phase,
-        )
+        goal = tuple(getattr(self, name) for name in _GOAL_FIELDS)
         return ReacherState(physics, goal, self.steps, self._goal.copy(), snapshot_rng(self))
 
     def restore(self, state: ReacherState) -> None:
         """Put the arm and the goal back as :meth:`snapshot` saw them, sensors recomputed."""
         m, d = self.model, self.data
         mujoco.mj_setState(m, d, state.physics, _PHYSICS_STATE)
-        (
-            self.orbit_radius,
-            self.goal_height,
-            self.goal_speed,
-            self.goal_phase,
-            self.bob_amplitude,
-            self.bob_frequency,
-            self.bob_phase,
-        ) = state.goal
+        for name, value in zip(_GOAL_FIELDS, state.goal, strict=True):
+            setattr(self, name, value)
         self.steps = state.steps
         self._goal[:] = state.goal_centre
         restore_rng(self, state.rng)

@@ -143,22 +143,40 @@ class Calibration:
         }
 
 
-class _Recorder(Timing):
-    """Wraps a threshold timing and keeps the score ``-log(1 - c)`` of every frame, per episode.
+class _ScoreLog(Timing):
+    """Base of the calibration's wrappers: plays a threshold timing's part for the attacker
+    and keeps the score ``-log(1 - c)`` of every frame, per episode.
 
-    The score orders frames as c does but stays exact where c rounds to 1.0
-    (``ThresholdTiming.log_gaps``), so the search can split an atom at c = 1.
+    The score orders frames as c does but stays exact where c rounds to 1.0; the
+    wrapped timing computes it once a step (``ThresholdTiming.record_gaps``), so the
+    search can split an atom at c = 1.
     """
 
     name: ClassVar[str] = "calibrate"
 
-    def __init__(self, inner: ThresholdTiming) -> None:
-        self.inner = inner
+    def _adopt(self, inner: ThresholdTiming) -> None:
         self.__dict__["name"] = inner.name
         for flag in (a for a in dir(inner) if a.startswith("needs_")):  # what the attacker feeds
             self.__dict__[flag] = getattr(inner, flag)
-        self.episodes: list[list[float]] = []
         self._current: list[list[float] | None] = []
+
+    def _log(self, rows: np.ndarray, inner: ThresholdTiming) -> None:
+        """Append the scores ``inner`` just computed to each row's episode."""
+        assert inner.last_gaps is not None
+        for r, g in zip(rows.tolist(), inner.last_gaps.tolist(), strict=True):
+            cur = self._current[r]
+            if cur is not None:
+                cur.append(-g)
+
+
+class _Recorder(_ScoreLog):
+    """Wraps a threshold timing and keeps every frame's score, per episode."""
+
+    def __init__(self, inner: ThresholdTiming) -> None:
+        self.inner = inner
+        inner.record_gaps = True
+        self._adopt(inner)
+        self.episodes: list[list[float]] = []
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         super().start(n_envs, n_actions, kind, horizon)
@@ -172,12 +190,8 @@ class _Recorder(Timing):
         self.episodes.append(cur)
 
     def decide(self, rows, steps, prefs, view=None):
-        scores = (-self.inner.log_gaps(rows, prefs)).tolist()  # before the timing's update
         attack, c = self.inner.decide(rows, steps, prefs, view)
-        for r, si in zip(rows.tolist(), scores, strict=True):
-            cur = self._current[r]
-            if cur is not None:
-                cur.append(si)
+        self._log(rows, self.inner)
         return attack, c
 
 
@@ -258,6 +272,21 @@ def isotonic_crossing(history: list[tuple[float, float]], rate: float) -> float 
     return None
 
 
+def _check_request(timing: str, rates: list[float], episodes: int, what: str = "rate") -> None:
+    """A calibration needs a threshold timing, rates in (0, 1) and at least one episode;
+    ``what`` names the rate argument in the message."""
+    if timing not in CALIBRATED_TIMINGS:
+        raise JamrlError(
+            f"a target rate needs a threshold timing ({', '.join(CALIBRATED_TIMINGS)}), "
+            f"not {timing!r}"
+        )
+    if not rates or not all(0.0 < r < 1.0 for r in rates):
+        got = rates if what == "rates" else rates[0]
+        raise JamrlError(f"{what} must be in (0, 1), got {got}")
+    if episodes < 1:
+        raise JamrlError(f"calibration episodes must be >= 1, got {episodes}")
+
+
 def calibrate_beta(
     victim: Any,
     env: EnvSource,
@@ -307,15 +336,7 @@ def calibrate_beta(
         >>> 0.0 <= cal.beta <= 1.0 and cal.iterations >= 1
         True
     """
-    if timing not in CALIBRATED_TIMINGS:
-        raise JamrlError(
-            f"a target rate needs a threshold timing ({', '.join(CALIBRATED_TIMINGS)}), "
-            f"not {timing!r}"
-        )
-    if not 0.0 < rate < 1.0:
-        raise JamrlError(f"rate must be in (0, 1), got {rate}")
-    if episodes < 1:
-        raise JamrlError(f"calibration episodes must be >= 1, got {episodes}")
+    _check_request(timing, [rate], episodes)
     if not tol > 0:
         raise JamrlError(f"tol must be > 0, got {tol}")
     params = dict(params or {})
@@ -420,7 +441,7 @@ def _set_score(timing: ThresholdTiming, score: float) -> None:
         timing.beta, timing.log_gap = -math.expm1(-score), -score
 
 
-class _RateMux(Timing):
+class _RateMux(_ScoreLog):
     """K copies of one threshold timing in one batched rollout, episode i held to rate i mod K.
 
     Each finished episode moves its rate's threshold to the one at which that rate's
@@ -437,13 +458,12 @@ class _RateMux(Timing):
     ) -> None:  # fmt: skip
         self.inners, self.rates, self.budget, self.seed0 = inners, rates, budget, seed
         self.window = window
-        self.__dict__["name"] = inners[0].name
-        for flag in (a for a in dir(inners[0]) if a.startswith("needs_")):
-            self.__dict__[flag] = getattr(inners[0], flag)
+        for t in inners:
+            t.record_gaps = True
+        self._adopt(inners[0])
         self.scores = [math.inf] * len(rates)
         self.done: list[list[list[float]]] = [[] for _ in rates]
         self._route: list[int] = []
-        self._current: list[list[float] | None] = []
 
     def params(self) -> dict[str, Any]:
         return {"rates": self.rates}
@@ -484,13 +504,8 @@ class _RateMux(Timing):
                     view.obs[idx], view.last_actions[idx], view.remaining[idx], view.elapsed[idx]
                 )
             inner = self.inners[k]
-            scores = (-inner.log_gaps(rows[idx], prefs[idx])).tolist()
-            a, ck = inner.decide(rows[idx], steps[idx], prefs[idx], sub_view)
-            attack[idx], c[idx] = a, ck
-            for r, s in zip(rows[idx].tolist(), scores, strict=True):
-                cur = self._current[r]
-                if cur is not None:
-                    cur.append(s)
+            attack[idx], c[idx] = inner.decide(rows[idx], steps[idx], prefs[idx], sub_view)
+            self._log(rows[idx], inner)
         return attack, c
 
 
@@ -518,15 +533,7 @@ def calibrate_rates(
     it. About 16 episodes a rate against ``calibrate_beta``'s ~250: made for the damage
     curves, whose points are reported at the rate their evaluation achieved.
     """
-    if timing not in CALIBRATED_TIMINGS:
-        raise JamrlError(
-            f"a target rate needs a threshold timing ({', '.join(CALIBRATED_TIMINGS)}), "
-            f"not {timing!r}"
-        )
-    if not rates or not all(0.0 < r < 1.0 for r in rates):
-        raise JamrlError(f"rates must be in (0, 1), got {rates}")
-    if episodes < 1:
-        raise JamrlError(f"calibration episodes per rate must be >= 1, got {episodes}")
+    _check_request(timing, rates, episodes, "rates")
     tp, np_ = split_params(timing, noise, dict(params or {}))
     inners = []
     for _ in rates:

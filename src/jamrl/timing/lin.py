@@ -120,6 +120,8 @@ class ThresholdTiming(Timing):
             raise ValueError(f"beta must be in [0, 1], got {beta}")
         check_spend(spend)
         self.beta, self.spend, self.log_gap = beta, spend, log_gap
+        self.record_gaps = False  # keep each decide's log-gaps in last_gaps (calibration)
+        self.last_gaps: np.ndarray | None = None
         self.needs_view = spend == "quantile"  # the gate reads the remaining budget
         self._spend = QuantileSpend()
 
@@ -141,6 +143,13 @@ class ThresholdTiming(Timing):
     def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
         """``log(1 - c)`` of each row's potential now, exact near c = 1; changes no state."""
         raise NotImplementedError
+
+    def _gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray | None:
+        """The rows' log-gaps when the threshold or a recorder needs them (else None), kept
+        in ``last_gaps``; computed once per step, before any state update."""
+        wanted = self.log_gap is not None or self.record_gaps
+        self.last_gaps = self.log_gaps(rows, prefs) if wanted else None
+        return self.last_gaps
 
     def _flags(self, c: np.ndarray, gaps: np.ndarray | None) -> np.ndarray:
         """Step 10: ``c > beta``, or on the log-gap scale when the threshold is a log-gap."""
@@ -204,5 +213,5 @@ class Lin(ThresholdTiming):
 
     def decide(self, rows, steps, prefs, view=None):
         c = lin_potential(prefs, self.kind, self.temperature)
-        gaps = None if self.log_gap is None else self.log_gaps(rows, prefs)
+        gaps = self._gaps(rows, prefs)
         return self._spent(self._flags(c, gaps), rows, steps, c, view), c

@@ -166,7 +166,7 @@ class WMA(ThresholdTiming):
         return spread_log_gap(log_w + z if self.kind == "policy" else log_w - z)
 
     def decide(self, rows, steps, prefs, view=None):
-        gaps = None if self.log_gap is None else self.log_gaps(rows, prefs)  # before step 12
+        gaps = self._gaps(rows, prefs)  # before step 12
         if len(rows) == 1 and prefs.shape[1] <= SCALAR_ROW_MAX:
             attack, c = self._decide_one(int(rows[0]), prefs[0].tolist())
         else:
