@@ -4,10 +4,13 @@ Run by hand (not part of the test suite):
 
     .venv/bin/python benchmarks/bench_rates.py [--rates 0.05 0.10] [--episodes 10]
         [--calibration-episodes 20] [--refine-episodes 100] [--long-episodes 50]
-        [--victims zoo:banana-dqn ...] [--timings lin wma]
+        [--victims zoo:banana-dqn ...] [--timings lin wma] [--rate-over episode|run]
 
-For each zoo victim (on its own environment), timing and target rate R it
-calibrates beta with ``jamrl.timing.calibrate.calibrate_beta`` on the calibration
+``--rate-over episode`` (the default, as ``jamrl attack --rate``): lin / wma take the
+rate themselves and every episode jams ``round(R * T)`` frames where its potential ranks
+highest so far; nothing is calibrated. ``--rate-over run``: for each zoo victim (on its
+own environment), timing and target rate R it calibrates beta with
+``jamrl.timing.calibrate.calibrate_beta`` on the calibration
 seeds (900000 + i), then evaluates at that beta on the evaluation seeds
 (``--seed`` + i, as ``jamrl attack`` does) and prints target, calibrated beta,
 calibration rate, evaluation rate, the miss in points, the evaluation rate's
@@ -64,6 +67,7 @@ def main() -> None:
         default=0,
         help="also evaluate on this many seeds from --seed (the mean rate, with less noise)",
     )
+    ap.add_argument("--rate-over", choices=["episode", "run"], default="episode")
     ap.add_argument("--json", action="store_true", help="one JSON object per line")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -73,13 +77,16 @@ def main() -> None:
     )
     if not args.json:
         print(header)
-    misses = []
+    misses: list[float] = []
     for spec in args.victims:
         env = VICTIMS[spec]
         victim = load_victim(spec)
         for timing in args.timings:
             for rate in args.rates:
                 start = time.perf_counter()
+                if args.rate_over == "episode":
+                    per_episode_row(args, spec, env, victim, timing, rate, misses)
+                    continue
                 cal = calibrate_beta(
                     victim,
                     env,
@@ -146,6 +153,45 @@ def main() -> None:
         worst = max(misses) if misses else 0.0
         verdict = "holds" if worst <= 2.0 else "does NOT hold"
         print(f"worst miss {worst:.2f} points: the +-2-point target {verdict}")
+
+
+def per_episode_row(
+    args: argparse.Namespace,
+    spec: str,
+    env: str,
+    victim: object,
+    timing: str,
+    rate: float,
+    misses: list[float],
+) -> None:
+    """One row of ``--rate-over episode``: lin / wma hold the rate R in every episode."""
+    attack = AttackSpec(timing, args.noise, args.budget, rate=rate)
+    res = evaluate(victim, env, attack, episodes=args.episodes, seed=args.seed, n_envs=10)
+    miss = 100 * (res.attack_rate - rate)
+    per_episode = res.attacks / res.lengths
+    stderr = float(per_episode.std(ddof=1) / len(per_episode) ** 0.5)
+    misses.append(abs(miss))
+    row = {
+        "victim": spec, "env": env, "timing": timing, "noise": args.noise,
+        "budget": args.budget, "rate_over": "episode", "target_rate": rate,
+        "eval_rate": res.attack_rate, "eval_seeds": [args.seed, args.seed + args.episodes - 1],
+        "miss_pp": miss, "per_episode_rate_min": float(per_episode.min()),
+        "per_episode_rate_max": float(per_episode.max()), "eval_rate_stderr": stderr,
+        "mean_return": res.mean_return, "std_return": res.std_return,
+        "episodes": res.episodes, "mean_length": float(res.lengths.mean()),
+        "seconds": res.seconds,
+    }  # fmt: skip
+    if args.json:
+        print(json.dumps(row), flush=True)
+        return
+    print(
+        f"{spec:16} {timing:6} {rate:6.3f} {'per episode':>10} {'-':>8} {res.attack_rate:9.4f} "
+        f"{miss:+7.2f} {100 * stderr:6.2f} {'-':>5} {'-':>6} "
+        f"{res.mean_return:7.3f}±{res.std_return:<6.3f} {res.episodes}"
+        f"  per-episode rate {per_episode.min():.3f}-{per_episode.max():.3f}, "
+        f"length {res.lengths.mean():.0f}, {res.seconds:.0f} s",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -160,6 +160,8 @@ def test_rate_calibrates_beta_and_reports_it(capsys, dqn_zip, timing):
         timing,
         "--rate",
         "0.3",
+        "--rate-over",
+        "run",
         "--calibration-episodes",
         "2",
         "--episodes",
@@ -177,10 +179,29 @@ def test_rate_calibrates_beta_and_reports_it(capsys, dqn_zip, timing):
 def test_rate_table_has_a_calibration_line(capsys, dqn_zip):
     args = ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--timing", "lin"]
     code, out, err = run(
-        [*args, "--rate", "0.2", "--calibration-episodes", "2", "--episodes", "2"], capsys
-    )
+        [*args, "--rate", "0.2", "--rate-over", "run", "--calibration-episodes", "2",
+         "--episodes", "2"], capsys,
+    )  # fmt: skip
     assert code == 0, err
     assert "calibrated beta" in out and "calibration seeds 900000" in out
+
+
+@pytest.mark.parametrize("timing", ["lin", "wma"])
+def test_rate_holds_in_every_episode_without_calibrating(capsys, dqn_zip, timing):
+    row = attack_json(capsys, dqn_zip, "--timing", timing, "--rate", "0.1", "--episodes", "3")
+    assert "calibration" not in row and row["params"]["rate"] == 0.1
+    assert row["params"]["beta"] == 0.0  # every frame may be picked; the gate decides
+    # CartPole-v1: T = 500, so no episode jams more than 50 frames, and one that ends early
+    # (this untrained victim's do) jams fewer: the gate warms up on the episode's first frames
+    assert all(0 <= a <= 50 for a in row["attacks"])
+    assert all(a < n for a, n in zip(row["attacks"], row["lengths"], strict=True))
+
+
+def test_rate_table_says_how_many_frames_an_episode_may_jam(capsys, dqn_zip):
+    args = ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--timing", "lin"]
+    code, out, err = run([*args, "--rate", "0.1", "--episodes", "2"], capsys)
+    assert code == 0, err
+    assert "every episode may jam 50 of its 500 steps (10.0%)" in out
 
 
 def test_spend_and_policy_reading_reach_the_timing(capsys, dqn_zip):
@@ -245,6 +266,15 @@ ERRORS = {  # name: (extra arguments, a piece of the message)
     "rate for random": (["--timing", "random", "--rate", "0.1"], "--rate does not apply"),
     "rate for always": (["--timing", "always", "--rate", "0.1"], "--rate does not apply"),
     "rate and beta": (["--timing", "lin", "--rate", "0.1", "--beta", "0.3"], "not both"),
+    "rate over nothing": (["--timing", "lin", "--rate-over", "run"], "only with --rate"),
+    "unknown rate over": (
+        ["--timing", "lin", "--rate", "0.1", "--rate-over", "all"],
+        "--rate-over must be one of episode, run",
+    ),
+    "calibration episodes per episode": (
+        ["--timing", "lin", "--rate", "0.1", "--calibration-episodes", "5"],
+        "--calibration-episodes applies only with --rate R --rate-over run",
+    ),
     "rate above 1": (["--timing", "wma", "--rate", "1.5"], "--rate must be in (0, 1)"),
     "zero rate": (["--timing", "lin", "--rate", "0"], "--rate must be in (0, 1)"),
     "calibration episodes without rate": (
@@ -252,7 +282,7 @@ ERRORS = {  # name: (extra arguments, a piece of the message)
         "--calibration-episodes applies only with --rate",
     ),
     "zero calibration episodes": (
-        ["--timing", "lin", "--rate", "0.1", "--calibration-episodes", "0"],
+        ["--timing", "lin", "--rate", "0.1", "--rate-over", "run", "--calibration-episodes", "0"],
         "--calibration-episodes must be >= 1",
     ),
     "spend for random": (["--timing", "random", "--spend", "quantile"], "--spend does not"),

@@ -72,6 +72,7 @@ OPTIONS: dict[str, st.SearchStrategy[str]] = {
     "--eps": numbers(st.floats(0.01, 1)),
     "--sigma": numbers(st.floats(0.1, 5)),
     "--rate": numbers(st.just(0.5)),
+    "--rate-over": st.sampled_from(["episode", "run", "run", "all", ""]),
     "--calibration-episodes": st.sampled_from(["1", "1", "0", "-1", "1000000000", "x"]),
     "--episodes": st.sampled_from(["1", "2", "1", "2", "0", "-1", "1000000000", "2.5", "x", ""]),
     "--seed": numbers(st.integers(0, 2**63 - 3)),

@@ -183,29 +183,51 @@ episodes = 3
 """
 
 
-def test_a_rates_axis_makes_rate_matched_lin_and_wma_cells(
+def test_a_rates_axis_makes_lin_and_wma_cells_that_hold_the_rate_per_episode(
     tmp_path: Path, victim_zip: Path
 ) -> None:
     grid = load_grid(write(tmp_path, RATES))
     # 1 baseline + random x 2 budgets (the rate dropped) + (lin, wma) x 2 budgets x 2 rates
     assert len(grid.cells) == 1 + 2 + 2 * 2 * 2
     rated = [c for c in grid.cells if c.timing in ("lin", "wma")]
+    assert {c.param("rate") for c in rated} == {0.05, 0.1}
+    assert all(c.param("beta") is None for c in rated)  # the rate replaces the threshold
+    assert all(c.rate is None and c.calibration() is None for c in rated)  # nothing calibrated
+    assert all(c.param("rate") is None for c in grid.cells if c.timing in ("random", NO_ATTACK))
+    assert len({c.key for c in rated}) == len(rated)  # each rate its own cell
+    cell = next(c for c in rated if c.timing == "lin" and c.budget == 5 and c.param("rate") == 0.1)
+    spec = cell.attack_spec()
+    assert spec is not None and dict(spec.params) == {"rate": 0.1}
+    assert cell.label == "lin/zero/H=5/rate=0.1"
+    assert "calibration" not in cell.config()
+
+
+def test_rate_over_run_calibrates_one_beta_per_cell(tmp_path: Path, victim_zip: Path) -> None:
+    grid = load_grid(write(tmp_path, RATES + 'rate_over = "run"\n'))
+    rated = [c for c in grid.cells if c.timing in ("lin", "wma")]
     assert {c.rate for c in rated} == {0.05, 0.1}
-    assert all(c.param("beta") is None for c in rated)  # the beta is calibrated, not given
-    assert all(c.rate is None for c in grid.cells if c.timing in ("random", NO_ATTACK))
-    keys = {c.key for c in rated}
-    assert len(keys) == len(rated)  # each rate its own cell
+    assert all(c.param("rate") is None and c.param("beta") is None for c in rated)
     cell = next(c for c in rated if c.timing == "lin" and c.budget == 5 and c.rate == 0.1)
-    assert cell.label == "lin/zero/H=5/rate=0.1"  # labelled without calibrating
+    assert cell.label == "lin/zero/H=5/calibrated_rate=0.1"  # labelled without calibrating
     assert cell.config()["calibration"]["seed"] == 900_000  # how it calibrates is in its key
     assert "calibration" not in next(c for c in grid.cells if c.timing == "random").config()
+    with pytest.raises(GridError, match="rate_over"):
+        load_grid(write(tmp_path, RATES + 'rate_over = "sometimes"\n'))
+    with pytest.raises(GridError, match="rate_over: applies to a rates axis"):
+        load_grid(write(tmp_path, RATES.replace("rates = [0.05, 0.1]", 'rate_over = "run"')))
 
 
-def test_a_rate_cell_runs_at_its_calibrated_beta(tmp_path: Path, dqn_cartpole) -> None:
+def test_a_calibrated_rate_cell_runs_at_its_calibrated_beta(tmp_path: Path, dqn_cartpole) -> None:
     import jamrl.experiments.grid as grid_module
 
     cell = make_cell(
-        "CartPole-v1", str(dqn_cartpole[1]), "lin", "zero", None, {"rate": 0.2}, episodes=2
+        "CartPole-v1",
+        str(dqn_cartpole[1]),
+        "lin",
+        "zero",
+        None,
+        {"calibrated_rate": 0.2},
+        episodes=2,
     )
     saved = dict(grid_module.CALIBRATION)
     grid_module.CALIBRATION.update(episodes=2, refine_episodes=4)

@@ -228,3 +228,81 @@ def test_a_log_gap_threshold_flags_what_the_same_beta_flags(name):
     for bad in (0.5, math.inf, math.nan):
         with pytest.raises(ValueError, match="log_gap"):
             make_timing(name, log_gap=bad)
+
+
+def _play_rate(timing, potentials_by_episode, horizon):
+    """Drive a rate-mode timing through whole episodes of given Q rows; attacks per episode."""
+    timing.start(1, 2, "q", horizon)
+    counts = []
+    rows = np.array([0])
+    for qs in potentials_by_episode:
+        timing.reset(0, seed=0)
+        spent = 0
+        for step, q in enumerate(qs):
+            view = BlackBoxView(
+                obs=np.zeros((1, 1)),
+                last_actions=np.array([-1]),
+                remaining=np.array([horizon - spent]),
+                elapsed=np.array([step / horizon]),
+            )
+            attack, _ = timing.decide(rows, np.array([step]), np.array([q]), view)
+            spent += int(attack[0])
+        counts.append(spent)
+    return counts
+
+
+@pytest.mark.parametrize("cls", ["lin", "wma"])
+def test_a_rate_jams_round_r_t_frames_in_every_episode_whatever_the_potentials_level(cls):
+    rng = np.random.default_rng(0)
+    horizon = 400
+    # one episode of small gaps, one of large: a single beta would jam ~0% of one and ~100%
+    # of the other; the rate holds in each
+    calm = [[g, 0.0] for g in rng.uniform(0.0, 0.01, horizon)]
+    tense = [[g, 0.0] for g in rng.uniform(5.0, 6.0, horizon)]
+    timing = make_timing(cls, rate=0.05)
+    assert timing.params()["rate"] == 0.05 and timing.params()["beta"] == 0.0
+    assert _play_rate(timing, [calm, tense, calm], horizon) == [20, 20, 20]
+
+
+def test_a_rate_spends_on_the_frames_whose_potential_ranks_highest():
+    horizon = 200
+    qs = [[0.0, 0.0]] * horizon
+    peaks = list(range(50, 200, 10))  # 15 frames far above the rest, after a warm-up
+    qs = [[5.0, 0.0] if t in peaks else [0.01 * (t % 7), 0.0] for t in range(horizon)]
+    timing = Lin(rate=15 / horizon)
+    timing.start(1, 2, "q", horizon)
+    timing.reset(0, seed=0)
+    hits = []
+    for step, q in enumerate(qs):
+        view = BlackBoxView(np.zeros((1, 1)), np.array([-1]), np.array([horizon]), np.zeros(1))
+        attack, _ = timing.decide(np.array([0]), np.array([step]), np.array([q]), view)
+        if attack[0]:
+            hits.append(step)
+    assert len(hits) == 15 and len(set(hits) & set(peaks)) >= 13, hits
+
+
+def test_a_rate_replaces_the_threshold():
+    with pytest.raises(ValueError, match="not both"):
+        Lin(beta=0.3, rate=0.1)
+    with pytest.raises(ValueError, match="not both"):
+        make_timing("wma", log_gap=-3.0, rate=0.1)
+    for bad in (0.0, 1.0, -0.5, True, "0.1"):
+        with pytest.raises(ValueError, match="rate must be a share"):
+            Lin(rate=bad)
+    assert Lin().beta == 0.3 and "rate" not in Lin().params()  # the paper's default
+
+
+def test_a_rate_never_runs_ahead_of_its_pace_when_the_potential_keeps_rising():
+    horizon = 1000
+    qs = [[0.01 * t, 0.0] for t in range(100)]  # each frame the episode's highest so far
+    timing = Lin(rate=0.1)
+    timing.start(1, 2, "q", horizon)
+    timing.reset(0, seed=0)
+    spent = []
+    for step, q in enumerate(qs):
+        view = BlackBoxView(np.zeros((1, 1)), np.array([-1]), np.array([horizon]), np.zeros(1))
+        attack, _ = timing.decide(np.array([0]), np.array([step]), np.array([q]), view)
+        spent.append(int(attack[0]))
+    cumulative = np.cumsum(spent)
+    assert all(cumulative[t] <= 0.1 * (t + 1) + 1 for t in range(100))
+    assert 9 <= cumulative[-1] <= 11  # an episode that ends at step 100 jammed ~10% of it

@@ -14,8 +14,12 @@ from jamrl.noise import NOISES
 from jamrl.timing import TIMINGS
 
 CALIBRATED_TIMINGS = ("lin", "wma")
-"""The timings whose beta ``--rate`` calibrates (as ``jamrl.timing.calibrate``; kept here so
-that ``--help`` does not import the evaluation stack)."""
+"""The timings that take ``--rate`` (as ``jamrl.timing.calibrate``; kept here so that
+``--help`` does not import the evaluation stack)."""
+
+RATE_OVER = ("episode", "run")
+"""How ``--rate`` holds its rate: in every episode (lin / wma's ``rate``) or on the mean over
+the run (one beta, calibrated on seeds 900000+i)."""
 
 FLAGS = {
     "--beta": "beta",
@@ -27,7 +31,7 @@ FLAGS = {
 }
 """Attack flags and the timing or noise parameter each one sets."""
 
-RATE_FLAGS = ("--rate", "--calibration-episodes")
+RATE_FLAGS = ("--rate", "--rate-over", "--calibration-episodes")
 """Flags of a rate-matched threshold (``jamrl.timing.calibrate``): lin and wma only."""
 
 
@@ -79,15 +83,24 @@ def attack(
     rate: Annotated[
         float | None,
         typer.Option(
-            help="lin / wma: a target attack rate in (0, 1) instead of --beta; beta is "
-            "calibrated on seeds 900000+i, disjoint from the evaluation seeds."
+            help="lin / wma: an attack rate in (0, 1) instead of --beta: every episode "
+            "jams round(R*T) frames, where the potential ranks highest so far (see "
+            "--rate-over)."
+        ),
+    ] = None,
+    rate_over: Annotated[
+        str | None,
+        typer.Option(
+            "--rate-over",
+            help="--rate: 'episode' (default) holds it in every episode; 'run' calibrates "
+            "one beta on seeds 900000+i for a mean rate R over the episodes.",
         ),
     ] = None,
     calibration_episodes: Annotated[
         int | None,
         typer.Option(
             "--calibration-episodes",
-            help="--rate: calibration seeds 900000..900000+N-1 (default 60; the search "
+            help="--rate-over run: calibration seeds 900000..900000+N-1 (default 60; the search "
             "runs on the first 20).",
         ),
     ] = None,
@@ -148,12 +161,21 @@ def attack(
         "--eps": eps,
         "--sigma": sigma,
     }
-    rate_given = {"--rate": rate, "--calibration-episodes": calibration_episodes}
+    rate_given = {
+        "--rate": rate,
+        "--rate-over": rate_over,
+        "--calibration-episodes": calibration_episodes,
+    }
     check_flags(timing, noise, {**given, **rate_given, "--adversary": adversary})
     if rate is not None and beta is not None:
-        raise UsageError("give --rate or --beta, not both: --rate calibrates beta")
-    if rate is None and calibration_episodes is not None:
-        raise UsageError("--calibration-episodes applies only with --rate")
+        raise UsageError("give --rate or --beta, not both: --rate replaces the threshold")
+    if rate_over is not None and rate_over not in RATE_OVER:
+        raise UsageError(f"--rate-over must be one of {', '.join(RATE_OVER)}, got {rate_over!r}")
+    if rate is None and rate_over is not None:
+        raise UsageError("--rate-over applies only with --rate")
+    calibrate = rate is not None and rate_over == "run"
+    if not calibrate and calibration_episodes is not None:
+        raise UsageError("--calibration-episodes applies only with --rate R --rate-over run")
     if rate is not None and not 0.0 < rate < 1.0:
         raise UsageError(f"--rate must be in (0, 1) (a share of frames), got {rate}")
     if calibration_episodes is not None and calibration_episodes < 1:
@@ -194,7 +216,10 @@ def attack(
         params["adversary"] = adversary
     AttackSpec(timing, noise, budget, params)  # a bad parameter fails before calibrating
     calibration = None
-    if rate is not None:
+    if rate is not None and not calibrate:
+        params["rate"] = rate  # lin / wma hold it in every episode
+    if calibrate:
+        assert rate is not None
         from jamrl.timing.calibrate import (
             CALIBRATION_EPISODES,
             CALIBRATION_REFINE_EPISODES,
@@ -235,6 +260,15 @@ def attack(
         sys.stdout.write(json.dumps(row) + "\n")
         return
     console.print(result_table([row], f"{env} · {victim}"))
+    if rate is not None and calibration is None:
+        from jamrl.timing.lin import rate_frames
+
+        frames = rate_frames(rate, int(result.extra["horizon"]))
+        console.print(
+            f"every episode may jam {frames} of its {result.extra['horizon']} steps "
+            f"({100 * rate:.1f}%), where the potential ranks highest so far: "
+            f"{100 * result.attack_rate:.1f}% of frames on seeds {seed}-{seed + episodes - 1}"
+        )
     if calibration is not None:
         first, last = calibration.seeds[0], calibration.seeds[-1]
         target, achieved = calibration.target_rate, calibration.achieved_rate

@@ -15,8 +15,10 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     noises = ["zero", "fgsm"]
     budgets = ["none", 10, 40]            # attacked frames per episode; "none": no cap
     betas = [0.3]                         # for the timings that take a threshold
-    # rates = [0.05, 0.1]                 # or: target attack rates for lin / wma (beta
-    #                                     # calibrated per cell on seeds 900000 + i)
+    # rates = [0.05, 0.1]                 # or: attack rates for lin / wma: every episode
+    #                                     # jams round(R * T) frames where c ranks highest
+    # rate_over = "run"                   # instead: one beta per cell, calibrated on seeds
+    #                                     # 900000 + i for a mean rate R over the episodes
     seeds = [0]                           # base seeds; episode i uses seed + i
     episodes = 5
     n_envs = 5                            # environments stepped together in a cell
@@ -76,6 +78,7 @@ KEYS = (
     "budgets",
     "betas",
     "rates",
+    "rate_over",
     "seeds",
     "episodes",
     "n_envs",
@@ -87,7 +90,12 @@ KEYS = (
 Params = tuple[tuple[str, Any], ...]
 
 RATE = "rate"
-"""The parameter of a rate-matched cell: its target attack rate (the ``rates`` axis)."""
+"""lin's and wma's own parameter: every episode jams a share R of its frames (``rates``)."""
+CALIBRATED_RATE = "calibrated_rate"
+"""The parameter of a cell whose beta is calibrated for a mean rate (``rate_over = "run"``)."""
+RATE_OVER = ("episode", "run")
+"""How a ``rates`` axis holds its rate: per episode (lin / wma's ``rate``) or on the mean
+over a run (one calibrated beta)."""
 RATE_TIMINGS = ("lin", "wma")
 """The timings a ``rates`` axis applies to (those with a threshold beta to calibrate)."""
 CALIBRATION: dict[str, Any] = {
@@ -150,7 +158,7 @@ class Cell:
             "env_kwargs": dict(self.env_kwargs),
             "fingerprint": dict(self.fingerprint),
         }
-        if self.param(RATE) is not None:
+        if self.param(CALIBRATED_RATE) is not None:
             out["calibration"] = dict(CALIBRATION)
         return out
 
@@ -173,8 +181,8 @@ class Cell:
 
     @property
     def rate(self) -> float | None:
-        """The target attack rate of a rate-matched cell (its beta is calibrated), or None."""
-        value = self.param(RATE)
+        """The target mean rate of a calibrated cell (its beta is calibrated), or None."""
+        value = self.param(CALIBRATED_RATE)
         return None if value is None else float(value)
 
     def calibration(self) -> Calibration | None:
@@ -192,7 +200,7 @@ class Cell:
             from jamrl.specs import load_victim
             from jamrl.timing.calibrate import calibrate_beta
 
-            rest = {k: v for k, v in self.params if k != RATE}
+            rest = {k: v for k, v in self.params if k != CALIBRATED_RATE}
             _CALIBRATIONS[ident] = calibrate_beta(
                 load_victim(self.victim),
                 self.env,
@@ -219,7 +227,7 @@ class Cell:
         cal = self.calibration()
         if cal is None:
             return AttackSpec(self.timing, self.noise, self.budget, self.params)
-        params = {**{k: v for k, v in self.params if k != RATE}, **cal.threshold}
+        params = {**{k: v for k, v in self.params if k != CALIBRATED_RATE}, **cal.threshold}
         return AttackSpec(self.timing, self.noise, self.budget, params)
 
     @property
@@ -317,10 +325,10 @@ def accepted_params(timing: str, noise: str, params: Mapping[str, Any]) -> dict[
         return {}
     names = _timing_params(timing) | _noise_params(noise)
     if timing in RATE_TIMINGS:
-        names |= {RATE}
+        names |= {CALIBRATED_RATE}
     kept = {k: v for k, v in params.items() if k in names and v is not None}
-    if kept.get(RATE) is not None:
-        kept.pop("beta", None)  # a rate cell's beta is calibrated, not given
+    if kept.get(RATE) is not None or kept.get(CALIBRATED_RATE) is not None:
+        kept.pop("beta", None)  # a rate replaces the threshold, or calibrates it
     return kept
 
 
@@ -383,13 +391,17 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
     rates: list[float | None] = [None]
     if "rates" in data:
         if "betas" in data:
-            raise GridError("rates: give rates or betas, not both (a rate calibrates beta)")
+            raise GridError("rates: give rates or betas, not both (a rate replaces beta)")
         rates = [_rate(r, i) for i, r in enumerate(_list(data, "rates", None))]
         if not any(t in RATE_TIMINGS for t in timings):
             raise GridError(
                 f"rates: only {' and '.join(RATE_TIMINGS)} take a target rate; "
                 f"the grid's timings are {', '.join(timings)}"
             )
+    rate_over = _choice(data.get("rate_over", "episode"), "rate_over", list(RATE_OVER), "rate_over")
+    if "rate_over" in data and "rates" not in data:
+        raise GridError("rate_over: applies to a rates axis; the grid has none")
+    rate_key = RATE if rate_over == "episode" else CALIBRATED_RATE
     seeds = [_int(s, f"seeds[{i}]", 0, MAX_SEED) for i, s in enumerate(_list(data, "seeds", [0]))]
     episodes = _int(data.get("episodes", 10), "episodes", 1, MAX_EPISODES)
     for i, s in enumerate(seeds):
@@ -407,8 +419,8 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             raise GridError(f"params.{k}: must be a number or a string")
         if k == "beta":
             raise GridError("params.beta: use the betas axis")
-        if k == RATE:
-            raise GridError("params.rate: use the rates axis")
+        if k in (RATE, CALIBRATED_RATE):
+            raise GridError(f"params.{k}: use the rates axis")
     takers = set().union(*(_timing_params(t) for t in timings), *(_noise_params(n) for n in noises))
     for k in params:
         if k not in takers:
@@ -434,7 +446,7 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             timing,
             noise,
             budget,
-            {**params, "beta": beta, RATE: rate},
+            {**params, "beta": beta, rate_key: rate},
             seed,
             episodes,
         )

@@ -7,6 +7,7 @@ share (``spend="quantile"``).
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from typing import Any, ClassVar, Literal
 
@@ -32,6 +33,19 @@ def lin_potential(prefs: np.ndarray, kind: PreferenceKind, temperature: float = 
     """
     z = np.asarray(prefs, np.float64)
     return softmax_spread(z if kind == "policy" or temperature == 1.0 else z / temperature)
+
+
+DEFAULT_BETA = 0.3
+"""The threshold when none is given: Lin et al.'s and the paper's beta = 0.3."""
+
+
+RATE_BURST = 1.0
+"""How many frames a ``rate`` may run ahead of its pace ``R * t`` at step t."""
+
+
+def rate_frames(rate: float, horizon: int) -> int:
+    """The frames a ``rate`` R spends in an episode of T steps: ``round(R * T)``, at least 1."""
+    return max(1, round(rate * horizon))
 
 
 def check_spend(spend: str) -> None:
@@ -111,7 +125,21 @@ class ThresholdTiming(Timing):
     Subclasses compute c, flag with ``_flags`` and call ``_spent``; ``lin`` and ``wma``.
     """
 
-    def _init_threshold(self, beta: float, spend: Spend, log_gap: float | None = None) -> None:
+    def _init_threshold(
+        self,
+        beta: float | None,
+        spend: Spend,
+        log_gap: float | None = None,
+        rate: float | None = None,
+    ) -> None:
+        if rate is not None:
+            if isinstance(rate, bool) or not (isinstance(rate, (int, float)) and 0.0 < rate < 1.0):
+                raise ValueError(f"rate must be a share of frames in (0, 1), got {rate!r}")
+            if beta is not None or log_gap is not None:
+                raise ValueError("give rate or a threshold (beta, log_gap), not both")
+            beta = 0.0  # every frame may be picked; the episode's own quantile decides
+        elif beta is None:
+            beta = DEFAULT_BETA
         if log_gap is not None:
             if not (math.isfinite(log_gap) and log_gap <= 0.0):
                 raise ValueError(f"log_gap must be finite and <= 0, got {log_gap}")
@@ -120,24 +148,34 @@ class ThresholdTiming(Timing):
             raise ValueError(f"beta must be in [0, 1], got {beta}")
         check_spend(spend)
         self.beta, self.spend, self.log_gap = beta, spend, log_gap
+        self.rate = None if rate is None else float(rate)
         self.record_gaps = False  # keep each decide's log-gaps in last_gaps (calibration)
         self.last_gaps: np.ndarray | None = None
-        self.needs_view = spend == "quantile"  # the gate reads the remaining budget
+        # the gate reads the remaining budget (a budget H, or the rate's frames)
+        self.needs_view = spend == "quantile" or rate is not None
         self._spend = QuantileSpend()
+        self._rate_left = np.zeros(0, int)
+        self._rate_frames = 0
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
         super().start(n_envs, n_actions, kind, horizon)
         self._spend.start(n_envs, horizon)
+        if self.rate is not None:
+            self._rate_frames = rate_frames(self.rate, horizon)
+            self._rate_left = np.full(n_envs, self._rate_frames)
 
     def reset(self, row: int, seed: int) -> None:
-        if self.spend == "quantile":
+        if self.spend == "quantile" or self.rate is not None:
             self._spend.reset(row)
+        if self.rate is not None:
+            self._rate_left[row] = self._rate_frames
 
     def params(self) -> dict[str, Any]:
-        """As ``Timing.params``; ``log_gap`` only when it holds the threshold."""
+        """As ``Timing.params``; ``log_gap`` and ``rate`` only when they are in force."""
         out = super().params()
-        if out.get("log_gap") is None:
-            out.pop("log_gap", None)
+        for name in ("log_gap", "rate"):
+            if out.get(name) is None:
+                out.pop(name, None)
         return out
 
     def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
@@ -147,7 +185,7 @@ class ThresholdTiming(Timing):
     def _gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray | None:
         """The rows' log-gaps when the threshold or a recorder needs them (else None), kept
         in ``last_gaps``; computed once per step, before any state update."""
-        wanted = self.log_gap is not None or self.record_gaps
+        wanted = self.log_gap is not None or self.record_gaps or self.rate is not None
         self.last_gaps = self.log_gaps(rows, prefs) if wanted else None
         return self.last_gaps
 
@@ -165,7 +203,24 @@ class ThresholdTiming(Timing):
         c: np.ndarray,
         view: BlackBoxView | None,
     ) -> np.ndarray:
-        """The flags that may spend a frame under the ``spend`` rule."""
+        """The flags that may spend a frame under the ``spend`` rule, or the ``rate``'s gate.
+
+        With a rate R the gate ranks frames by the score ``-log(1 - c)`` (exact where c
+        rounds to 1.0) against this episode's earlier scores, with ``round(R * T)``
+        frames to spend (fewer if the attacker's budget has less left), and never more
+        than ``RATE_BURST`` frames ahead of ``R * t``: an episode the jamming ends early
+        (Donkey off the track) has jammed about R of its frames, not a burst of 40%.
+        Frames saved up may be spent later in a burst.
+        """
+        if self.rate is not None and view is not None:
+            left = self._rate_left[rows]
+            gate_view = dataclasses.replace(view, remaining=np.minimum(view.remaining, left))
+            score = -self.last_gaps if self.last_gaps is not None else c
+            spent = self._rate_frames - left
+            on_pace = spent + 1 <= self.rate * (steps + 1) + RATE_BURST
+            passed = attack & self._spend.gate(rows, steps, score, gate_view) & on_pace
+            self._rate_left[rows[passed]] -= 1
+            return passed
         if self.spend == "quantile" and view is not None:
             return attack & self._spend.gate(rows, steps, c, view)
         return attack
@@ -184,6 +239,9 @@ class Lin(ThresholdTiming):
             the top ``H / T`` of the episode's potentials so far (``QuantileSpend``).
             Without a budget the two are the same.
         log_gap: the threshold as ``log(1 - beta)``, in place of beta (``ThresholdTiming``).
+        rate: a share R of frames in place of a threshold: every episode jams about
+            ``round(R * T)`` frames, those whose c ranks in the top of the episode's
+            potentials so far (``QuantileSpend``); no calibration needed.
 
     Example:
         >>> import numpy as np
@@ -197,14 +255,15 @@ class Lin(ThresholdTiming):
 
     def __init__(
         self,
-        beta: float = 0.3,
+        beta: float | None = None,
         temperature: float = 1.0,
         spend: Spend = "first",
         log_gap: float | None = None,
+        rate: float | None = None,
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self._init_threshold(beta, spend, log_gap)
+        self._init_threshold(beta, spend, log_gap, rate)
         self.temperature = temperature
 
     def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:

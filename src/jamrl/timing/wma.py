@@ -108,6 +108,7 @@ class WMA(ThresholdTiming):
             top ``H / T`` of this episode's potentials so far (``QuantileSpend``
             in ``jamrl.timing.lin``). Without a budget the two are the same.
         log_gap: the threshold as ``log(1 - beta)``, in place of beta (``ThresholdTiming``).
+        rate: a share R of frames in place of a threshold, as ``Lin``'s.
 
     Example:
         >>> import numpy as np
@@ -122,18 +123,19 @@ class WMA(ThresholdTiming):
 
     def __init__(
         self,
-        beta: float = 0.3,
+        beta: float | None = None,
         carry_weights: bool = False,
         policy_reading: PolicyReading = "normalised",
         spend: Spend = "first",
         log_gap: float | None = None,
+        rate: float | None = None,
     ) -> None:
         if policy_reading not in POLICY_READINGS:
             raise ValueError(
                 f"policy_reading must be one of {', '.join(POLICY_READINGS)}, "
                 f"got {policy_reading!r}"
             )
-        self._init_threshold(beta, spend, log_gap)
+        self._init_threshold(beta, spend, log_gap, rate)
         self.carry_weights, self.policy_reading = carry_weights, policy_reading
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
