@@ -40,16 +40,25 @@ def test_evaluate_takes_an_sb3_model_directly(dqn_cartpole: tuple[Any, Any]) -> 
     assert "% of frames attacked" in text and "\n" not in text
 
 
-def test_evaluate_and_the_wrapper_take_a_torch_module() -> None:
+def test_evaluate_and_the_wrapper_take_a_torch_module_once_its_kind_is_said() -> None:
     torch.manual_seed(0)
-    net = torch.nn.Linear(4, 2)
+    module = torch.nn.Linear(4, 2)
+    with pytest.raises(jamrl.VictimError, match="needs its kind: wrap it as jamrl.as_victim"):
+        jamrl.evaluate(module, "CartPole-v1", episodes=1)  # Q-values or logits? it cannot tell
+    spaces = gym.make("CartPole-v1")
+    net = jamrl.as_victim(
+        module,
+        kind="q",
+        observation_space=spaces.observation_space,
+        action_space=spaces.action_space,
+    )
     r = jamrl.evaluate(net, "CartPole-v1", jamrl.AttackSpec("random", "zero", 3), episodes=2)
     assert r.episodes == 2 and r.attacks.max() <= 3
     env = jamrl.TimedAttack(gym.make("CartPole-v1"), net, timing="always", noise="zero")
     obs, info = env.reset(seed=0)
     assert info["attacked"] and float(np.abs(obs).sum()) == 0.0
     with torch.no_grad():
-        expected = int(net(torch.as_tensor(obs[None])).argmax())
+        expected = int(module(torch.as_tensor(obs[None])).argmax())
     assert info["victim_action"] == expected  # the victim's action on what it was shown
 
 

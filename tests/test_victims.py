@@ -100,7 +100,7 @@ def test_torch_module_via_as_victim():
         net.bias.copy_(torch.tensor([0.0, 0.5]))
     obs = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.2, 0.1, 0.0]], np.float32)
 
-    q = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(2))
+    q = as_victim(net, kind="q", observation_space=space, action_space=gym.spaces.Discrete(2))
     assert q.kind == "q"
     np.testing.assert_allclose(q.preferences(obs), [[1.0, 0.5], [0.0, 2.5], [0.2, 0.7]], atol=1e-6)
     np.testing.assert_array_equal(q.act(obs), [0, 1, 1])
@@ -123,7 +123,7 @@ def test_non_finite_preferences_are_an_error_not_action_0(bad):
     net = torch.nn.Linear(3, 2)
     with torch.no_grad():
         net.bias.copy_(torch.tensor([0.0, bad]))
-    v = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(2))
+    v = as_victim(net, kind="q", observation_space=space, action_space=gym.spaces.Discrete(2))
     with pytest.raises(NonFiniteError, match="non-finite Q-values"):
         v.act(np.zeros((2, 3), np.float32))
 

@@ -19,10 +19,20 @@ import torch
 from torch import nn
 
 from jamrl.errors import NonFiniteError, VictimError
+from jamrl.torch_victims import (
+    NO_GRADIENT,
+    NO_PREFERENCES,
+    ContinuousTorchVictim,
+    QuantileMean,
+    adapt_module,
+    eval_mode,
+    refuse_recurrent,
+)
 from jamrl.types import PreferenceKind
 
 __all__ = [
     "ContinuousSB3Victim",
+    "ContinuousTorchVictim",
     "PreferenceKind",
     "TorchVictim",
     "Victim",
@@ -93,7 +103,7 @@ class TorchVictim:
             raise VictimError(f"kind must be 'q' or 'policy', got {kind!r}")
         if not isinstance(action_space, gym.spaces.Discrete):
             raise VictimError("a TorchVictim needs a Discrete action space")
-        self.module = module.eval()
+        self.module = module  # run in eval mode, its own mode left as it is (``eval_mode``)
         self.kind: PreferenceKind = kind
         self.observation_space: gym.Space[Any] = observation_space
         self.action_space: gym.Space[Any] = action_space
@@ -128,7 +138,8 @@ class TorchVictim:
 
     def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs if self._transform is None else self._transform(obs)
-        out = self.module(x)
+        with eval_mode(self.module):
+            out = self.module(x)
         if self.kind == "policy":
             out = torch.log_softmax(out, dim=-1)
         return out
@@ -173,13 +184,10 @@ class ContinuousSB3Victim:
         return np.clip(actions, space.low, space.high)
 
     def preferences(self, obs: np.ndarray) -> np.ndarray:
-        raise VictimError(
-            "this victim has continuous actions and no per-action preferences; "
-            "use a timing that does not read them (random, always, never, pepg)"
-        )
+        raise VictimError(NO_PREFERENCES)
 
     def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
-        raise VictimError("FGSM needs discrete-action preferences; this victim is continuous")
+        raise VictimError(NO_GRADIENT)
 
 
 def _sb3_layout(x: torch.Tensor, policy: Any) -> torch.Tensor:
@@ -229,12 +237,14 @@ def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
 def from_sb3(model: Any) -> Victim:
     """Wrap a Stable-Baselines3 model as a victim.
 
-    Discrete actions: DQN (Q-values), A2C, PPO and sb3-contrib's TRPO (log-probabilities).
-    Continuous actions (SAC, TD3, DDPG, or an actor-critic on a Box): a
-    ``ContinuousSB3Victim``, which acts but has no preferences.
+    Discrete actions: DQN and sb3-contrib's QR-DQN (Q-values; QR-DQN's are the mean
+    over its quantiles), A2C, PPO and TRPO (log-probabilities). Continuous actions
+    (SAC, TD3, DDPG, or an actor-critic on a Box): a ``ContinuousSB3Victim``, which
+    acts but has no preferences. RecurrentPPO is refused (``refuse_recurrent``).
     """
     from stable_baselines3 import A2C, DQN, PPO
 
+    refuse_recurrent(model)
     policy = model.policy
     policy.set_training_mode(False)
     obs_space = _env_obs_space(model.observation_space)
@@ -245,20 +255,23 @@ def from_sb3(model: Any) -> Victim:
     transform = _SB3Transform(policy)
     if isinstance(model, DQN):
         return TorchVictim(policy.q_net, "q", obs_space, model.action_space, transform)
+    if type(model).__name__ == "QRDQN":
+        q_net = QuantileMean(policy.quantile_net)
+        return TorchVictim(q_net, "q", obs_space, model.action_space, transform)
     if isinstance(model, (A2C, PPO)) or type(model).__name__ == "TRPO":
         return TorchVictim(
             _SB3PolicyLogits(policy), "policy", obs_space, model.action_space, transform
         )
     raise VictimError(
         f"unsupported Stable-Baselines3 algorithm {type(model).__name__}; "
-        "jamrl adapts DQN, A2C, PPO and TRPO on discrete actions"
+        "jamrl adapts DQN, QR-DQN, A2C, PPO and TRPO on discrete actions"
     )
 
 
 def as_victim(
     x: Any,
     *,
-    kind: PreferenceKind = "q",
+    kind: PreferenceKind | None = None,
     observation_space: gym.Space[Any] | None = None,
     action_space: gym.Space[Any] | None = None,
 ) -> Victim:
@@ -266,20 +279,39 @@ def as_victim(
 
     Args:
         x: the agent.
-        kind: for a bare module, whether it outputs Q-values or logits.
+        kind: for a bare module on a ``Discrete`` action space, what it outputs:
+            ``"q"`` (Q-values) or ``"policy"`` (logits); required there, since one
+            read as the other changes every timing. On a ``Box`` action space the
+            module is a deterministic actor (``"continuous"``, the default there).
+            A CleanRL-style agent (``get_action_and_value``) needs none.
         observation_space: for a bare module, the observations it takes.
-        action_space: for a bare module, its ``Discrete`` action space.
+        action_space: for a bare module, its ``Discrete`` or ``Box`` action space.
+
+    Example:
+        >>> import gymnasium as gym, torch
+        >>> obs, acts = gym.spaces.Box(-1, 1, (4,)), gym.spaces.Discrete(2)
+        >>> as_victim(torch.nn.Linear(4, 2), kind="policy", observation_space=obs,
+        ...           action_space=acts).kind
+        'policy'
     """
     try:
         from stable_baselines3.common.base_class import BaseAlgorithm
     except ImportError:  # pragma: no cover - SB3 is a dependency
         BaseAlgorithm = ()  # type: ignore[assignment,misc]
+    if kind is not None and not isinstance(x, nn.Module):
+        raise VictimError(
+            f"kind={kind!r} applies to a bare torch module only; a {type(x).__name__} "
+            "knows its own kind, so leave kind out"
+        )
     if isinstance(x, BaseAlgorithm):
         return from_sb3(x)
     if isinstance(x, nn.Module):
         if observation_space is None or action_space is None:
             raise VictimError("a bare torch module needs observation_space and action_space")
-        return TorchVictim(x, kind, observation_space, action_space)
+        module, kind = adapt_module(x, kind, observation_space, action_space)
+        if kind == "continuous":
+            return ContinuousTorchVictim(module, observation_space, action_space)
+        return TorchVictim(module, kind, observation_space, action_space)
     if isinstance(x, Victim):
         return x
     raise VictimError(
