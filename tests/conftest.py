@@ -273,3 +273,55 @@ def _cartpole_states(n: int = 64, seed: int = 0) -> np.ndarray:
 def cartpole_states() -> Callable[..., np.ndarray]:
     """``cartpole_states(n=64, seed=0)``: real CartPole states from random play."""
     return _cartpole_states
+
+
+def _contrib(algo: str, env_id: str, sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a tiny sb3-contrib model trained a few hundred steps."""
+    sb3_contrib = pytest.importorskip("sb3_contrib")
+    on_policy: dict[str, Any] = {"n_steps": 64, "batch_size": 64}
+    cls, policy, kwargs = {
+        "qrdqn": (
+            sb3_contrib.QRDQN,
+            "MlpPolicy",
+            {"learning_starts": 100, "buffer_size": 1000, "policy_kwargs": {"n_quantiles": 5}},
+        ),
+        "trpo": (sb3_contrib.TRPO, "MlpPolicy", on_policy),
+        "recurrentppo": (
+            sb3_contrib.RecurrentPPO,
+            "MlpLstmPolicy",
+            {**on_policy, "n_epochs": 1, "policy_kwargs": {"lstm_hidden_size": 8}},
+        ),
+    }[algo]
+    kwargs.setdefault("policy_kwargs", {})
+    kwargs["policy_kwargs"] = {**POLICY_KWARGS, **kwargs["policy_kwargs"]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = cls(policy, env_id, seed=0, device="cpu", **kwargs)
+        model.learn(300 if algo == "qrdqn" else 128)
+    path = sb3_dir / f"{algo}-{env_id}.zip"
+    model.save(path)
+    return model, path
+
+
+@pytest.fixture(scope="session")
+def qrdqn_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of an sb3-contrib QR-DQN trained 300 steps on CartPole-v1."""
+    return _contrib("qrdqn", "CartPole-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def trpo_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of an sb3-contrib TRPO trained 128 steps on CartPole-v1."""
+    return _contrib("trpo", "CartPole-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def trpo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a continuous-action TRPO trained 128 steps on Pendulum-v1."""
+    return _contrib("trpo", "Pendulum-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def recurrent_ppo_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of an sb3-contrib RecurrentPPO trained 128 steps on CartPole-v1."""
+    return _contrib("recurrentppo", "CartPole-v1", sb3_dir)

@@ -180,3 +180,127 @@ def test_a_module_whose_output_width_is_not_the_action_count_is_refused(width):
         TorchVictim(torch.nn.Linear(4, width), "q", space, gym.spaces.Discrete(2))
     with pytest.raises(VictimError, match="fails on one observation of shape"):
         TorchVictim(torch.nn.Linear(5, 2), "q", space, gym.spaces.Discrete(2))
+
+
+# --- every SB3 and sb3-contrib algorithm, end to end -----------------------------------------
+
+DISCRETE = ["dqn_cartpole", "qrdqn_cartpole", "ppo_cartpole", "a2c_cartpole", "trpo_cartpole"]
+CONTINUOUS = ["ppo_pendulum", "sac_pendulum", "td3_pendulum", "ddpg_pendulum", "trpo_pendulum"]
+SHORT = {"max_episode_steps": 40}
+
+
+def _sb3_returns(model, env_id: str, seeds: range) -> list[float]:
+    """SB3's own ``evaluate_policy``, one episode per seed, deterministic actions."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    out = []
+    for s in seeds:
+        venv = make_vec_env(lambda: gym.make(env_id, **SHORT), n_envs=1, seed=s)
+        rewards, _ = evaluate_policy(
+            model, venv, 1, deterministic=True, return_episode_rewards=True
+        )
+        out.append(float(rewards[0]))
+    return out
+
+
+def _timings(env_id: str, space: gym.Space) -> dict[str, dict]:
+    """Every timing that reads no preferences, with what it needs (pepg: a random adversary)."""
+    from jamrl.timing.pepg import AdversaryArch, AdversaryPolicy
+
+    env = gym.make(env_id)
+    arch = AdversaryArch.from_spaces(env.observation_space, space, 5, 4)
+    adversary = AdversaryPolicy(arch, np.random.default_rng(0).normal(0, 1, arch.n_params))
+    out: dict[str, dict] = {
+        "never": {},
+        "always": {},
+        "random": {},
+        "pepg": {"adversary": adversary},
+    }
+    if env_id == "CartPole-v1":  # the oracle restores snapshots: jamrl's scenarios and CartPole
+        out["oracle"] = {"lookahead": 3, "burst": 1}
+    return out
+
+
+@pytest.mark.parametrize("fixture", DISCRETE + CONTINUOUS)
+def test_every_sb3_algorithm_runs_clean_as_sb3_scores_it(fixture, request):
+    from jamrl.evaluation import evaluate
+
+    model, _ = request.getfixturevalue(fixture)
+    env_id = "CartPole-v1" if fixture.endswith("cartpole") else "Pendulum-v1"
+    v = as_victim(model)
+    assert v.kind == (
+        "continuous" if env_id == "Pendulum-v1" else "q" if "dqn" in fixture else "policy"
+    )
+    r = evaluate(v, env_id, None, episodes=3, seed=5, env_kwargs=SHORT)
+    np.testing.assert_allclose(r.returns, _sb3_returns(model, env_id, range(5, 8)), rtol=1e-5)
+
+
+@pytest.mark.parametrize("fixture", DISCRETE)
+@pytest.mark.parametrize("noise", ["zero", "gaussian", "fgsm"])
+def test_every_discrete_sb3_algorithm_takes_every_timing_and_noise(fixture, noise, request):
+    from jamrl.attack import AttackSpec
+    from jamrl.evaluation import evaluate
+
+    model, _ = request.getfixturevalue(fixture)
+    timings = {**_timings("CartPole-v1", model.action_space), "lin": {"beta": 0.0}, "wma": {}}
+    for timing, params in timings.items():
+        spec = AttackSpec(timing, noise, 5, params)
+        r = evaluate(model, "CartPole-v1", spec, episodes=2, seed=1, env_kwargs=SHORT)
+        assert r.episodes == 2 and np.isfinite(r.returns).all(), timing
+        assert r.attacks.max() <= 5, timing
+        if timing in ("always", "lin"):  # lin at beta 0 fires on every frame until H
+            assert r.attacks.tolist() == np.minimum(r.lengths, 5).tolist(), timing
+        if timing == "never":
+            assert r.attack_rate == 0.0
+
+
+@pytest.mark.parametrize("fixture", CONTINUOUS)
+def test_every_continuous_sb3_algorithm_takes_the_timings_that_read_no_preferences(
+    fixture, request
+):
+    from jamrl.attack import AttackSpec
+    from jamrl.evaluation import evaluate
+
+    model, _ = request.getfixturevalue(fixture)
+    for timing, params in _timings("Pendulum-v1", model.action_space).items():
+        for noise in ("zero", "gaussian"):
+            spec = AttackSpec(timing, noise, 5, params)
+            r = evaluate(model, "Pendulum-v1", spec, episodes=1, seed=2, env_kwargs=SHORT)
+            assert r.lengths.tolist() == [40] and r.attacks.max() <= 5, (timing, noise)
+    for timing in ("lin", "wma"):
+        with pytest.raises(VictimError, match=f"timing '{timing}' reads per-action preferences"):
+            evaluate(model, "Pendulum-v1", AttackSpec(timing, "zero"), episodes=1)
+    with pytest.raises(VictimError, match="fgsm needs a victim with discrete actions"):
+        evaluate(model, "Pendulum-v1", AttackSpec("random", "fgsm"), episodes=1)
+
+
+def test_qrdqn_prefers_the_mean_over_its_quantiles_and_fgsm_differentiates(
+    qrdqn_cartpole, cartpole_states
+):
+    model, _ = qrdqn_cartpole
+    v = from_sb3(model)
+    obs = cartpole_states(16)
+    with torch.no_grad():
+        quantiles = model.policy.quantile_net(torch.as_tensor(obs))
+    assert quantiles.shape == (16, 5, 2)
+    np.testing.assert_allclose(v.preferences(obs), quantiles.mean(dim=1).numpy(), atol=1e-6)
+    np.testing.assert_array_equal(v.act(obs), model.predict(obs, deterministic=True)[0])
+    x = torch.as_tensor(obs).requires_grad_(True)
+    v.torch_preferences(x)[:, 0].sum().backward()
+    assert x.grad is not None and torch.any(x.grad != 0)
+
+
+def test_trpo_on_discrete_actions_gives_log_probabilities(trpo_cartpole, cartpole_states):
+    model, _ = trpo_cartpole
+    v = from_sb3(model)
+    obs = cartpole_states(16)
+    with torch.no_grad():
+        probs = model.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.numpy()
+    np.testing.assert_allclose(np.exp(v.preferences(obs)), probs, rtol=1e-5, atol=1e-6)
+
+
+def test_recurrent_ppo_is_refused_saying_it_is_recurrent(recurrent_ppo_cartpole):
+    model, _ = recurrent_ppo_cartpole
+    with pytest.raises(VictimError, match="RecurrentPPO is recurrent: each action depends on an"):
+        as_victim(model)

@@ -183,8 +183,10 @@ def evaluate(
     """Run ``episodes`` episodes of ``victim`` on ``env`` under ``attack``.
 
     Args:
-        victim: the agent: a ``Victim``, a Stable-Baselines3 model or a
-            ``torch.nn.Module`` of Q-values (adapted by ``jamrl.as_victim``).
+        victim: the agent: a ``Victim``, a Stable-Baselines3 model, or a
+            ``torch.nn.Module`` that ``jamrl.as_victim`` adapts without a ``kind``
+            (an actor on Box actions, a CleanRL-style agent); wrap a Q-value or
+            logits module with ``as_victim(module, kind=...)`` first.
         env: a Gymnasium id or a zero-argument factory.
         attack: the attack, or None for a clean run.
         episodes: number of episodes; episode i is seeded with ``seed + i``.
@@ -199,7 +201,9 @@ def evaluate(
 
     Example:
         >>> import torch
-        >>> net = torch.nn.Linear(4, 2)  # Q-values of CartPole's 2 actions
+        >>> env = gym.make("CartPole-v1")
+        >>> net = as_victim(torch.nn.Linear(4, 2), kind="q", observation_space=env.observation_space,
+        ...                 action_space=env.action_space)  # Q-values of CartPole's 2 actions
         >>> r = evaluate(net, "CartPole-v1", AttackSpec("random", "zero", budget=5), episodes=2)
         >>> r.episodes, bool(r.attacks.max() <= 5)
         (2, True)

@@ -330,8 +330,10 @@ def calibrate_beta(
         horizon: the step cap of an env without a step limit (as ``evaluate``'s).
 
     Example:
-        >>> import torch
-        >>> net = torch.nn.Linear(4, 2)
+        >>> import gymnasium as gym, torch
+        >>> from jamrl.victims import TorchVictim
+        >>> env = gym.make("CartPole-v1")
+        >>> net = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
         >>> cal = calibrate_beta(net, "CartPole-v1", "lin", "zero", 0.3, episodes=2)
         >>> 0.0 <= cal.beta <= 1.0 and cal.iterations >= 1
         True

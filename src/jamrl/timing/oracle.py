@@ -132,7 +132,10 @@ class Oracle(Timing):
     Example:
         >>> import gymnasium as gym, torch
         >>> from jamrl.attack import TimedAttack
-        >>> env = TimedAttack(gym.make("CartPole-v1"), torch.nn.Linear(4, 2), "oracle", budget=5)
+        >>> from jamrl.victims import TorchVictim
+        >>> base = gym.make("CartPole-v1")
+        >>> q = TorchVictim(torch.nn.Linear(4, 2), "q", base.observation_space, base.action_space)
+        >>> env = TimedAttack(base, q, "oracle", budget=5)
         >>> _ = env.reset(seed=0)
         >>> env.attacker.timing
         Oracle(lookahead=40, rule='quantile', threshold=0.0, discount=0.95, burst=20)
