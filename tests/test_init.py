@@ -43,7 +43,7 @@ def test_evaluate_takes_an_sb3_model_directly(dqn_cartpole: tuple[Any, Any]) -> 
 def test_evaluate_and_the_wrapper_take_a_torch_module_once_its_kind_is_said() -> None:
     torch.manual_seed(0)
     module = torch.nn.Linear(4, 2)
-    with pytest.raises(jamrl.VictimError, match="needs its kind: wrap it as jamrl.as_victim"):
+    with pytest.raises(jamrl.VictimError, match=r"needs its kind: wrap it as jamrl\.as_victim"):
         jamrl.evaluate(module, "CartPole-v1", episodes=1)  # Q-values or logits? it cannot tell
     spaces = gym.make("CartPole-v1")
     net = jamrl.as_victim(

@@ -3,9 +3,9 @@ pickle, and acts as recorded."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import pickle
+import sys
 import zipfile
 from pathlib import Path
 
@@ -165,16 +165,50 @@ def test_load_victim_refuses_a_prefix_that_contradicts_the_file(sac_pendulum, td
     assert load_victim(f"ddpg:{td3}").kind == "continuous"  # DDPG saves a TD3Policy
 
 
-def test_load_victim_names_sb3_contrib_when_it_is_missing(tmp_path: Path) -> None:
-    if importlib.util.find_spec("sb3_contrib") is not None:
-        pytest.skip("sb3-contrib is installed")
+def test_load_victim_names_sb3_contrib_when_it_is_missing(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "sb3_contrib", None)  # `import sb3_contrib` fails
     fake = tmp_path / "qrdqn.zip"
     with zipfile.ZipFile(fake, "w") as z:
         z.writestr("data", json.dumps({"policy_class": {"__module__": "sb3_contrib.qrdqn.x"}}))
-    with pytest.raises(VictimError, match="needs sb3-contrib"):
-        load_victim(str(fake))
-    with pytest.raises(VictimError, match="needs sb3-contrib"):
-        load_victim(f"qrdqn:{fake}")
+    for spec in (str(fake), f"qrdqn:{fake}"):
+        with pytest.raises(
+            VictimError, match=r"model needs sb3-contrib \(pip install sb3-contrib\)"
+        ):
+            load_victim(spec)
+
+
+@pytest.mark.parametrize(
+    ("fixture", "kind"), [("qrdqn_cartpole", "q"), ("trpo_cartpole", "policy")]
+)
+def test_load_victim_reads_sb3_contrib_algorithms(fixture, kind, request, cartpole_states) -> None:
+    model, path = request.getfixturevalue(fixture)
+    algo = fixture.split("_")[0]
+    obs = cartpole_states(16)
+    expected = from_sb3(model).preferences(obs)
+    for spec in (str(path), f"{algo}:{path}", f"{algo.upper()}:{path}"):
+        v = load_victim(spec)
+        assert v.kind == kind
+        np.testing.assert_allclose(v.preferences(obs), expected, rtol=1e-6, atol=1e-6)
+    other = "ppo" if algo == "trpo" else "dqn"
+    with pytest.raises(
+        VictimError, match=f"was saved by {model.__class__.__name__}, not {other.upper()}"
+    ):
+        load_victim(f"{other}:{path}")
+
+
+def test_load_victim_reads_a_continuous_trpo(trpo_pendulum) -> None:
+    model, path = trpo_pendulum
+    obs = np.zeros((3, 3), np.float32)
+    v = load_victim(str(path))
+    assert v.kind == "continuous"
+    np.testing.assert_allclose(v.act(obs), model.predict(obs, deterministic=True)[0], atol=1e-6)
+
+
+def test_load_victim_loads_a_recurrent_ppo_and_refuses_it(recurrent_ppo_cartpole) -> None:
+    _, path = recurrent_ppo_cartpole
+    for spec in (str(path), f"recurrentppo:{path}"):
+        with pytest.raises(VictimError, match=r"RecurrentPPO is recurrent: .* LSTM state"):
+            load_victim(spec)
 
 
 def test_load_victim_missing_file(tmp_path):

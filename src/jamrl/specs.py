@@ -6,8 +6,9 @@ Victim specs:
 * ``PREFIX.json`` — a victim that ``jamrl train --out PREFIX`` wrote;
 * ``PATH.zip`` — a Stable-Baselines3 model, its algorithm read from the file;
 * ``ALGO:PATH`` (``dqn:``, ``ppo:``, ``a2c:``, ``sac:``, ``td3:``, ``ddpg:``; with
-  sb3-contrib installed also ``qrdqn:``, ``trpo:``) — the same, the algorithm named;
-  a name that contradicts the file is refused.
+  sb3-contrib installed also ``qrdqn:``, ``trpo:``, ``recurrentppo:``, which loads
+  and is then refused: jamrl keeps no LSTM state yet) — the same, the algorithm
+  named; a name that contradicts the file is refused.
 
 Adversary specs: ``zoo:NAME`` or the prefix / ``.json`` / ``.safetensors`` that
 ``jamrl train-adversary --out PREFIX`` wrote.
@@ -158,10 +159,6 @@ def _algo_class(algo: str) -> Any:
     """The class that loads ``algo``'s files (``VictimError`` if sb3-contrib is missing)."""
     name = ALGO_NAMES[algo]
     if algo in CONTRIB_ALGOS:
-        if algo == "recurrentppo":
-            raise VictimError(
-                "RecurrentPPO victims are not supported: jamrl does not feed an LSTM state"
-            )
         try:
             import sb3_contrib
         except ImportError as exc:
