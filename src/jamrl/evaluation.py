@@ -202,8 +202,9 @@ def evaluate(
     Example:
         >>> import torch
         >>> env = gym.make("CartPole-v1")
-        >>> net = as_victim(torch.nn.Linear(4, 2), kind="q", observation_space=env.observation_space,
-        ...                 action_space=env.action_space)  # Q-values of CartPole's 2 actions
+        >>> q = torch.nn.Linear(4, 2)  # Q-values of CartPole's 2 actions
+        >>> net = as_victim(q, kind="q", observation_space=env.observation_space,
+        ...                 action_space=env.action_space)
         >>> r = evaluate(net, "CartPole-v1", AttackSpec("random", "zero", budget=5), episodes=2)
         >>> r.episodes, bool(r.attacks.max() <= 5)
         (2, True)
