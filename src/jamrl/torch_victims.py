@@ -93,10 +93,10 @@ def _probe(space: gym.Space[Any], n: int) -> np.ndarray:
         return np.zeros((n, *shape), np.float32)
     low = np.broadcast_to(space.low, shape).astype(np.float64)
     high = np.broadcast_to(space.high, shape).astype(np.float64)
-    x = rng.normal(size=(n, *shape))
     bounded = np.isfinite(low) & np.isfinite(high)
-    x = np.where(bounded, low + (high - low) * rng.uniform(size=(n, *shape)), x)
-    x = np.clip(x, low, high)
+    width = np.where(bounded, high - low, 0.0)
+    uniform = np.where(bounded, low, 0.0) + width * rng.uniform(size=(n, *shape))
+    x = np.clip(np.where(bounded, uniform, rng.normal(size=(n, *shape))), low, high)
     if np.issubdtype(space.dtype, np.integer):
         x = np.floor(x)
     return x.astype(np.float32)
