@@ -17,7 +17,7 @@ from torch.distributions.normal import Normal
 
 from jamrl.attack import AttackSpec
 from jamrl.evaluation import evaluate
-from jamrl.torch_victims import CleanRLLogits, ContinuousTorchVictim, eval_mode
+from jamrl.torch_victims import CleanRLLogits, ContinuousTorchVictim, EvalMode
 from jamrl.victims import TorchVictim, VictimError, as_victim
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -417,13 +417,13 @@ def test_inference_runs_in_eval_mode_and_gives_the_users_modes_back(cartpole_sta
     net.eval()
     calls = net.train_calls
     v.preferences(obs)
-    assert net.train_calls == calls  # a module in eval mode is left untouched
+    assert net.train_calls == calls  # the flags are set and restored, train() never called
     assert not any(m.training for m in net.modules())
 
 
 def test_eval_mode_restores_the_modes_when_the_forward_pass_raises():
     net = Noisy().train()
-    with pytest.raises(RuntimeError), eval_mode(net):
+    with pytest.raises(RuntimeError), EvalMode(net):
         assert not net.training and not net.drop.training
         raise RuntimeError("boom")
     assert net.training and net.drop.training

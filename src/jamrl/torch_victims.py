@@ -6,13 +6,11 @@ here first. On a ``Box`` action space a module is a deterministic actor (kind
 plain module's outputs could be Q-values or logits, and reading one as the
 other changes every timing, so ``kind`` must be given; a CleanRL-style agent
 (``get_action_and_value``) is a policy and needs no kind. Inference runs in
-eval mode without changing the user's module (``eval_mode``).
+eval mode without changing the user's module (``EvalMode``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -26,9 +24,9 @@ from jamrl.types import PreferenceKind
 __all__ = [
     "CleanRLLogits",
     "ContinuousTorchVictim",
+    "EvalMode",
     "QuantileMean",
     "adapt_module",
-    "eval_mode",
     "is_cleanrl_agent",
     "refuse_recurrent",
 ]
@@ -40,22 +38,39 @@ NO_PREFERENCES = (
 NO_GRADIENT = "FGSM needs discrete-action preferences; this victim is continuous"
 
 
-@contextmanager
-def eval_mode(module: nn.Module) -> Iterator[None]:
-    """Run a block with ``module`` in eval mode, then give each submodule back its own mode.
+class EvalMode:
+    """Run a block with every given module in eval mode, then give each its own mode back.
 
-    A module already in eval mode is left untouched (no call to ``train``).
+    It sets and restores each submodule's ``training`` flag (what dropout and
+    batch norm read) without calling ``train``, so a module already in eval mode
+    is not touched at all. ``submodules`` defaults to ``module.modules()``; pass
+    the list once computed to save walking the tree on every call.
+
+    Example:
+        >>> import torch
+        >>> net = torch.nn.Sequential(torch.nn.Dropout(0.5), torch.nn.Linear(2, 1)).train()
+        >>> with EvalMode(net):
+        ...     net[0].training
+        False
+        >>> net[0].training
+        True
     """
-    training = [m for m in module.modules() if m.training]
-    if not training:
-        yield
-        return
-    module.train(False)
-    try:
-        yield
-    finally:
-        for m in training:
-            m.training = True
+
+    __slots__ = ("_modules", "_training")
+
+    def __init__(self, module: nn.Module, submodules: list[nn.Module] | None = None) -> None:
+        self._modules = list(module.modules()) if submodules is None else submodules
+        self._training: list[nn.Module] = []
+
+    def __enter__(self) -> None:
+        self._training = [m for m in self._modules if m.training]
+        for m in self._training:
+            object.__setattr__(m, "training", False)
+
+    def __exit__(self, *exc: object) -> None:
+        for m in self._training:
+            object.__setattr__(m, "training", True)
+        self._training = []
 
 
 class QuantileMean(nn.Module):
@@ -124,7 +139,7 @@ class CleanRLLogits(nn.Module):
         self.n_actions = n_actions
         self.path = "get_action_and_value"
         self._fast: Any = None
-        with eval_mode(agent):
+        with EvalMode(agent):
             self._pick_path(observation_space)
 
     def _candidates(self) -> dict[str, Any]:
@@ -198,6 +213,7 @@ class ContinuousTorchVictim:
         if not isinstance(action_space, gym.spaces.Box):
             raise VictimError(f"a continuous victim needs a Box action space, got {action_space}")
         self.module = module
+        self._submodules = list(module.modules())
         self.observation_space: gym.Space[Any] = observation_space
         self.action_space: gym.Space[Any] = action_space
         self._box = action_space
@@ -224,7 +240,7 @@ class ContinuousTorchVictim:
             )
 
     def _forward(self, obs: np.ndarray) -> np.ndarray:
-        with torch.inference_mode(), eval_mode(self.module):
+        with torch.inference_mode(), EvalMode(self.module, self._submodules):
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
             return np.asarray(self.module(x).cpu().numpy())
 

@@ -23,9 +23,9 @@ from jamrl.torch_victims import (
     NO_GRADIENT,
     NO_PREFERENCES,
     ContinuousTorchVictim,
+    EvalMode,
     QuantileMean,
     adapt_module,
-    eval_mode,
     refuse_recurrent,
 )
 from jamrl.types import PreferenceKind
@@ -103,7 +103,8 @@ class TorchVictim:
             raise VictimError(f"kind must be 'q' or 'policy', got {kind!r}")
         if not isinstance(action_space, gym.spaces.Discrete):
             raise VictimError("a TorchVictim needs a Discrete action space")
-        self.module = module  # run in eval mode, its own mode left as it is (``eval_mode``)
+        self.module = module  # run in eval mode, its own mode given back (``EvalMode``)
+        self._submodules = list(module.modules())
         self.kind: PreferenceKind = kind
         self.observation_space: gym.Space[Any] = observation_space
         self.action_space: gym.Space[Any] = action_space
@@ -138,7 +139,7 @@ class TorchVictim:
 
     def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs if self._transform is None else self._transform(obs)
-        with eval_mode(self.module):
+        with EvalMode(self.module, self._submodules):
             out = self.module(x)
         if self.kind == "policy":
             out = torch.log_softmax(out, dim=-1)
