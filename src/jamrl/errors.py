@@ -10,6 +10,7 @@ __all__ = [
     "AdversaryError",
     "GridError",
     "JamrlError",
+    "JamrlWarning",
     "NonFiniteError",
     "RolloutError",
     "SpecError",
@@ -19,6 +20,10 @@ __all__ = [
 
 class JamrlError(ValueError):
     """Bad input to jamrl: a message that says what was wrong and what to do."""
+
+
+class JamrlWarning(UserWarning):
+    """Something that runs but may not mean what it seems; the CLI prints it as one line."""
 
 
 class VictimError(JamrlError):

@@ -495,3 +495,30 @@ def test_sac_and_td3_victims_attack_from_the_cli(capsys, sac_pendulum, td3_pendu
         capsys,
     )
     assert code == 2 and "continuous" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_jamrl_warning_is_one_line_once_and_the_run_goes_on(capsys, dqn_zip, monkeypatch):
+    from gymnasium.wrappers import MaxAndSkipObservation
+
+    import jamrl.cli.attack as attack_cli
+    from jamrl.envs.horizon import warn_step_units
+
+    def make_env(env_id: str):
+        env = MaxAndSkipObservation(gym.make(env_id), skip=2)  # its limit counts half-steps
+        warn_step_units(env)
+        warn_step_units(env)  # a second caller: the same message is printed once
+        return env
+
+    monkeypatch.setattr(attack_cli, "make_env", make_env)
+    code, out, err = run(
+        ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--episodes", "1", "--json"],
+        capsys,
+    )
+    assert code == 0 and json.loads(out)["episodes"] == 1
+    assert "StepUnitWarning" not in err  # not Python's two-line format
+    assert [line for line in err.splitlines() if "warn" in line.lower()] == [
+        "warning: CartPole-v1's step limit (max_episode_steps=500) counts the steps of the env "
+        "below MaxAndSkipObservation, which makes 2 of them one agent step: an episode lasts at "
+        "most 250 agent steps while a horizon read from the spec would be 500; jamrl counts "
+        "horizons and budgets in agent steps, so pass horizon=N (--horizon N) in agent steps"
+    ]

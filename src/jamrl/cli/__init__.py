@@ -3,21 +3,24 @@
 Bad input anywhere (a ``JamrlError`` from the library, a ``UsageError`` here)
 exits with code 2 and one ``error: ...`` line, never a traceback; any other
 exception is one ``error:`` line too, with exit code 1. ``jamrl --debug ...``
-shows the full traceback instead.
+shows the full traceback instead. A ``JamrlWarning`` is one ``warning: ...``
+line on stderr, each message once a run.
 """
 
 from __future__ import annotations
 
 import sys
 import traceback
-from typing import Annotated
+import warnings
+from collections.abc import Callable
+from typing import Annotated, Any
 
 import typer
 
 import jamrl
 from jamrl.cli import attack, catalog, common, demo, experiments, train
 from jamrl.cli.common import UsageError, console
-from jamrl.errors import JamrlError
+from jamrl.errors import JamrlError, JamrlWarning
 
 __all__ = ["UsageError", "app", "main"]
 
@@ -63,7 +66,10 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: bad input exits 2 with one ``error:`` line, never a traceback."""
     common.DEBUG = False
     try:
-        code = app(args=argv, standalone_mode=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("always", JamrlWarning)  # each message once: see _one_line
+            warnings.showwarning = _one_line(warnings.showwarning)
+            code = app(args=argv, standalone_mode=False)
     except typer.Exit as exc:
         code = exc.exit_code
     except (typer.Abort, KeyboardInterrupt):
@@ -87,6 +93,22 @@ def main(argv: list[str] | None = None) -> None:
             print(f"error: {message} (see --help)", file=sys.stderr)
             code = 2
     raise SystemExit(code if isinstance(code, int) else 0)
+
+
+def _one_line(show: Callable[..., Any]) -> Callable[..., Any]:
+    """``warnings.showwarning`` printing a ``JamrlWarning`` as one ``warning:`` line, once."""
+    seen: set[str] = set()
+
+    def show_warning(message: Any, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        if not issubclass(category, JamrlWarning):
+            show(message, category, *args, **kwargs)
+            return
+        text = " ".join(str(message).split())
+        if text not in seen:
+            seen.add(text)
+            print(f"warning: {text}", file=sys.stderr)
+
+    return show_warning
 
 
 def _report(exc: BaseException, message: str | None = None) -> None:
