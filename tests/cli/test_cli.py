@@ -522,3 +522,53 @@ def test_a_jamrl_warning_is_one_line_once_and_the_run_goes_on(capsys, dqn_zip, m
         "most 250 agent steps while a horizon read from the spec would be 500; jamrl counts "
         "horizons and budgets in agent steps, so pass horizon=N (--horizon N) in agent steps"
     ]
+
+
+ALGOS = {  # fixture: its algorithm's prefix
+    "dqn_cartpole": "dqn",
+    "qrdqn_cartpole": "qrdqn",
+    "ppo_cartpole": "ppo",
+    "a2c_cartpole": "a2c",
+    "trpo_cartpole": "trpo",
+    "ppo_pendulum": "ppo",
+    "sac_pendulum": "sac",
+    "td3_pendulum": "td3",
+    "ddpg_pendulum": "ddpg",
+    "trpo_pendulum": "trpo",
+}
+
+
+@pytest.mark.parametrize("fixture", list(ALGOS))
+def test_every_sb3_algorithm_attacks_from_the_cli_read_from_its_zip_or_named(
+    capsys, request, fixture
+):
+    _, path = request.getfixturevalue(fixture)
+    env = "CartPole-v1" if fixture.endswith("cartpole") else "Pendulum-v1"
+    short = ["--episodes", "1", "--budget", "5"]
+    if env == "CartPole-v1":
+        for spec, timing in ((str(path), "wma"), (f"{ALGOS[fixture]}:{path}", "lin")):
+            row = attack_json(capsys, spec, "--timing", timing, "--noise", "fgsm", *short)
+            assert row["timing"] == timing and row["noise"] == "fgsm"
+        return
+    for spec in (str(path), f"{ALGOS[fixture]}:{path}"):
+        row = attack_json(capsys, spec, "--noise", "gaussian", *short, env=env)
+        assert row["attacks"] == [5]
+    refusals = {
+        ("lin", "zero"): "timing 'lin' reads per-action preferences, but this victim has "
+        "continuous actions",
+        ("wma", "zero"): "timing 'wma' reads per-action preferences",
+        ("random", "fgsm"): "fgsm needs a victim with discrete actions; try zero or gaussian",
+    }
+    for (timing, noise), message in refusals.items():
+        args = ["attack", "--env", env, "--victim", str(path), "--timing", timing]
+        code, out, err = run([*args, "--noise", noise, *short], capsys)
+        assert message in assert_one_error_line(code, err) and out == ""
+
+
+def test_a_recurrent_ppo_file_is_refused_in_one_line(capsys, recurrent_ppo_cartpole):
+    _, path = recurrent_ppo_cartpole
+    for spec in (str(path), f"recurrentppo:{path}"):
+        code, out, err = run(["attack", "--env", "CartPole-v1", "--victim", spec], capsys)
+        line = assert_one_error_line(code, err)
+        assert line.startswith("error: RecurrentPPO is recurrent: each action depends on an LSTM")
+        assert out == ""
