@@ -40,7 +40,8 @@ def balancer():
         net.weight.copy_(torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 20.0, 20.0]]))
         net.bias.zero_()
     env = gym.make("CartPole-v1")
-    return as_victim(net, observation_space=env.observation_space, action_space=env.action_space)
+    space = env.observation_space
+    return as_victim(net, kind="q", observation_space=space, action_space=env.action_space)
 
 
 SHORT = {"max_episode_steps": 100}

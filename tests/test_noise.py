@@ -249,7 +249,7 @@ def test_fgsm_raises_the_loss_of_a_small_mlp():
         torch.nn.Linear(16, 3),
     )
     space = gym.spaces.Box(-3, 3, (4,), np.float32)
-    victim = as_victim(net, observation_space=space, action_space=gym.spaces.Discrete(3))
+    victim = as_victim(net, kind="q", observation_space=space, action_space=gym.spaces.Discrete(3))
     obs = sample(gym.spaces.Box(-1, 1, (4,), np.float32), 64, 1)
     out = FGSMNoise(eps=0.1)(obs, space, np.random.default_rng(0), victim)
     target = victim.act(obs)

@@ -227,11 +227,11 @@ def test_the_oracle_attacks_within_its_budget_and_does_damage() -> None:
 def test_an_env_without_snapshots_is_a_clear_error() -> None:
     env = gym.make("MountainCar-v0")
     net = torch.nn.Linear(2, 3)
+    v = TorchVictim(net, "q", env.observation_space, env.action_space)
     with pytest.raises(SnapshotError) as e:
-        TimedAttack(env, net, "oracle", budget=3)
+        TimedAttack(env, v, "oracle", budget=3)
     assert "snapshot()/restore()" in str(e.value) and "MountainCar-v0" in str(e.value)
     assert isinstance(e.value, JamrlError)
-    v = TorchVictim(net, "q", env.observation_space, env.action_space)
     with pytest.raises(SnapshotError, match="MountainCar"):
         evaluate(v, "MountainCar-v0", AttackSpec("oracle", "zero", 3), 1)
 
