@@ -525,3 +525,80 @@ def test_sac_and_td3_victims_attack_from_the_cli(capsys, sac_pendulum, td3_pendu
         capsys,
     )
     assert code == 2 and "continuous" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_jamrl_warning_is_one_line_once_and_the_run_goes_on(capsys, dqn_zip, monkeypatch):
+    from gymnasium.wrappers import MaxAndSkipObservation
+
+    import jamrl.cli.attack as attack_cli
+    from jamrl.envs.horizon import warn_step_units
+
+    def make_env(env_id: str):
+        env = MaxAndSkipObservation(gym.make(env_id), skip=2)  # its limit counts half-steps
+        warn_step_units(env)
+        warn_step_units(env)  # a second caller: the same message is printed once
+        return env
+
+    monkeypatch.setattr(attack_cli, "make_env", make_env)
+    code, out, err = run(
+        ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--episodes", "1", "--json"],
+        capsys,
+    )
+    assert code == 0 and json.loads(out)["episodes"] == 1
+    assert "StepUnitWarning" not in err  # not Python's two-line format
+    assert [line for line in err.splitlines() if "warn" in line.lower()] == [
+        "warning: CartPole-v1's step limit (max_episode_steps=500) counts the steps of the env "
+        "below MaxAndSkipObservation, which makes 2 of them one agent step: an episode lasts at "
+        "most 250 agent steps while a horizon read from the spec would be 500; jamrl counts "
+        "horizons and budgets in agent steps, so pass horizon=N (--horizon N) in agent steps"
+    ]
+
+
+ALGOS = {  # fixture: its algorithm's prefix
+    "dqn_cartpole": "dqn",
+    "qrdqn_cartpole": "qrdqn",
+    "ppo_cartpole": "ppo",
+    "a2c_cartpole": "a2c",
+    "trpo_cartpole": "trpo",
+    "ppo_pendulum": "ppo",
+    "sac_pendulum": "sac",
+    "td3_pendulum": "td3",
+    "ddpg_pendulum": "ddpg",
+    "trpo_pendulum": "trpo",
+}
+
+
+@pytest.mark.parametrize("fixture", list(ALGOS))
+def test_every_sb3_algorithm_attacks_from_the_cli_read_from_its_zip_or_named(
+    capsys, request, fixture
+):
+    _, path = request.getfixturevalue(fixture)
+    env = "CartPole-v1" if fixture.endswith("cartpole") else "Pendulum-v1"
+    short = ["--episodes", "1", "--budget", "5"]
+    if env == "CartPole-v1":
+        for spec, timing in ((str(path), "wma"), (f"{ALGOS[fixture]}:{path}", "lin")):
+            row = attack_json(capsys, spec, "--timing", timing, "--noise", "fgsm", *short)
+            assert row["timing"] == timing and row["noise"] == "fgsm"
+        return
+    for spec in (str(path), f"{ALGOS[fixture]}:{path}"):
+        row = attack_json(capsys, spec, "--noise", "gaussian", *short, env=env)
+        assert row["attacks"] == [5]
+    refusals = {
+        ("lin", "zero"): "timing 'lin' reads per-action preferences, but this victim has "
+        "continuous actions",
+        ("wma", "zero"): "timing 'wma' reads per-action preferences",
+        ("random", "fgsm"): "fgsm needs a victim with discrete actions; try zero or gaussian",
+    }
+    for (timing, noise), message in refusals.items():
+        args = ["attack", "--env", env, "--victim", str(path), "--timing", timing]
+        code, out, err = run([*args, "--noise", noise, *short], capsys)
+        assert message in assert_one_error_line(code, err) and out == ""
+
+
+def test_a_recurrent_ppo_file_is_refused_in_one_line(capsys, recurrent_ppo_cartpole):
+    _, path = recurrent_ppo_cartpole
+    for spec in (str(path), f"recurrentppo:{path}"):
+        code, out, err = run(["attack", "--env", "CartPole-v1", "--victim", spec], capsys)
+        line = assert_one_error_line(code, err)
+        assert line.startswith("error: RecurrentPPO is recurrent: each action depends on an LSTM")
+        assert out == ""
