@@ -143,7 +143,40 @@ def test_gaussian_blurs_images_spatially_without_mixing_channels():
     assert not out[1, :, :, :2].any()
 
 
+@pytest.mark.parametrize("axes", [None, (1, 2)])
+def test_gaussian_blurs_a_channel_first_stack_over_h_and_w_only(axes):
+    space = gym.spaces.Box(0, 255, (4, 9, 11), np.uint8)  # 4 stacked frames
+    obs = np.zeros((1, 4, 9, 11), np.uint8)
+    obs[0, 1, 4, 5] = 255  # one bright pixel in frame 1
+    out = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0), axes=axes)
+    frame = out[0, 1].astype(int)
+    assert 0 < frame[4, 5] < 255
+    assert frame[3, 5] > 0 and frame[4, 4] > 0 and frame[4, 6] > 0  # rows and columns
+    assert frame[3, 5] == frame[5, 5] and frame[4, 4] == frame[4, 6]
+    assert not out[0, [0, 2, 3]].any()  # never across stacked frames
+
+
+def test_gaussian_follows_the_axes_it_is_given():
+    space = gym.spaces.Box(0, 255, (9, 9, 3), np.uint8)
+    obs = np.zeros((1, 9, 9, 3), np.uint8)
+    obs[0, 4, 4, 1] = 255
+    guessed = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0))
+    given = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0), axes=(0, 1))
+    np.testing.assert_array_equal(guessed, given)
+    across = GaussianNoise(sigma=1.0)(obs, space, np.random.default_rng(0), axes=(1, 2))
+    assert across[0, 4, 4, 0] > 0  # told the channels are spatial, it blurs them
+
+
 # --- shuffle --------------------------------------------------------------------------------
+
+
+def test_shuffle_of_a_channel_first_stack_keeps_each_pixel_column_of_frames():
+    space = gym.spaces.Box(0, 255, (3, 4, 5), np.uint8)
+    obs = np.arange(60, dtype=np.uint8).reshape(1, 3, 4, 5)
+    out = ShuffleNoise()(obs, space, np.random.default_rng(0))
+    pixels = {tuple(obs[0, :, i, j]) for i in range(4) for j in range(5)}
+    assert {tuple(out[0, :, i, j]) for i in range(4) for j in range(5)} == pixels
+    assert not np.array_equal(out, obs)
 
 
 def test_shuffle_permutes_vectors():

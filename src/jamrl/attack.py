@@ -4,6 +4,18 @@
 vectorised evaluation: per environment row it keeps the timing's state, the
 count of attacked frames and a noise RNG seeded per episode, so the same seeds
 give the same attack whatever the batch size.
+
+A victim that carries its own processing (``jamrl.processing``: frame stack,
+frozen normalisation, transpose) is attacked where ``attack_at`` says:
+
+* ``"sensor"`` (the default): the timing reads the victim's preferences on the
+  view of the clean reading; the noise lands on the sensor reading, the victim
+  sees the view of the jammed reading, and the jammed reading is what its
+  processing keeps, so a frame jammed at t stays in a 4-stack until t + 3;
+* ``"observation"``: the noise lands on the processed observation the policy
+  reads, and the processing keeps the clean reading (nothing persists).
+
+Without processing both are the same: the reading is the observation.
 """
 
 from __future__ import annotations
@@ -11,15 +23,20 @@ from __future__ import annotations
 import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple, SupportsFloat
+from typing import Any, Literal, NamedTuple, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
 from jamrl.errors import JamrlError, NonFiniteError, VictimError
 from jamrl.noise import NOISES, Noise, make_noise
+from jamrl.processing import Processing, processing_of
 from jamrl.timing import TIMINGS, BlackBoxView, EnvAccess, Timing, check_params, make_timing
 from jamrl.victims import TorchVictim, Victim, as_victim, check_compatible
+
+AttackAt = Literal["sensor", "observation"]
+ATTACK_AT = ("sensor", "observation")
+"""Where the noise lands: the sensor reading, or the victim's processed observation."""
 
 MAX_BUDGET = 10**9
 """The largest budget H: attacked frames per episode (no episode is longer)."""
@@ -39,12 +56,44 @@ def check_budget(budget: Any, what: str = "budget") -> None:
 
 
 class StepDecision(NamedTuple):
-    """What the attacker did to a batch of observations (a tuple: cheap to make each step)."""
+    """What the attacker did to a batch of observations (a tuple: cheap to make each step).
+
+    ``obs`` is what the policy reads (processed, for a victim with processing);
+    ``reading`` what the victim's processing received (the jammed reading, at
+    sensor level; the clean one, at observation level).
+    """
 
     obs: np.ndarray
     attacked: np.ndarray
     potential: np.ndarray
     prefs: np.ndarray | None
+    reading: np.ndarray | None = None
+
+
+def check_attack_at(attack_at: Any) -> None:
+    """``JamrlError`` unless ``attack_at`` is ``"sensor"`` or ``"observation"``."""
+    if attack_at not in ATTACK_AT:
+        raise JamrlError(f"attack_at must be 'sensor' or 'observation', got {attack_at!r}")
+
+
+@dataclass
+class _SensorVictim:
+    """A victim read through its processing on given rows: FGSM's view of a sensor reading."""
+
+    victim: Victim
+    processing: Processing
+    rows: np.ndarray
+
+    @property
+    def kind(self) -> Any:
+        return self.victim.kind
+
+    @property
+    def device(self) -> Any:
+        return getattr(self.victim, "device", None)
+
+    def torch_preferences(self, x: Any) -> Any:
+        return self.victim.torch_preferences(self.processing.torch_view(x, self.rows))
 
 
 def _any(mask: np.ndarray) -> bool:
@@ -78,6 +127,12 @@ class Attacker:
         horizon: the episode length T.
         budget: at most this many attacked frames per episode, for any timing.
         n_envs: number of environment rows.
+        attack_at: ``"sensor"`` or ``"observation"`` (module docstring); only a
+            victim with processing tells them apart.
+
+    ``observation_space`` is the environment's: for a victim with processing, its
+    sensor readings. Calling the attacker delivers each row's reading to the
+    victim's processing (``self.processing``, one state per row), once per step.
     """
 
     def __init__(
@@ -89,10 +144,19 @@ class Attacker:
         horizon: int,
         budget: int | None = None,
         n_envs: int = 1,
+        attack_at: AttackAt = "sensor",
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box):
             raise VictimError(f"jamrl attacks Box observations, not {observation_space}")
         check_budget(budget)
+        check_attack_at(attack_at)
+        template = processing_of(victim)
+        if template is not None and timing.needs_envs:
+            raise JamrlError(
+                f"timing {timing.name!r} simulates ahead on the environment and cannot "
+                "snapshot this victim's own processing (its frame stack or normalisation); "
+                "attack a victim without processing, or use another timing"
+            )
         if timing.needs_preferences and victim.kind == "continuous":
             raise VictimError(
                 f"timing {timing.name!r} reads per-action preferences, but this victim has "
@@ -104,7 +168,20 @@ class Attacker:
         d = int(space.n) if isinstance(space, gym.spaces.Discrete) else None
         timing.start(n_envs, d, victim.kind, horizon)
         self.victim, self.timing, self.noise = victim, timing, noise
+        self.attack_at: AttackAt = attack_at
+        self.processing = template.start(n_envs) if template is not None else None
         self.space: gym.spaces.Box = observation_space
+        self.axes: tuple[int, ...] | None = None
+        if self.processing is not None:
+            self.space = (
+                self.processing.sensor_space
+                if attack_at == "sensor"
+                else self.processing.observation_space
+            )
+            self.axes = self.processing.spatial_axes(attack_at)
+        self._noise_kw: dict[str, Any] = (
+            {"axes": self.axes} if self.noise.spatial and self.axes is not None else {}
+        )
         self.budget = budget
         self.counts = np.zeros(n_envs, int)
         self.horizon = horizon
@@ -113,6 +190,7 @@ class Attacker:
         self._rngs = [np.random.default_rng(0) for _ in range(n_envs)]
         self._seen_key, self._seen_actions = b"", np.zeros(0, int)
         self._obs = np.zeros((0, *observation_space.shape))
+        self._rows_cache: dict[int, np.ndarray] = {}
         self._check_prefs = not isinstance(victim, TorchVictim)  # a TorchVictim checks its own
 
     def params(self) -> dict[str, Any]:
@@ -120,8 +198,10 @@ class Attacker:
         return {**self.timing.params(), **self.noise.params(), "budget": self.budget}
 
     def reset(self, row: int, seed: int) -> None:
-        """Start a new episode on ``row``: counts to 0, timing and noise reseeded."""
+        """Start a new episode on ``row``: counts to 0, timing, noise and processing reset."""
         self.counts[row] = 0
+        if self.processing is not None:
+            self.processing.reset(np.array([row]))
         self.last_actions[row] = -1 if self.last_actions.ndim == 1 else 0.0
         ss = np.random.SeedSequence(seed).spawn(2)
         self.timing.reset(row, int(ss[0].generate_state(1)[0]))
@@ -152,27 +232,50 @@ class Attacker:
         follows, injects the very same noise.
         """
         rng = copy.deepcopy(self._rngs[row]) if self.noise.uses_rng else self._rngs[row]
-        return np.asarray(self.noise(obs[None], self.space, rng, self.victim))[0]
+        return np.asarray(self.noise(obs[None], self.space, rng, self.victim, **self._noise_kw))[0]
+
+    def _jam(self, x: np.ndarray, rows: np.ndarray, idx: np.ndarray, victim: Any) -> np.ndarray:
+        """``x`` with the noise on entries ``idx`` (rows ``rows[idx]``), each row its own RNG."""
+        out = x.copy()
+        kw = self._noise_kw
+        if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
+            for i in idx:
+                rng = self._rngs[int(rows[i])]
+                out[i : i + 1] = self.noise(
+                    x[i : i + 1], self.space, rng, victim(idx[i : i + 1]), **kw
+                )
+        else:
+            rng = self._rngs[int(rows[idx[0]])]
+            out[idx] = self.noise(x[idx], self.space, rng, victim(idx), **kw)
+        return out
 
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
-        """Decide and apply the attack for a batch of rows at their episode steps."""
+        """Decide and apply the attack for a batch of rows at their episode steps.
+
+        ``obs`` are the environment's observations (sensor readings, for a victim
+        with processing, which receives them here: call once per step).
+        """
+        proc = self.processing
         self._obs = obs
-        prefs = self.victim.preferences(obs) if self.timing.needs_preferences else None
+        clean = obs if proc is None else proc.view(obs, rows)
+        prefs = self.victim.preferences(clean) if self.timing.needs_preferences else None
         if prefs is not None and self._check_prefs and not np.isfinite(prefs).all():
             raise NonFiniteError("non-finite preferences from the victim: NaN or infinity")
         attacked, potential = self._decide(rows, steps, prefs)
-        out = obs
-        if _any(attacked):
-            out = obs.copy()
-            idx = np.flatnonzero(attacked)
-            if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
-                for i in idx:
-                    rng = self._rngs[int(rows[i])]
-                    out[i : i + 1] = self.noise(obs[i : i + 1], self.space, rng, self.victim)
-            else:
-                rng = self._rngs[int(rows[idx[0]])]
-                out[idx] = self.noise(obs[idx], self.space, rng, self.victim)
-        return StepDecision(out, attacked, potential, prefs)
+        if not _any(attacked):
+            if proc is not None:
+                proc.push(obs, rows)
+            return StepDecision(clean, attacked, potential, prefs, obs)
+        idx = np.flatnonzero(attacked)
+        if proc is None:
+            out = self._jam(obs, rows, idx, lambda _: self.victim)
+            return StepDecision(out, attacked, potential, prefs, out)
+        if self.attack_at == "observation":
+            out = self._jam(clean, rows, idx, lambda _: self.victim)
+            proc.push(obs, rows)
+            return StepDecision(out, attacked, potential, prefs, obs)
+        reading = self._jam(obs, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i]))
+        return StepDecision(proc.push(reading, rows), attacked, potential, prefs, reading)
 
     def _decide(
         self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None
@@ -336,11 +439,24 @@ class AttackSpec:
         return f"{self.timing_name}/{self.noise_name}{budget}{extra}"
 
     def build(
-        self, victim: Victim, env: gym.Env[Any, Any], n_envs: int = 1, horizon: int | None = None
+        self,
+        victim: Victim,
+        env: gym.Env[Any, Any],
+        n_envs: int = 1,
+        horizon: int | None = None,
+        attack_at: AttackAt = "sensor",
     ) -> Attacker:
         """A fresh ``Attacker`` for ``env`` (see ``build_attacker``)."""
         return build_attacker(
-            victim, env, self.timing, self.noise, self.budget, n_envs, horizon, **dict(self.params)
+            victim,
+            env,
+            self.timing,
+            self.noise,
+            self.budget,
+            n_envs,
+            horizon,
+            attack_at=attack_at,
+            **dict(self.params),
         )
 
 
@@ -360,14 +476,16 @@ def build_attacker(
     budget: int | None = None,
     n_envs: int = 1,
     horizon: int | None = None,
+    attack_at: AttackAt = "sensor",
     **params: Any,
 ) -> Attacker:
     """Make an ``Attacker`` for ``env`` from names or objects, checking the victim fits.
 
     ``params`` (``beta``, ``eps``, ``sigma``, ...) go to whichever of the timing
     and noise takes them; a parameter neither takes is a ``TypeError``. For
-    ``random``, ``budget`` is H.
+    ``random``, ``budget`` is H. ``attack_at``: see ``Attacker``.
     """
+    check_attack_at(attack_at)
     _check_name(timing, TIMINGS, "timing")
     _check_name(noise, NOISES, "noise")
     check_compatible(victim, env.observation_space, env.action_space)
@@ -377,7 +495,14 @@ def build_attacker(
     t = make_timing(timing, **tp) if isinstance(timing, str) else timing
     z = make_noise(noise, **np_) if isinstance(noise, str) else noise
     return Attacker(
-        victim, t, z, env.observation_space, episode_horizon(env, horizon), budget, n_envs
+        victim,
+        t,
+        z,
+        env.observation_space,
+        episode_horizon(env, horizon),
+        budget,
+        n_envs,
+        attack_at,
     )
 
 
@@ -389,6 +514,10 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
     ``victim_action`` (the victim's greedy action on the observation delivered,
     so a loop that drives the victim need not run it a second time).
 
+    For a victim with its own processing (``jamrl.processing``) the wrapper runs
+    it: the env gives sensor readings, the wrapper's observations are the
+    processed ones the victim's policy reads.
+
     Args:
         env: the environment.
         victim: the agent whose preferences time the attack: a ``Victim``, a
@@ -398,6 +527,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         noise: a noise name or object (``zero``, ``gaussian``, ``fgsm``, ...).
         budget: at most this many attacked frames per episode.
         horizon: the episode length T, if the env's spec has no step limit.
+        attack_at: ``"sensor"`` or ``"observation"`` (see ``Attacker``).
         **params: timing and noise parameters (``beta``, ``eps``, ``sigma``...).
 
     Example:
@@ -419,14 +549,19 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         noise: str | Noise = "zero",
         budget: int | None = None,
         horizon: int | None = None,
+        attack_at: AttackAt = "sensor",
         **params: Any,
     ) -> None:
         super().__init__(env)
         agent = as_victim(
             victim, observation_space=env.observation_space, action_space=env.action_space
         )
-        self.attacker = build_attacker(agent, env, timing, noise, budget, 1, horizon, **params)
+        self.attacker = build_attacker(
+            agent, env, timing, noise, budget, 1, horizon, attack_at=attack_at, **params
+        )
         self.attacker.bind_envs([env])
+        if self.attacker.processing is not None:
+            self.observation_space = self.attacker.processing.observation_space
         self._step = 0
         self._rows = np.zeros(1, int)
         self._seeds = np.random.SeedSequence()

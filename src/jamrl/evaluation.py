@@ -11,6 +11,12 @@ preferences are checked by the victim); a non-finite value, or an exception
 inside the env or the victim, stops the run with a ``RolloutError`` naming the
 env, the episode's seed and the step. An env with no step limit needs
 ``horizon``: every episode stops there.
+
+A victim with its own processing (``jamrl.processing``: frame stack, frozen
+normalisation, transpose) gets the env's sensor readings, processed per row; an
+env factory whose outermost wrappers are ``FrameStackObservation`` /
+``NormalizeObservation`` is split there (``jamrl.sensor.split_env``): those
+wrappers become the victim's processing and the env below is the sensor.
 """
 
 from __future__ import annotations
@@ -26,8 +32,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from jamrl.attack import Attacker, AttackSpec, episode_horizon
+from jamrl.attack import AttackAt, Attacker, AttackSpec, check_attack_at, episode_horizon
 from jamrl.errors import JamrlError, NonFiniteError, RolloutError
+from jamrl.processing import ProcessedVictim, Processing, processing_of
+from jamrl.sensor import split_env
 from jamrl.victims import Victim, as_victim, check_compatible
 
 EnvSource = str | Callable[[], gym.Env[Any, Any]]
@@ -159,10 +167,9 @@ def _maker(env: EnvSource, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env[A
         env_id = env
 
         def make() -> gym.Env[Any, Any]:
-            from jamrl.envs import register_scenarios
+            from jamrl.envs import make_env
 
-            register_scenarios()  # in worker processes too
-            return gym.make(env_id, **env_kwargs)
+            return make_env(env_id, **env_kwargs)  # registers the scenarios, in workers too
 
         return make
     return env
@@ -179,6 +186,7 @@ def evaluate(
     horizon: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    attack_at: AttackAt = "sensor",
 ) -> EvalResult:
     """Run ``episodes`` episodes of ``victim`` on ``env`` under ``attack``.
 
@@ -196,6 +204,9 @@ def evaluate(
             stops there. With a step limit in the spec, the spec's wins.
         env_kwargs: keyword arguments for ``gym.make``.
         progress: called with (episodes done, episodes) after each episode.
+        attack_at: for a victim with its own processing, where the noise lands:
+            ``"sensor"`` (the reading, kept by the victim's frame stack) or
+            ``"observation"`` (the processed observation; see ``jamrl.attack``).
 
     Example:
         >>> import torch
@@ -205,6 +216,7 @@ def evaluate(
         (2, True)
     """
     check_run(episodes, seed, n_envs)
+    check_attack_at(attack_at)
     if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int)):
         raise JamrlError(f"horizon must be a whole number of steps, got {horizon!r}")
     if horizon is not None and horizon < 1:
@@ -223,8 +235,14 @@ def evaluate(
         victim = as_victim(
             victim, observation_space=probe.observation_space, action_space=probe.action_space
         )
+        sensor, stages = split_env(probe)
+        if stages:  # the env's outer wrappers are the victim's own processing
+            victim = ProcessedVictim(victim, Processing(stages, sensor.observation_space))
+            probe, make = sensor, _sensor_maker(make)
         check_compatible(victim, probe.observation_space, probe.action_space)
-        attacker = attack.build(victim, probe, n, horizon) if attack is not None else None
+        attacker = (
+            attack.build(victim, probe, n, horizon, attack_at) if attack is not None else None
+        )
     except BaseException:
         probe.close()
         raise
@@ -253,8 +271,18 @@ def evaluate(
         seed=seed,
         params=attacker.params() if attacker is not None else {},
         label=attack.label if attack else CLEAN,
-        extra={"n_envs": n, "horizon": horizon_used},
+        extra={"n_envs": n, "horizon": horizon_used}
+        | ({"attack_at": attack_at} if processing_of(victim) is not None else {}),
     )
+
+
+def _sensor_maker(make: Callable[[], gym.Env[Any, Any]]) -> Callable[[], gym.Env[Any, Any]]:
+    """``make`` with the victim's own outer wrappers peeled off (``split_env``)."""
+
+    def sensor() -> gym.Env[Any, Any]:
+        return split_env(make())[0]
+
+    return sensor
 
 
 def env_name(env: Any) -> str:
@@ -408,14 +436,19 @@ def run_episodes(
     reward_zeros = np.zeros(n)
     if check_obs and not np.isfinite(obs).all():
         where.not_finite("observation", obs, at_reset=True)
+    proc: Processing | None = None  # the victim's own processing, when clean
     if attacker is not None:
         attacker.bind_envs(batch.envs)  # for a timing that simulates (oracle)
         for row in range(n):
             attacker.reset(row, _row_seed(seeds, row))
+    elif processing_of(victim) is not None:
+        proc = processing_of(victim).start(n)  # type: ignore[union-attr]
     next_episode, done_count = n, 0
     while done_count < episodes:
         try:
-            if attacker is None:
+            if proc is not None:
+                actions = victim.act(proc.push(obs, rows))
+            elif attacker is None:
                 actions = victim.act(obs)
             else:
                 actions, _ = attacker.act(obs, rows, step_of)
@@ -452,6 +485,8 @@ def run_episodes(
             fresh_seeds[row] = seed_of(int(episode_of[row]))
             if attacker is not None:
                 attacker.reset(row, _row_seed(seeds, int(episode_of[row])))
+            elif proc is not None:
+                proc.reset(np.array([row]))
             ret_of[row], step_of[row] = 0.0, 0
         if done_count < episodes:
             try:

@@ -6,7 +6,8 @@ space with its dtype and shape:
 
 * ``zero`` — T1, pulsed zero-out: ``noisy_s_t = 0``.
 * ``gaussian`` — T2, "sensor fusion": a Gaussian filter over an image's spatial
-  axes, or along a vector's feature axis.
+  axes only (never across stacked frames or channels), or along a vector's
+  feature axis.
 * ``fgsm`` — T3, Eq. (2): ``eps * sign(grad_x J(theta, x, y))`` with J the
   cross-entropy between the victim's action distribution and its own greedy
   action y; eps = 0.3 in the l-inf norm.
@@ -31,6 +32,7 @@ import torch
 from scipy import ndimage
 
 from jamrl.errors import JamrlError, VictimError
+from jamrl.processing import spatial_axes
 from jamrl.victims import Victim
 
 MAX_SIGMA = 1000.0
@@ -87,16 +89,28 @@ def _zero_frame(space: gym.spaces.Box) -> np.ndarray:
     return hit[1]
 
 
-def _is_image(space: gym.spaces.Box) -> bool:
-    return len(space.shape) == 3
+def _to_back(x: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
+    """A batch ``(n, *shape)`` with one sample's spatial ``axes`` moved last: ``(n, ..., H, W)``."""
+    return np.moveaxis(x, (1 + axes[0], 1 + axes[1]), (-2, -1))
+
+
+def _from_back(x: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
+    return np.moveaxis(x, (-2, -1), (1 + axes[0], 1 + axes[1]))
 
 
 class Noise(ABC):
-    """A noise pattern: a callable mapping a clean batch to a noisy one."""
+    """A noise pattern: a callable mapping a clean batch to a noisy one.
+
+    A ``spatial`` noise takes ``axes``, the spatial axes of one observation
+    (``(0, 1)`` for an (H, W, C) reading, ``(1, 2)`` for a (4, H, W) stack); the
+    attacker passes them from the victim's processing. Without them they are
+    guessed from the space (``jamrl.processing.spatial_axes``).
+    """
 
     name: ClassVar[str]
     needs_gradient: ClassVar[bool] = False
     uses_rng: ClassVar[bool] = False
+    spatial: ClassVar[bool] = False
 
     @classmethod
     def parameter_names(cls) -> tuple[str, ...]:
@@ -140,7 +154,9 @@ class ZeroNoise(Noise):
 class GaussianNoise(Noise):
     """T2, "sensor fusion": a Gaussian filter of width ``sigma``.
 
-    Images ``(H, W, C)`` are blurred over H and W; vectors along their features.
+    Images are blurred over their two spatial axes only (``axes``, or guessed:
+    H and W of ``(H, W, C)``, the last two of ``(C, H, W)`` or ``(n_stack, H, W)``);
+    vectors along their features.
 
     Example:
         >>> import gymnasium as gym, numpy as np
@@ -152,18 +168,19 @@ class GaussianNoise(Noise):
     """
 
     name: ClassVar[str] = "gaussian"
+    spatial: ClassVar[bool] = True
     sigma: float = 1.0
 
     def __post_init__(self) -> None:
         check_size("sigma", self.sigma, MAX_SIGMA)
 
-    def __call__(self, obs, space, rng, victim=None):
+    def __call__(self, obs, space, rng, victim=None, axes=None):
         x = obs.astype(np.float64)
-        if _is_image(space):  # (n, H, W, C): K_h @ X @ K_w^T per image and channel
-            h, w = space.shape[0], space.shape[1]
-            chw = np.moveaxis(x, -1, 1)
-            out = blur_matrix(h, self.sigma) @ chw @ blur_matrix(w, self.sigma).T
-            out = np.moveaxis(out, 1, -1)
+        axes = spatial_axes(space) if axes is None else tuple(axes)
+        if axes is not None:  # (n, ..., H, W): K_h @ X @ K_w^T per image and channel
+            h, w = space.shape[axes[0]], space.shape[axes[1]]
+            back = _to_back(x, axes)
+            out = _from_back(blur_matrix(h, self.sigma) @ back @ blur_matrix(w, self.sigma).T, axes)
         else:
             flat = x.reshape(len(x), -1)
             out = (flat @ blur_matrix(flat.shape[1], self.sigma).T).reshape(x.shape)
@@ -174,19 +191,24 @@ class GaussianNoise(Noise):
 class ShuffleNoise(Noise):
     """Algorithm 1, step 11: ``s_t <- shuffle(s_t)``, a random permutation.
 
-    Vectors have their entries permuted; images their pixels (channels kept).
+    Vectors have their entries permuted; images their pixels over the spatial
+    ``axes`` (channels and stacked frames kept together).
     """
 
     name: ClassVar[str] = "shuffle"
     uses_rng: ClassVar[bool] = True
+    spatial: ClassVar[bool] = True
 
-    def __call__(self, obs, space, rng, victim=None):
+    def __call__(self, obs, space, rng, victim=None, axes=None):
         n = len(obs)
-        if _is_image(space):
-            h, w, c = space.shape
-            flat = obs.reshape(n, h * w, c)
+        axes = spatial_axes(space) if axes is None else tuple(axes)
+        if axes is not None:  # pixels first: (n, H*W, rest)
+            front = np.moveaxis(obs, (1 + axes[0], 1 + axes[1]), (1, 2))
+            h, w = front.shape[1], front.shape[2]
+            flat = front.reshape(n, h * w, -1)
             perm = rng.permuted(np.tile(np.arange(h * w), (n, 1)), axis=1)
-            out = np.take_along_axis(flat, perm[:, :, None], axis=1).reshape(obs.shape)
+            out = np.take_along_axis(flat, perm[:, :, None], axis=1).reshape(front.shape)
+            out = np.moveaxis(out, (1, 2), (1 + axes[0], 1 + axes[1]))
         else:
             flat = obs.reshape(n, -1)
             out = rng.permuted(flat, axis=1).reshape(obs.shape)

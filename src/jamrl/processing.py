@@ -270,11 +270,11 @@ class Processing:
         (2, 4, 84, 84)
     """
 
-    def __init__(self, stages: Sequence[Stage], sensor_space: gym.spaces.Box) -> None:
+    def __init__(self, stages: Sequence[Stage], sensor_space: gym.Space[Any]) -> None:
         if not isinstance(sensor_space, gym.spaces.Box):
             raise VictimError(f"a victim's processing reads Box readings, not {sensor_space}")
         self.stages = list(stages)
-        self.sensor_space = sensor_space
+        self.sensor_space: gym.spaces.Box = sensor_space
         self.spaces = [sensor_space]
         for stage in self.stages:
             self.spaces.append(stage.out_space(self.spaces[-1]))

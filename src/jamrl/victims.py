@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from jamrl.errors import NonFiniteError, VictimError
+from jamrl.processing import ProcessedVictim, Processing, infer_processing, sensor_space
 from jamrl.types import PreferenceKind
 
 __all__ = [
@@ -215,7 +216,13 @@ class _SB3PolicyLogits(nn.Module):
 
 
 def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
-    """The environment-side space of an SB3 policy (channel-last for images)."""
+    """A guess at the environment-side space of an SB3 policy (channel-last for images).
+
+    Only a fallback for a model loaded with no environment in sight: a saved
+    ``(4, 84, 84)`` may come from ``VecTransposeImage`` over ``(84, 84, 4)`` or
+    from ``FrameStackObservation`` over ``(84, 84)``, and only the environment's
+    space tells them apart (``from_sb3(model, observation_space=...)``).
+    """
     shape = policy_space.shape or ()
     if isinstance(policy_space, gym.spaces.Box) and len(shape) == 3 and shape[0] in (1, 3, 4):
         c, h, w = shape
@@ -226,18 +233,41 @@ def _env_obs_space(policy_space: gym.Space[Any]) -> gym.Space[Any]:
     return policy_space
 
 
-def from_sb3(model: Any) -> Victim:
+def from_sb3(model: Any, observation_space: gym.Space[Any] | None = None) -> Victim:
     """Wrap a Stable-Baselines3 model as a victim.
 
     Discrete actions: DQN (Q-values), A2C, PPO and sb3-contrib's TRPO (log-probabilities).
     Continuous actions (SAC, TD3, DDPG, or an actor-critic on a Box): a
     ``ContinuousSB3Victim``, which acts but has no preferences.
+
+    ``observation_space`` is the environment's (its sensor readings). Equal to the
+    model's saved space, the victim reads it as it is; its channel-last transpose,
+    the victim transposes; otherwise the frame stack (and transpose) between the
+    two (``jamrl.processing.infer_processing``, e.g. ``(84, 84, 1)`` readings of
+    SB3's ``AtariWrapper`` -> stack 4 -> ``(4, 84, 84)``) becomes the victim's own
+    processing. None: the layout is guessed from the model alone.
     """
+    saved = model.observation_space
+    if observation_space is None or observation_space.shape == _env_obs_space(saved).shape:
+        return _sb3_victim(model, _env_obs_space(saved))
+    if observation_space.shape == saved.shape:
+        return _sb3_victim(model, saved)
+    stages = None
+    if isinstance(observation_space, gym.spaces.Box) and isinstance(saved, gym.spaces.Box):
+        stages = infer_processing(observation_space, saved)
+    if not stages:
+        raise VictimError(
+            f"the model reads observations of shape {saved.shape}, the environment gives "
+            f"{observation_space.shape}, and no frame stack or transpose maps one to the other"
+        )
+    return ProcessedVictim(_sb3_victim(model, saved), Processing(stages, observation_space))
+
+
+def _sb3_victim(model: Any, obs_space: gym.Space[Any]) -> Victim:
     from stable_baselines3 import A2C, DQN, PPO
 
     policy = model.policy
     policy.set_training_mode(False)
-    obs_space = _env_obs_space(model.observation_space)
     if not isinstance(model.action_space, gym.spaces.Discrete):
         if isinstance(model, (A2C, PPO)) or hasattr(policy, "_predict"):
             return ContinuousSB3Victim(model)
@@ -267,7 +297,8 @@ def as_victim(
     Args:
         x: the agent.
         kind: for a bare module, whether it outputs Q-values or logits.
-        observation_space: for a bare module, the observations it takes.
+        observation_space: for a bare module, the observations it takes; for an
+            SB3 model, the environment's (``from_sb3``).
         action_space: for a bare module, its ``Discrete`` action space.
     """
     try:
@@ -275,7 +306,7 @@ def as_victim(
     except ImportError:  # pragma: no cover - SB3 is a dependency
         BaseAlgorithm = ()  # type: ignore[assignment,misc]
     if isinstance(x, BaseAlgorithm):
-        return from_sb3(x)
+        return from_sb3(x, observation_space)
     if isinstance(x, nn.Module):
         if observation_space is None or action_space is None:
             raise VictimError("a bare torch module needs observation_space and action_space")
@@ -291,8 +322,11 @@ def as_victim(
 def check_compatible(
     victim: Victim, env_obs_space: gym.Space[Any], env_act_space: gym.Space[Any]
 ) -> None:
-    """Raise ``VictimError`` unless the victim's spaces fit the environment's."""
-    v_shape, e_shape = victim.observation_space.shape, env_obs_space.shape
+    """Raise ``VictimError`` unless the victim's spaces fit the environment's.
+
+    A victim with its own processing takes the environment's sensor readings.
+    """
+    v_shape, e_shape = sensor_space(victim).shape, env_obs_space.shape
     if v_shape != e_shape:
         raise VictimError(
             f"victim expects observations of shape {v_shape}, the environment gives {e_shape}"

@@ -27,14 +27,13 @@ def first_line(doc: str | None) -> str:
 
 
 def make_env(env_id: str) -> Any:
-    """``gym.make(env_id)``, or a ``UsageError`` that says where the ids are listed."""
+    """``gym.make(env_id)`` (``atari:ID`` too), or a ``UsageError`` that says where ids are."""
     import gymnasium as gym
 
-    from jamrl.envs import register_scenarios
+    from jamrl.envs import make_env as make
 
-    register_scenarios()
     try:
-        return gym.make(env_id)
+        return make(env_id)
     except gym.error.Error as exc:
         raise UsageError(
             f"unknown environment {env_id!r} ({exc}); `jamrl list` shows jamrl's"
