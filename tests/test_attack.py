@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,8 +12,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from jamrl.attack import Attacker, AttackSpec, TimedAttack, build_attacker, episode_horizon
-from jamrl.noise import UniformNoise, ZeroNoise, make_noise
+from jamrl.errors import JamrlError
+from jamrl.evaluation import evaluate
+from jamrl.noise import FGSMNoise, UniformNoise, ZeroNoise, make_noise
+from jamrl.processing import FrameStack, ProcessedVictim, Processing, Transpose
 from jamrl.timing import Always, RandomJamming, lin_potential, make_timing
+from jamrl.timing.base import Timing
 from jamrl.victims import TorchVictim, VictimError, as_victim
 
 BOX = gym.spaces.Box(-1, 1, (4,), np.float32)
@@ -377,3 +383,196 @@ def test_a_custom_victim_with_nan_preferences_is_an_error_under_attack() -> None
     attacker = build_attacker(NaNVictim(), env, "lin", "zero")
     with pytest.raises(NonFiniteError, match="non-finite preferences"):
         attacker.act(np.zeros((1, 4), np.float32), np.zeros(1, int), np.zeros(1, int))
+
+
+# --- sensor-level attacks on a victim with its own processing ------------------------------
+
+
+class _Counter(gym.Env):
+    """Reading ``t + 1`` everywhere at step t (so a zeroed reading stands out); reward = action."""
+
+    observation_space = gym.spaces.Box(0, 1000, (3,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.full(3, 1.0, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full(3, self.t + 1.0, np.float32), float(action), False, False, {}
+
+
+def _stacked_counter(padding: str = "zero") -> gym.Env:
+    env = gym.wrappers.TimeLimit(_Counter(), 12)
+    return gym.wrappers.FrameStackObservation(env, 4, padding_type=padding)
+
+
+class _OnlyAt(Timing):
+    """Jam at episode step ``at`` only."""
+
+    name: ClassVar[str] = "only-at"
+
+    def __init__(self, at: int = 5) -> None:
+        self.at = at
+
+    def decide(self, rows, steps, prefs, view=None):
+        hit = np.asarray(steps) == self.at
+        return hit, hit.astype(float)
+
+
+class _Recorder:
+    """A victim that records every observation it is asked to act on (and acts 0)."""
+
+    kind = "q"
+    observation_space = gym.spaces.Box(0, 1000, (4, 3), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self) -> None:
+        self.seen: list[np.ndarray] = []
+
+    def act(self, obs):
+        self.seen.extend(np.array(o) for o in obs)
+        return np.zeros(len(obs), int)
+
+    def preferences(self, obs):
+        return np.zeros((len(obs), 2))
+
+    def torch_preferences(self, obs):
+        return torch.zeros(len(obs), 2)
+
+
+def test_a_jammed_sensor_frame_persists_in_the_stack_for_three_more_steps() -> None:
+    rec = _Recorder()
+    r = evaluate(rec, _stacked_counter, AttackSpec(_OnlyAt(5), "zero"), episodes=1, horizon=12)
+    assert r.attacks.tolist() == [1] and r.extra["attack_at"] == "sensor"
+    seen = rec.seen
+    assert len(seen) == 12
+    for k in range(4):  # the jammed reading of step 5 slides from the newest slot to the oldest
+        clean = np.array([5 + k - 3 + j + 1 for j in range(4)], float)
+        want = np.where(np.arange(4) == 3 - k, 0.0, clean)
+        np.testing.assert_array_equal(seen[5 + k][:, 0], want)
+        assert (seen[5 + k] == seen[5 + k][:, :1]).all()  # no noise leaks across the reading
+    np.testing.assert_array_equal(seen[9][:, 0], [7, 8, 9, 10])  # gone at t + 4
+    np.testing.assert_array_equal(seen[4][:, 0], [2, 3, 4, 5])  # clean before
+
+
+def test_an_observation_level_jam_does_not_persist() -> None:
+    rec = _Recorder()
+    r = evaluate(
+        rec,
+        _stacked_counter,
+        AttackSpec(_OnlyAt(5), "zero"),
+        episodes=1,
+        attack_at="observation",
+        horizon=12,
+    )
+    assert r.attacks.tolist() == [1] and r.extra["attack_at"] == "observation"
+    assert not rec.seen[5].any()  # the whole stack jammed for one step
+    np.testing.assert_array_equal(rec.seen[6][:, 0], [4, 5, 6, 7])  # clean again
+
+
+def test_a_jam_at_step_zero_is_what_reset_padding_repeats() -> None:
+    rec = _Recorder()
+    evaluate(
+        rec,
+        lambda: _stacked_counter("reset"),
+        AttackSpec(_OnlyAt(0), "zero"),
+        episodes=1,
+        horizon=12,
+    )
+    assert not rec.seen[0].any()  # FrameStackObservation pads with the reading it received
+    np.testing.assert_array_equal(rec.seen[1][:, 0], [0, 0, 0, 2])
+
+
+def _linear_stack_victim(seed: int = 0) -> TorchVictim:
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(12, 2))
+    return TorchVictim(
+        net, "q", gym.spaces.Box(0, 1000, (4, 3), np.float32), gym.spaces.Discrete(2)
+    )
+
+
+@pytest.mark.parametrize("attack_at", ["sensor", "observation"])
+def test_sensor_attacks_do_not_depend_on_n_envs(attack_at: str) -> None:
+    spec = AttackSpec("random", "uniform", budget=4, eps=50.0)
+    runs = [
+        evaluate(
+            _linear_stack_victim(),
+            _stacked_counter,
+            spec,
+            episodes=5,
+            n_envs=n,
+            horizon=12,
+            attack_at=attack_at,  # type: ignore[arg-type]
+        )
+        for n in (1, 3)
+    ]
+    assert runs[0].returns.tolist() == runs[1].returns.tolist()
+    assert runs[0].attacks.tolist() == runs[1].attacks.tolist() == [4] * 5
+
+
+def test_fgsm_at_the_sensor_stays_within_eps_in_sensor_units() -> None:
+    sensor = gym.spaces.Box(0, 255, (6, 5, 1), np.uint8)
+    proc = Processing([FrameStack(2), Transpose()], sensor)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(60, 3))
+    inner = TorchVictim(net, "q", proc.observation_space, gym.spaces.Discrete(3))
+    victim = ProcessedVictim(inner, proc)
+    att = Attacker(victim, Always(), FGSMNoise(eps=0.1), sensor, horizon=10, n_envs=2)
+    rows = np.arange(2)
+    for r in rows:
+        att.reset(int(r), int(r))
+    rng = np.random.default_rng(0)
+    first = rng.integers(50, 200, (2, 6, 5, 1), dtype=np.uint8)
+    d0 = att(first, rows, np.zeros(2, int))
+    second = rng.integers(50, 200, (2, 6, 5, 1), dtype=np.uint8)
+    d = att(second, rows, np.ones(2, int))
+    assert d.reading is not None and d.reading.dtype == np.uint8
+    delta = d.reading.astype(int) - second.astype(int)
+    assert np.abs(delta).max() <= round(0.1 * 255) and np.abs(delta).min() > 0
+    np.testing.assert_array_equal(d.obs[:, 1], d.reading[..., 0])  # the policy sees it newest
+    assert d0.reading is not None
+    np.testing.assert_array_equal(d.obs[:, 0], d0.reading[..., 0])  # step 0's jammed reading
+    grad_sign = np.sign(delta)  # FGSM's step follows the gradient through the stack
+    x = torch.as_tensor(second, dtype=torch.float32).requires_grad_(True)
+    with torch.enable_grad():
+        prefs = inner.torch_preferences(att.processing.torch_view(x, rows))  # type: ignore[union-attr]
+        loss = torch.nn.functional.cross_entropy(prefs, prefs.detach().argmax(-1), reduction="sum")
+        (g,) = torch.autograd.grad(loss, x)
+    free = (second > 25) & (second < 230)  # away from the clip at 0 and 255
+    np.testing.assert_array_equal(grad_sign[free], np.sign(g.numpy())[free])
+
+
+def test_a_simulating_timing_refuses_a_victim_with_processing() -> None:
+    proc = Processing([FrameStack(4, axis=None)], _Counter.observation_space)
+    victim = ProcessedVictim(_linear_stack_victim(), proc)
+    with pytest.raises(JamrlError, match="cannot snapshot this victim's own processing"):
+        evaluate(
+            victim, _stacked_counter_sensor, AttackSpec("oracle", "zero", budget=2), horizon=12
+        )
+
+
+def _stacked_counter_sensor() -> gym.Env:
+    return gym.wrappers.TimeLimit(_Counter(), 12)
+
+
+def test_timed_attack_runs_the_victims_processing() -> None:
+    proc = Processing([FrameStack(4, axis=None)], _Counter.observation_space)
+    victim = ProcessedVictim(_linear_stack_victim(), proc)
+    env = TimedAttack(_stacked_counter_sensor(), victim, _OnlyAt(1), "zero", horizon=12)
+    assert env.observation_space.shape == (4, 3)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(obs[:, 0], [0, 0, 0, 1])
+    obs, *_ = env.step(0)
+    np.testing.assert_array_equal(obs[:, 0], [0, 0, 1, 0])  # jammed at step 1
+    obs, *_ = env.step(0)
+    np.testing.assert_array_equal(obs[:, 0], [0, 1, 0, 3])
+
+
+def test_attack_at_must_be_sensor_or_observation() -> None:
+    with pytest.raises(JamrlError, match="attack_at"):
+        evaluate(
+            _Recorder(), _stacked_counter, AttackSpec(), episodes=1, attack_at="memory", horizon=12
+        )  # type: ignore[arg-type]
