@@ -190,8 +190,12 @@ def _pick_algo(path: Path, named: str) -> str:
     return named
 
 
-def load_victim(spec: str) -> Victim:
-    """Load a victim from a spec string (see the module docstring)."""
+def load_victim(spec: str, observation_space: gym.Space[Any] | None = None) -> Victim:
+    """Load a victim from a spec string (see the module docstring).
+
+    ``observation_space``: the environment's, for an SB3 file: its saved space is
+    fitted to it (``jamrl.victims.from_sb3``: frame stack and transpose inferred).
+    """
     parsed = parse_victim(spec)
     if parsed.kind in ("zoo", "entry"):
         if parsed.kind == "entry" and not (parsed.path and parsed.path.is_file()):
@@ -211,7 +215,7 @@ def load_victim(spec: str) -> Victim:
         model = cls.load(str(path), device="cpu")
     except Exception as exc:  # SB3 raises many kinds on a corrupt file
         raise VictimError(f"cannot load {path} as an SB3 {ALGO_NAMES[algo]} model: {exc}") from exc
-    return from_sb3(model)
+    return from_sb3(model, observation_space)
 
 
 def victim_fingerprint(spec: str) -> str | None:

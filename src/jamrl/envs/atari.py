@@ -52,15 +52,19 @@ def make_atari(env_id: str, **env_kwargs: Any) -> gym.Env[Any, Any]:
     if not isinstance(env.unwrapped, ale_py.AtariEnv):
         env.close()
         raise JamrlError(f"{env_id} is not an ALE game; atari: takes ids like PongNoFrameskip-v4")
-    if int((env.spec.kwargs if env.spec else {}).get("frameskip", 1)) != 1:
+    if int((env.spec.kwargs if env.spec else {}).get("frameskip", 1) or 1) != 1:
         env.close()
         raise JamrlError(
             f"{env_id} skips frames itself; AtariWrapper skips {FRAME_SKIP}: use the "
             "NoFrameskip-v4 id or pass frameskip=1"
         )
     wrapped = AtariWrapper(env, terminal_on_life_loss=False, clip_reward=False)
-    frames = (env.spec.kwargs if env.spec else {}).get("max_num_frames_per_episode")
-    steps = env.spec.max_episode_steps if env.spec else None
-    if steps is None and frames:
-        steps = -(-int(frames) // FRAME_SKIP)
-    return gym.wrappers.TimeLimit(wrapped, steps) if steps else wrapped
+    kwargs = env.spec.kwargs if env.spec else {}
+    limits = [
+        int(f)
+        for f in (kwargs.get("max_num_frames_per_episode"), env.spec and env.spec.max_episode_steps)
+        if f
+    ]  # both count emulator frames (frameskip 1)
+    if not limits:
+        return wrapped
+    return gym.wrappers.TimeLimit(wrapped, -(-min(limits) // FRAME_SKIP))
