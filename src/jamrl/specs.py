@@ -8,6 +8,10 @@ Victim specs:
 * ``ALGO:PATH`` (``dqn:``, ``ppo:``, ``a2c:``, ``sac:``, ``td3:``, ``ddpg:``; with
   sb3-contrib installed also ``qrdqn:``, ``trpo:``) — the same, the algorithm named;
   a name that contradicts the file is refused.
+* ``rlzoo:DIR`` (or ``rlzoo:DIR/MODEL.zip``) — an rl-zoo3 experiment folder: its
+  model, with the folder's ``VecNormalize`` statistics (frozen) and frame stack as
+  the victim's own processing; its env is the env spec ``rlzoo:DIR``
+  (``jamrl.envs.rlzoo``).
 
 Adversary specs: ``zoo:NAME`` or the prefix / ``.json`` / ``.safetensors`` that
 ``jamrl train-adversary --out PREFIX`` wrote.
@@ -35,6 +39,7 @@ import numpy as np
 
 from jamrl.errors import JamrlError, SpecError, VictimError
 from jamrl.manifest import Entry, read_entry, resolve
+from jamrl.processing import ProcessedVictim, Processing, processing_of
 from jamrl.timing.pepg import AdversaryPolicy, load_adversary
 from jamrl.victims import TorchVictim, Victim, from_sb3
 
@@ -75,7 +80,7 @@ class SpecKind:
     """What a victim spec names: ``zoo``, ``entry`` (a ``.json``) or ``sb3`` (a ``.zip``).
 
     Attributes:
-        kind: ``"zoo"``, ``"entry"`` or ``"sb3"``.
+        kind: ``"zoo"``, ``"entry"``, ``"sb3"`` or ``"rlzoo"`` (a folder).
         path: the manifest or model file (None for a zoo name that does not exist).
         algo: for ``sb3``, the algorithm named in the spec ("" when it is read from the file).
     """
@@ -97,6 +102,8 @@ def parse_victim(spec: str) -> SpecKind:
             return SpecKind("zoo", resolve(spec, "victim"))
         except JamrlError:
             return SpecKind("zoo", None)
+    if spec.startswith("rlzoo:"):
+        return SpecKind("rlzoo", Path(spec.removeprefix("rlzoo:")))
     if spec.endswith(".json"):
         return SpecKind("entry", Path(spec))
     algo, _, rest = spec.partition(":")
@@ -207,9 +214,31 @@ def load_victim(spec: str, observation_space: gym.Space[Any] | None = None) -> V
         return victim_from_entry(entry)
     path = parsed.path
     assert path is not None
+    if parsed.kind == "rlzoo":
+        return _load_rlzoo(path)
+    return _load_sb3(path, parsed.algo, observation_space)
+
+
+def _load_rlzoo(path: Path) -> Victim:
+    """An rl-zoo3 folder's model behind its own processing (``jamrl.envs.rlzoo``)."""
+    from jamrl.envs.rlzoo import build, read_folder
+
+    folder = read_folder(path)
+    env, stages = build(folder)
+    sensor = env.observation_space
+    env.close()
+    proc = Processing(stages, sensor)
+    inner = _load_sb3(folder.model, "", proc.observation_space)
+    more = processing_of(inner)
+    if more is not None:  # a stack the folder does not name (none in rl_zoo3's layout)
+        stages, inner = [*stages, *more.stages], inner.inner  # type: ignore[attr-defined]
+    return ProcessedVictim(inner, Processing(stages, sensor)) if stages else inner
+
+
+def _load_sb3(path: Path, named: str, observation_space: gym.Space[Any] | None) -> Victim:
     if not path.is_file():
         raise VictimError(f"victim file {str(path)!r} not found")
-    algo = _pick_algo(path, parsed.algo)
+    algo = _pick_algo(path, named)
     cls = _algo_class(algo)
     try:
         model = cls.load(str(path), device="cpu")
@@ -246,8 +275,14 @@ def adversary_fingerprint(spec: str | AdversaryPolicy) -> str | None:
 
 
 def entry_env(spec: str) -> str | None:
-    """The environment a zoo or ``.json`` victim's manifest names (None for SB3 files)."""
+    """The environment a zoo or ``.json`` victim's manifest names (None for SB3 files).
+
+    An ``rlzoo:DIR`` victim's env is ``rlzoo:DIR``: the folder rebuilds it.
+    """
     parsed = parse_victim(spec)
+    if parsed.kind == "rlzoo" and parsed.path is not None:
+        folder = parsed.path.parent if parsed.path.suffix == ".zip" else parsed.path
+        return f"rlzoo:{folder}"
     if parsed.kind == "sb3" or parsed.path is None or not parsed.path.is_file():
         return None
     try:
@@ -260,7 +295,9 @@ def entry_env(spec: str) -> str | None:
 def check_spec(spec: str) -> None:
     """``SpecError`` unless the victim spec points at something that exists."""
     parsed = parse_victim(spec)
-    if parsed.path is None or not parsed.path.is_file():
+    if parsed.path is None or not (
+        parsed.path.is_file() or (parsed.kind == "rlzoo" and parsed.path.is_dir())
+    ):
         raise SpecError(f"victim {spec!r} not found")
 
 

@@ -60,14 +60,16 @@ def attack(
         str,
         typer.Option(
             help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3, its algorithm read from "
-            "the file) or ALGO:PATH (dqn, ppo, a2c, sac, td3, ddpg...)."
+            "the file), ALGO:PATH (dqn, ppo, a2c, sac, td3, ddpg...) or rlzoo:DIR (an "
+            "rl-zoo3 experiment folder, with its env)."
         ),
     ],
     env: Annotated[
         str | None,
         typer.Option(
-            help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; optional for a zoo:NAME "
-            "or .json victim, which runs on its manifest's env."
+            help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; atari:ID for an ALE game "
+            "inside SB3's AtariWrapper (e.g. atari:PongNoFrameskip-v4); optional for a "
+            "zoo:NAME, .json or rlzoo:DIR victim, which runs on its own env."
         ),
     ] = None,
     timing: Annotated[str, typer.Option(help="When to strike: " + ", ".join(TIMINGS))] = "random",
@@ -123,6 +125,15 @@ def attack(
     adversary: Annotated[
         str | None, typer.Option(help="pepg's trained adversary: PATH or zoo:NAME.")
     ] = None,
+    attack_at: Annotated[
+        str,
+        typer.Option(
+            "--attack-at",
+            help="For a victim with its own frame stack / normalisation: jam the sensor "
+            "reading (default; a jammed frame stays in the stack) or the processed "
+            "observation the policy reads.",
+        ),
+    ] = "sensor",
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -150,6 +161,8 @@ def attack(
     }
     rate_given = {"--rate": rate, "--calibration-episodes": calibration_episodes}
     check_flags(timing, noise, {**given, **rate_given, "--adversary": adversary})
+    if attack_at not in ("sensor", "observation"):
+        raise UsageError(f"--attack-at must be sensor or observation, got {attack_at!r}")
     if rate is not None and beta is not None:
         raise UsageError("give --rate or --beta, not both: --rate calibrates beta")
     if rate is None and calibration_episodes is not None:
@@ -176,10 +189,11 @@ def attack(
         if env is None:
             raise UsageError(
                 f"give --env ENV_ID: victim {victim} has no manifest that names its env "
-                "(only zoo:NAME and .json victims do)"
+                "(only zoo:NAME, .json and rlzoo:DIR victims do)"
             )
     probe = make_env(env)
     limited = probe.spec is not None and probe.spec.max_episode_steps is not None
+    space = probe.observation_space
     probe.close()
     if not limited and horizon is None:
         raise UsageError(
@@ -187,7 +201,7 @@ def attack(
             "steps an episode may last"
         )
     if agent is None:
-        agent = load_victim(victim)
+        agent = load_victim(victim, observation_space=space)  # an SB3 file fits the env's
     check_provenance(env, victim, adversary, allow_env_mismatch)
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if adversary is not None:
@@ -227,6 +241,7 @@ def attack(
             n_envs=n_envs,
             horizon=horizon,
             progress=update,
+            attack_at=attack_at,  # type: ignore[arg-type]
         )
     row = {"env": env, "victim": victim, **result.to_dict()}
     if calibration is not None:

@@ -58,13 +58,26 @@ def make_atari(env_id: str, **env_kwargs: Any) -> gym.Env[Any, Any]:
             f"{env_id} skips frames itself; AtariWrapper skips {FRAME_SKIP}: use the "
             "NoFrameskip-v4 id or pass frameskip=1"
         )
-    wrapped = AtariWrapper(env, terminal_on_life_loss=False, clip_reward=False)
-    kwargs = env.spec.kwargs if env.spec else {}
+    return with_agent_step_limit(AtariWrapper(env, terminal_on_life_loss=False, clip_reward=False))
+
+
+def with_agent_step_limit(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+    """An ALE game inside a frame-skipping wrapper, with its frame limits in agent steps.
+
+    The ALE's ``max_num_frames_per_episode`` and a ``gym.make`` step limit both count
+    emulator frames; the ``TimeLimit`` added counts agent steps (frames / 4, rounded
+    up), so the ALE's own limit ends the episode first and the horizon is in agent
+    steps. Any other env comes back as it is.
+    """
+    spec = env.spec
+    kwargs = spec.kwargs if spec is not None else {}
+    if "game" not in kwargs or int(kwargs.get("frameskip", 1) or 1) != 1:
+        return env
     limits = [
         int(f)
-        for f in (kwargs.get("max_num_frames_per_episode"), env.spec and env.spec.max_episode_steps)
+        for f in (kwargs.get("max_num_frames_per_episode"), spec and spec.max_episode_steps)
         if f
-    ]  # both count emulator frames (frameskip 1)
+    ]
     if not limits:
-        return wrapped
-    return gym.wrappers.TimeLimit(wrapped, -(-min(limits) // FRAME_SKIP))
+        return env
+    return gym.wrappers.TimeLimit(env, -(-min(limits) // FRAME_SKIP))

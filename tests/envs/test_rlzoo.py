@@ -1,0 +1,133 @@
+"""rl-zoo3 folders: env and VecNormalize rebuilt by rl_zoo3, scores as ``evaluate_policy``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("rl_zoo3")
+from stable_baselines3 import PPO
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from jamrl.attack import AttackSpec
+from jamrl.cli import main
+from jamrl.envs.rlzoo import read_folder
+from jamrl.errors import VictimError
+from jamrl.evaluation import evaluate
+from jamrl.processing import FrozenNormalize, processing_of
+from jamrl.specs import entry_env, load_victim
+
+HYPERPARAMS = """\
+CartPole-v1:
+  n_envs: 2
+  n_timesteps: 2000
+  policy: MlpPolicy
+  normalize: true
+  n_steps: 64
+"""
+SEEDS = range(3)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory) -> Path:
+    """``python -m rl_zoo3.train --algo ppo --env CartPole-v1 -n 2000`` with normalize: true."""
+    from rl_zoo3.train import train
+
+    tmp = tmp_path_factory.mktemp("rlzoo")
+    (tmp / "hp.yml").write_text(HYPERPARAMS)
+    argv = ["rl_zoo3.train", "--algo", "ppo", "--env", "CartPole-v1", "-n", "2000"]
+    argv += ["-f", str(tmp / "logs"), "--eval-freq", "-1", "-conf", str(tmp / "hp.yml")]
+    argv += ["--seed", "0", "--log-interval", "-1", "--verbose", "0"]
+    old = sys.argv
+    sys.argv = argv
+    try:
+        train()
+    finally:
+        sys.argv = old
+    return tmp / "logs" / "ppo" / "CartPole-v1_1"
+
+
+def _evaluate_policy(folder: Path) -> list[tuple[float, int]]:
+    model = PPO.load(folder / "CartPole-v1.zip", device="cpu")
+    out = []
+    for seed in SEEDS:
+        venv = DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))])
+        venv = VecNormalize.load(str(folder / "CartPole-v1" / "vecnormalize.pkl"), venv)
+        venv.training, venv.norm_reward = False, False
+        venv.seed(seed)
+        r, n = evaluate_policy(
+            model, venv, n_eval_episodes=1, deterministic=True, return_episode_rewards=True
+        )
+        out.append((float(r[0]), int(n[0])))  # type: ignore[index]
+    return out
+
+
+def test_the_folder_is_read_as_rl_zoo3_saved_it(folder: Path) -> None:
+    f = read_folder(folder)
+    assert f.env_id == "CartPole-v1" and f.model == folder / "CartPole-v1.zip"
+    assert f.hyperparams["normalize"] is True
+    assert read_folder(folder / "CartPole-v1.zip").model == f.model
+    assert entry_env(f"rlzoo:{folder}") == f"rlzoo:{folder}"
+
+
+def test_vecnormalize_statistics_are_the_victims_frozen_processing(folder: Path) -> None:
+    victim = load_victim(f"rlzoo:{folder}")
+    proc = processing_of(victim)
+    assert proc is not None and len(proc.stages) == 1
+    stage = proc.stages[0]
+    assert isinstance(stage, FrozenNormalize)
+    saved = VecNormalize.load(
+        str(folder / "CartPole-v1" / "vecnormalize.pkl"),
+        DummyVecEnv([lambda: gym.make("CartPole-v1")]),
+    )
+    np.testing.assert_array_equal(stage.mean, saved.obs_rms.mean)
+    np.testing.assert_array_equal(stage.var, saved.obs_rms.var)
+    assert stage.clip == saved.clip_obs
+    assert not np.allclose(saved.obs_rms.var, 1)  # the statistics are real, not the identity
+
+
+def test_clean_runs_match_evaluate_policy_with_vecnormalize(folder: Path) -> None:
+    want = _evaluate_policy(folder)
+    victim = load_victim(f"rlzoo:{folder}")
+    runs = [evaluate(victim, f"rlzoo:{folder}", episodes=1, seed=s) for s in SEEDS]
+    assert [(float(r.returns[0]), int(r.lengths[0])) for r in runs] == want
+    model = PPO.load(folder / "CartPole-v1.zip", device="cpu")
+    raw = evaluate(model, "CartPole-v1", episodes=3)
+    assert raw.returns.tolist() != [w for w, _ in want]  # without its statistics it differs
+
+
+def test_normalised_runs_do_not_depend_on_n_envs(folder: Path) -> None:
+    victim = load_victim(f"rlzoo:{folder}")
+    spec = AttackSpec("random", "gaussian", budget=10)
+    one = evaluate(victim, f"rlzoo:{folder}", spec, episodes=4, n_envs=1)
+    two = evaluate(victim, f"rlzoo:{folder}", spec, episodes=4, n_envs=3)
+    assert one.returns.tolist() == two.returns.tolist()
+
+
+def test_the_cli_takes_the_folder_and_its_env(folder: Path, capsys) -> None:
+    args = ["attack", "--victim", f"rlzoo:{folder}", "--timing", "always", "--noise", "zero"]
+    with pytest.raises(SystemExit) as exc:
+        main([*args, "--episodes", "2", "--budget", "5", "--json"])
+    out = capsys.readouterr()
+    assert exc.value.code == 0, out.err
+    row = json.loads(out.out)
+    assert row["env"] == f"rlzoo:{folder}" and row["attack_at"] == "sensor"
+    assert row["attacks"] == [5, 5]
+
+
+def test_a_folder_without_config_or_model_is_one_clear_error(tmp_path: Path) -> None:
+    with pytest.raises(VictimError, match="not an rl-zoo3 experiment folder"):
+        read_folder(tmp_path)
+    (tmp_path / "CartPole-v1").mkdir()
+    (tmp_path / "CartPole-v1" / "config.yml").write_text("{}\n")
+    with pytest.raises(VictimError, match="holds no model"):
+        read_folder(tmp_path)
+    with pytest.raises(VictimError, match="not found"):
+        read_folder(tmp_path / "nothing")
