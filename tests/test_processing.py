@@ -168,10 +168,19 @@ def test_infer_processing_reads_the_stack_from_the_spaces() -> None:
     got = infer_processing(gym.spaces.Box(0, 255, (84, 84), u8), chw)
     assert got == [FrameStack(4, axis=None, padding="reset")]
     assert infer_processing(chw, chw) == []
-    assert infer_processing(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (12,))) == [
-        FrameStack(3, axis=-1)
+    vec = gym.spaces.Box(-1, 1, (4,))
+    assert infer_processing(vec, gym.spaces.Box(-1, 1, (2,))) is None  # never guessed
+    assert infer_processing(vec, gym.spaces.Box(-1, 1, (12,))) is None
+    assert infer_processing(vec, gym.spaces.Box(-1, 1, (3, 4))) is None
+    hwc = gym.spaces.Box(0, 255, (84, 84, 3), u8)
+    assert infer_processing(hwc, gym.spaces.Box(0, 255, (12, 84, 84), u8)) == [
+        FrameStack(4, axis=-1),
+        Transpose(),
     ]
-    assert infer_processing(gym.spaces.Box(-1, 1, (4,)), gym.spaces.Box(-1, 1, (7,))) is None
+    assert infer_processing(hwc, gym.spaces.Box(0, 255, (84, 84, 12), u8)) == [
+        FrameStack(4, axis=-1)
+    ]
+    assert infer_processing(hwc, gym.spaces.Box(0, 255, (80, 80, 12), u8)) is None
 
 
 def test_processed_victim_checks_the_shapes_and_reports_the_sensor_space() -> None:

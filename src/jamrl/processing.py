@@ -407,10 +407,11 @@ def infer_processing(sensor: gym.spaces.Box, policy: gym.spaces.Box) -> list[Sta
 
     * ``(H, W, C)`` -> ``(n*C, H, W)``: SB3 ``VecFrameStack`` (zeros) + ``VecTransposeImage``;
     * ``(H, W, C)`` -> ``(H, W, n*C)`` and ``(C, H, W)`` -> ``(n*C, H, W)``: ``VecFrameStack``;
-    * ``(*frame)`` -> ``(n, *frame)`` otherwise: ``FrameStackObservation`` (padding with
-      the first reading, its default);
-    * ``(k,)`` -> ``(n*k,)``: ``VecFrameStack`` on a vector.
+    * ``(H, W)`` (or any image) -> ``(n, H, W)``: ``FrameStackObservation`` (padding
+      with the first reading, its default).
 
+    Vectors are never guessed (``(2,)`` -> ``(4,)`` is more likely the wrong env than
+    a 2-stack): split ``FrameStackObservation`` off the env, or name the processing.
     None when none of these fits (the spaces are then left to disagree).
     """
     s, p = tuple(sensor.shape), tuple(policy.shape)
@@ -430,10 +431,6 @@ def infer_processing(sensor: gym.spaces.Box, policy: gym.spaces.Box) -> list[Sta
         n = times(s[0], p[0])
         if n and n > 1 and p[1:] == s[1:]:
             return [FrameStack(n, axis=0)]
-    if len(p) == len(s) + 1 and p[1:] == s and p[0] > 1:
+    if len(s) >= 2 and len(p) == len(s) + 1 and p[1:] == s and p[0] > 1:
         return [FrameStack(p[0], axis=None, padding="reset")]
-    if len(s) == 1 and len(p) == 1:
-        n = times(s[0], p[0])
-        if n and n > 1:
-            return [FrameStack(n, axis=-1)]
     return None

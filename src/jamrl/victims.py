@@ -245,7 +245,7 @@ def from_sb3(model: Any, observation_space: gym.Space[Any] | None = None) -> Vic
     the victim transposes; otherwise the frame stack (and transpose) between the
     two (``jamrl.processing.infer_processing``, e.g. ``(84, 84, 1)`` readings of
     SB3's ``AtariWrapper`` -> stack 4 -> ``(4, 84, 84)``) becomes the victim's own
-    processing. None: the layout is guessed from the model alone.
+    processing. None (or spaces nothing maps): the layout is guessed from the model.
     """
     saved = model.observation_space
     if observation_space is None or observation_space.shape == _env_obs_space(saved).shape:
@@ -255,11 +255,8 @@ def from_sb3(model: Any, observation_space: gym.Space[Any] | None = None) -> Vic
     stages = None
     if isinstance(observation_space, gym.spaces.Box) and isinstance(saved, gym.spaces.Box):
         stages = infer_processing(observation_space, saved)
-    if not stages:
-        raise VictimError(
-            f"the model reads observations of shape {saved.shape}, the environment gives "
-            f"{observation_space.shape}, and no frame stack or transpose maps one to the other"
-        )
+    if not stages:  # nothing maps one to the other: check_compatible says so
+        return _sb3_victim(model, _env_obs_space(saved))
     return ProcessedVictim(_sb3_victim(model, saved), Processing(stages, observation_space))
 
 

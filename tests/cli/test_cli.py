@@ -226,6 +226,14 @@ def corrupt_zip(tmp_path_factory) -> Path:
 ERRORS = {  # name: (extra arguments, a piece of the message)
     "unknown env": (["--env", "NoSuchEnv-v0"], "unknown environment"),
     "unknown namespaced env": (["--env", "jamrl/NoSuch-v0"], "unknown environment"),
+    "unknown atari env": (["--env", "atari:NoSuchNoFrameskip-v4"], "unknown Atari environment"),
+    "atari env with its own frame skip": (["--env", "atari:ALE/Pong-v5"], "skips frames itself"),
+    "a CartPole model on Atari frames": (
+        ["--env", "atari:PongNoFrameskip-v4"],
+        "victim expects observations of shape (4,), the environment gives (84, 84, 1)",
+    ),
+    "bad --attack-at": (["--attack-at", "memory"], "--attack-at must be sensor or observation"),
+    "missing rl-zoo3 folder": (["--victim", "rlzoo:/no/such/folder"], "not found"),
     "unknown timing": (["--timing", "bogus"], "unknown timing"),
     "unknown noise": (["--noise", "bogus"], "unknown noise"),
     "negative budget": (["--budget", "-1"], "--budget"),

@@ -228,6 +228,7 @@ def attack(
             params=params,
             n_envs=n_envs,
             horizon=horizon,
+            attack_at=attack_at,  # type: ignore[arg-type]
         )
         params.update(calibration.threshold)
     spec = AttackSpec(timing, noise, budget, params)

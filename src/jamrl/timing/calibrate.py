@@ -65,7 +65,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from jamrl.attack import AttackSpec, split_params
+from jamrl.attack import AttackAt, AttackSpec, split_params
 from jamrl.errors import JamrlError
 from jamrl.evaluation import EnvSource, evaluate
 from jamrl.timing import Timing, make_timing
@@ -305,6 +305,7 @@ def calibrate_beta(
     n_envs: int = 1,
     env_kwargs: dict[str, Any] | None = None,
     horizon: int | None = None,
+    attack_at: AttackAt = "sensor",
 ) -> Calibration:
     """The threshold at which ``timing`` attacks a fraction ``rate`` of the frames.
 
@@ -328,6 +329,8 @@ def calibrate_beta(
         n_envs: environments stepped together.
         env_kwargs: keyword arguments for ``gym.make``.
         horizon: the step cap of an env without a step limit (as ``evaluate``'s).
+        attack_at: where the noise lands, for a victim with its own processing
+            (as ``evaluate``'s).
 
     Example:
         >>> import torch
@@ -354,7 +357,7 @@ def calibrate_beta(
         spec = AttackSpec(recorder, noise, budget, np_)
         res = evaluate(
             victim, env, spec, episodes=n, seed=seed, n_envs=n_envs, env_kwargs=env_kwargs,
-            horizon=horizon,
+            horizon=horizon, attack_at=attack_at,
         )  # fmt: skip
         return res.attack_rate, [e for e in recorder.episodes if e]
 
