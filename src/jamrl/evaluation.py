@@ -167,7 +167,7 @@ def _maker(env: EnvSource, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env[A
         env_id = env
 
         def make() -> gym.Env[Any, Any]:
-            from jamrl.envs import make_env
+            from jamrl.envs.make import make_env
 
             return make_env(env_id, **env_kwargs)  # registers the scenarios, in workers too
 

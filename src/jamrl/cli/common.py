@@ -30,7 +30,7 @@ def make_env(env_id: str) -> Any:
     """``gym.make(env_id)`` (``atari:ID`` too), or a ``UsageError`` that says where ids are."""
     import gymnasium as gym
 
-    from jamrl.envs import make_env as make
+    from jamrl.envs.make import make_env as make
 
     try:
         return make(env_id)

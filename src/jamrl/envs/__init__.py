@@ -75,27 +75,6 @@ def register_scenarios() -> None:
             gym.register(s.env_id, entry_point=s.entry_point, max_episode_steps=s.max_episode_steps)
 
 
-def make_env(env_id: str, **kwargs: Any) -> gym.Env[Any, Any]:
-    """``gym.make(env_id, **kwargs)`` with jamrl's scenarios registered.
-
-    ``atari:ID`` is ``jamrl.envs.atari.make_atari(ID)`` (an ALE game inside SB3's
-    ``AtariWrapper``); ``rlzoo:DIR`` the sensor env of an rl-zoo3 experiment folder
-    (``jamrl.envs.rlzoo``).
-    """
-    if env_id.startswith("atari:"):
-        from jamrl.envs.atari import make_atari
-
-        return make_atari(env_id.removeprefix("atari:"), **kwargs)
-    if env_id.startswith("rlzoo:"):
-        from jamrl.envs.rlzoo import make_env as make_zoo_env
-
-        if kwargs:
-            raise TypeError("an rlzoo: env takes its keyword arguments from its folder")
-        return make_zoo_env(env_id.removeprefix("rlzoo:"))
-    register_scenarios()
-    return gym.make(env_id, **kwargs)
-
-
 def _load(path: str) -> Any:
     module, name = path.split(":")
     return getattr(importlib.import_module(module), name)

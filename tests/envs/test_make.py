@@ -1,0 +1,27 @@
+"""Env specs: Gymnasium ids, jamrl's scenarios, ``atari:ID`` and ``rlzoo:DIR``."""
+
+from __future__ import annotations
+
+import pytest
+
+from jamrl.envs.make import make_env
+from jamrl.errors import JamrlError
+
+
+def test_plain_ids_and_scenarios() -> None:
+    assert make_env("CartPole-v1").observation_space.shape == (4,)
+    assert make_env("jamrl/Banana-v0").observation_space.shape == (37,)
+
+
+def test_atari_prefix_is_an_ale_game_inside_atari_wrapper() -> None:
+    pytest.importorskip("ale_py")
+    env = make_env("atari:PongNoFrameskip-v4", max_episode_steps=400)
+    assert env.observation_space.shape == (84, 84, 1)
+    assert env.spec is not None and env.spec.max_episode_steps == 100
+
+
+def test_rlzoo_prefix_takes_no_keywords_and_needs_a_folder(tmp_path) -> None:
+    with pytest.raises(TypeError, match="from its folder"):
+        make_env(f"rlzoo:{tmp_path}", render_mode="rgb_array")
+    with pytest.raises(JamrlError, match="not an rl-zoo3 experiment folder"):
+        make_env(f"rlzoo:{tmp_path}")
