@@ -180,3 +180,45 @@ def test_a_module_whose_output_width_is_not_the_action_count_is_refused(width):
         TorchVictim(torch.nn.Linear(4, width), "q", space, gym.spaces.Discrete(2))
     with pytest.raises(VictimError, match="fails on one observation of shape"):
         TorchVictim(torch.nn.Linear(5, 2), "q", space, gym.spaces.Discrete(2))
+
+
+# --- an SB3 image model fitted to the environment's space -----------------------------------
+
+
+class _Frames(gym.Env):
+    """(4, 36, 36) uint8 frames: the shape of a Gymnasium FrameStackObservation(4) stack."""
+
+    observation_space = gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, True, False, {}
+
+
+@pytest.fixture(scope="module")
+def channel_first_model():
+    from stable_baselines3 import A2C
+
+    return A2C("CnnPolicy", _Frames(), seed=0, device="cpu")
+
+
+def test_a_saved_stack_is_read_against_the_env_not_guessed(channel_first_model) -> None:
+    from jamrl.processing import FrameStack, processing_of
+    from jamrl.victims import from_sb3
+
+    stack = gym.spaces.Box(0, 255, (4, 36, 36), np.uint8)
+    plain = from_sb3(channel_first_model, stack)  # a FrameStackObservation env: as it is
+    assert processing_of(plain) is None and plain.observation_space.shape == (4, 36, 36)
+    frames = from_sb3(channel_first_model, gym.spaces.Box(0, 255, (36, 36), np.uint8))
+    proc = processing_of(frames)
+    assert proc is not None and proc.stages == [FrameStack(4, axis=None, padding="reset")]
+    hwc = from_sb3(channel_first_model, gym.spaces.Box(0, 255, (36, 36, 4), np.uint8))
+    assert processing_of(hwc) is None and hwc.observation_space.shape == (36, 36, 4)
+    assert from_sb3(channel_first_model).observation_space.shape == (36, 36, 4)  # the old guess
+    x = np.random.default_rng(0).integers(0, 255, (2, 4, 36, 36), dtype=np.uint8)
+    np.testing.assert_allclose(
+        plain.preferences(x), hwc.preferences(np.moveaxis(x, 1, -1)), rtol=1e-5
+    )

@@ -25,3 +25,8 @@ def test_rlzoo_prefix_takes_no_keywords_and_needs_a_folder(tmp_path) -> None:
         make_env(f"rlzoo:{tmp_path}", render_mode="rgb_array")
     with pytest.raises(JamrlError, match="not an rl-zoo3 experiment folder"):
         make_env(f"rlzoo:{tmp_path}")
+
+
+def test_a_plain_ale_id_is_registered_on_demand() -> None:
+    pytest.importorskip("ale_py")
+    assert make_env("PongNoFrameskip-v4").observation_space.shape == (210, 160, 3)

@@ -27,4 +27,19 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env[Any, Any]:
             raise TypeError("an rlzoo: env takes its keyword arguments from its folder")
         return make_zoo_env(env_id.removeprefix("rlzoo:"))
     register_scenarios()
-    return gym.make(env_id, **kwargs)
+    try:
+        return gym.make(env_id, **kwargs)
+    except gym.error.NameNotFound:
+        if not _register_ale():
+            raise
+    return gym.make(env_id, **kwargs)  # an ALE id, raw frames (atari:ID for AtariWrapper's)
+
+
+def _register_ale() -> bool:
+    """Register the ALE games with Gymnasium if ale-py is installed; whether it is."""
+    try:
+        import ale_py
+    except ImportError:
+        return False
+    gym.register_envs(ale_py)
+    return True
