@@ -38,6 +38,12 @@ _PUBLIC: dict[str, tuple[str, str]] = {
     "as_victim": ("jamrl.victims", "as_victim"),
     "load_victim": ("jamrl.specs", "load_victim"),
     "Victim": ("jamrl.victims", "Victim"),
+    # a victim's own processing (frame stack, frozen normalisation, transpose)
+    "ProcessedVictim": ("jamrl.processing", "ProcessedVictim"),
+    "Processing": ("jamrl.processing", "Processing"),
+    "FrameStack": ("jamrl.processing", "FrameStack"),
+    "FrozenNormalize": ("jamrl.processing", "FrozenNormalize"),
+    "Transpose": ("jamrl.processing", "Transpose"),
     # timings
     "Never": ("jamrl.timing", "Never"),
     "Always": ("jamrl.timing", "Always"),
@@ -65,13 +71,18 @@ __all__ = [
     "AttackSpec",
     "Attacker",
     "EvalResult",
+    "FrameStack",
+    "FrozenNormalize",
     "Gaussian",
     "JamrlError",
     "Lin",
     "Never",
+    "ProcessedVictim",
+    "Processing",
     "Random",
     "Shuffle",
     "TimedAttack",
+    "Transpose",
     "Uniform",
     "Victim",
     "VictimError",
@@ -92,6 +103,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from jamrl.noise import ShuffleNoise as Shuffle
     from jamrl.noise import UniformNoise as Uniform
     from jamrl.noise import ZeroNoise as Zero
+    from jamrl.processing import FrameStack, FrozenNormalize, ProcessedVictim, Processing, Transpose
     from jamrl.specs import load_victim
     from jamrl.timing import WMA, Always, Lin, Never, load_adversary
     from jamrl.timing import PEPGTiming as PEPG

@@ -181,7 +181,7 @@ class FrameStack(Stage):
         return np.asarray(self._join(frames))
 
 
-@dataclass
+@dataclass(eq=False)
 class FrozenNormalize(Stage):
     """``clip((x - mean) / sqrt(var + epsilon), -clip, clip)`` as float32, statistics frozen.
 
