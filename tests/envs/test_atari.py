@@ -112,6 +112,8 @@ def test_gymnasium_atari_preprocessing_model_is_not_taken_for_channel_last(tmp_p
 
     want = _sb3_returns(model, make_venv)
     assert _jamrl_returns(model, stacked) == want  # the stack split off; lengths too
+    frames = _jamrl_returns(model, lambda: make_atari(GAME, "gymnasium", max_episode_steps=FRAMES))
+    assert frames == want  # atari-preprocessing:ID readings, the stack inferred
     sensor = gym.wrappers.AtariPreprocessing(gym.make(GAME, max_episode_steps=FRAMES))
     victim = load_victim(str(tmp_path / "gym.zip"), observation_space=sensor.observation_space)
     proc = processing_of(victim)

@@ -68,7 +68,8 @@ def attack(
         str | None,
         typer.Option(
             help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; atari:ID for an ALE game "
-            "inside SB3's AtariWrapper (e.g. atari:PongNoFrameskip-v4); optional for a "
+            "inside SB3's AtariWrapper (e.g. atari:PongNoFrameskip-v4), "
+            "atari-preprocessing:ID inside Gymnasium's AtariPreprocessing; optional for a "
             "zoo:NAME, .json or rlzoo:DIR victim, which runs on its own env."
         ),
     ] = None,

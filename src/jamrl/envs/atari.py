@@ -5,6 +5,9 @@ trained with ``make_atari_env`` + ``VecFrameStack`` sees *below* its frame
 stack: ``gym.make(ID)`` inside ``AtariWrapper`` (no-op reset, frame skip 4 with
 max-pooling, fire reset, 84x84 grayscale), one ``(84, 84, 1)`` uint8 reading a
 step. The frame stack and the transpose belong to the victim (``jamrl.processing``).
+``atari-preprocessing:ID`` is the same game inside Gymnasium's ``AtariPreprocessing``
+(its defaults: one ``(84, 84)`` uint8 frame a step, no channel axis), the sensor
+below a ``FrameStackObservation``.
 
 Evaluation settings, so that returns are those ``evaluate_policy`` reports
 (``Monitor``'s full-game, unclipped returns): ``terminal_on_life_loss=False`` (an
@@ -18,7 +21,7 @@ the ALE truncates at first, so the timings get a horizon in agent steps.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 
@@ -26,13 +29,20 @@ from jamrl.errors import JamrlError
 
 PREFIX = "atari:"
 """An env spec ``atari:ID`` is ``make_atari(ID)``."""
+GYM_PREFIX = "atari-preprocessing:"
+"""An env spec ``atari-preprocessing:ID`` is ``make_atari(ID, preprocessing="gymnasium")``."""
 
 FRAME_SKIP = 4
 """``AtariWrapper``'s frame skip: agent steps are this many emulator frames."""
 
 
-def make_atari(env_id: str, **env_kwargs: Any) -> gym.Env[Any, Any]:
+def make_atari(
+    env_id: str, preprocessing: Literal["sb3", "gymnasium"] = "sb3", **env_kwargs: Any
+) -> gym.Env[Any, Any]:
     """``AtariWrapper(gym.make(env_id))`` as evaluation needs it (module docstring).
+
+    ``preprocessing="gymnasium"``: ``AtariPreprocessing(gym.make(env_id))`` instead
+    (whole games and raw scores by its defaults).
 
     Example:
         >>> env = make_atari("PongNoFrameskip-v4")
@@ -52,12 +62,17 @@ def make_atari(env_id: str, **env_kwargs: Any) -> gym.Env[Any, Any]:
     if not isinstance(env.unwrapped, ale_py.AtariEnv):
         env.close()
         raise JamrlError(f"{env_id} is not an ALE game; atari: takes ids like PongNoFrameskip-v4")
+    if preprocessing not in ("sb3", "gymnasium"):
+        env.close()
+        raise JamrlError(f"preprocessing must be 'sb3' or 'gymnasium', got {preprocessing!r}")
     if int((env.spec.kwargs if env.spec else {}).get("frameskip", 1) or 1) != 1:
         env.close()
         raise JamrlError(
             f"{env_id} skips frames itself; AtariWrapper skips {FRAME_SKIP}: use the "
             "NoFrameskip-v4 id or pass frameskip=1"
         )
+    if preprocessing == "gymnasium":
+        return with_agent_step_limit(gym.wrappers.AtariPreprocessing(env))
     return with_agent_step_limit(AtariWrapper(env, terminal_on_life_loss=False, clip_reward=False))
 
 

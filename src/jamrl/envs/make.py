@@ -1,4 +1,4 @@
-"""Env specs to envs: a Gymnasium id, ``atari:ID`` or ``rlzoo:DIR``."""
+"""Env specs to envs: a Gymnasium id, ``atari:ID``, ``atari-preprocessing:ID`` or ``rlzoo:DIR``."""
 
 from __future__ import annotations
 
@@ -13,9 +13,14 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env[Any, Any]:
     """``gym.make(env_id, **kwargs)`` with jamrl's scenarios registered.
 
     ``atari:ID`` is ``jamrl.envs.atari.make_atari(ID)`` (an ALE game inside SB3's
-    ``AtariWrapper``); ``rlzoo:DIR`` the sensor env of an rl-zoo3 experiment folder
+    ``AtariWrapper``), ``atari-preprocessing:ID`` the game inside Gymnasium's
+    ``AtariPreprocessing``; ``rlzoo:DIR`` the sensor env of an rl-zoo3 experiment folder
     (``jamrl.envs.rlzoo``).
     """
+    if env_id.startswith("atari-preprocessing:"):
+        from jamrl.envs.atari import make_atari
+
+        return make_atari(env_id.removeprefix("atari-preprocessing:"), "gymnasium", **kwargs)
     if env_id.startswith("atari:"):
         from jamrl.envs.atari import make_atari
 
