@@ -385,10 +385,34 @@ def test_an_env_that_never_ends_stops_at_the_horizon(victim, spec, n_envs):
     assert r.extra["horizon"] == 7
 
 
-def test_a_step_limit_in_the_spec_wins_over_horizon(balancer):
+def test_a_horizon_given_wins_over_the_spec_and_the_spec_still_ends_longer_ones(balancer):
     limit = {"max_episode_steps": 9}
     r = evaluate(balancer, "CartPole-v1", episodes=2, horizon=3, env_kwargs=limit)
-    assert r.lengths.max() == 9
+    assert r.lengths.max() == 3 and r.extra["horizon"] is None  # clean: nothing plans over T
+    attacked = evaluate(
+        balancer, "CartPole-v1", AttackSpec("random", "zero", budget=2), episodes=2,
+        horizon=3, env_kwargs=limit,
+    )  # fmt: skip
+    assert attacked.extra["horizon"] == 3 and attacked.lengths.max() == 3
+    longer = evaluate(balancer, "CartPole-v1", episodes=2, horizon=50, env_kwargs=limit)
+    assert longer.lengths.max() == 9
+
+
+def test_a_spec_limit_counted_in_frames_is_warned_about():
+    from gymnasium.wrappers import MaxAndSkipObservation
+
+    from jamrl.envs.horizon import StepUnitWarning
+
+    def make():
+        return MaxAndSkipObservation(gym.make("CartPole-v1"), skip=4)
+
+    net = torch.nn.Linear(4, 2)
+    with pytest.warns(StepUnitWarning, match="125 agent steps"):
+        env = make()
+        victim = as_victim(
+            net, kind="q", observation_space=env.observation_space, action_space=env.action_space
+        )
+        evaluate(victim, make, episodes=1)
 
 
 @pytest.mark.parametrize(

@@ -104,11 +104,12 @@ def _any(mask: np.ndarray) -> bool:
 def episode_horizon(
     env: gym.Env[Any, Any] | gym.vector.VectorEnv, default: int | None = None
 ) -> int:
-    """The episode length T the timings plan over: the spec's step limit."""
+    """The episode length T the timings plan over: the horizon given (``default``, in agent
+    steps), else the spec's step limit."""
     spec = env.spec
-    horizon = spec.max_episode_steps if spec is not None else None
+    horizon = default
     if horizon is None:
-        horizon = default
+        horizon = spec.max_episode_steps if spec is not None else None
     if horizon is None:
         raise JamrlError(
             "the environment has no max_episode_steps; pass horizon=... (the episode length T)"

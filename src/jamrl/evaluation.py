@@ -33,6 +33,7 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from jamrl.attack import AttackAt, Attacker, AttackSpec, check_attack_at, episode_horizon
+from jamrl.envs.horizon import warn_step_units
 from jamrl.errors import JamrlError, NonFiniteError, RolloutError
 from jamrl.processing import ProcessedVictim, Processing, processing_of
 from jamrl.sensor import split_env
@@ -201,9 +202,11 @@ def evaluate(
         seed: the base seed.
         n_envs: environments stepped together (a vector env when > 1).
         vector_mode: ``sync`` steps them in this process, ``async`` in subprocesses.
-        horizon: the episode length T, needed when the env's spec has no
-            ``max_episode_steps``: the timings plan over it and every episode
-            stops there. With a step limit in the spec, the spec's wins.
+        horizon: the episode length T in agent steps: the timings plan over it and
+            every episode stops there. Needed when the env's spec has no
+            ``max_episode_steps``; given with one, it wins (the spec's limit still
+            ends an episode that reaches it first). A spec limit that counts frames
+            under frame skip is warned about (``jamrl.envs.horizon``).
         env_kwargs: keyword arguments for ``gym.make``.
         progress: called with (episodes done, episodes) after each episode.
         attack_at: for a victim with its own processing, where the noise lands:
@@ -232,6 +235,7 @@ def evaluate(
     name = env if isinstance(env, str) else env_name(probe)
     try:
         limit = probe.spec.max_episode_steps if probe.spec is not None else None
+        warn_step_units(probe, horizon)
         if limit is None and horizon is None:
             raise JamrlError(
                 f"{name} has no step limit (max_episode_steps): pass horizon=N "
@@ -261,8 +265,7 @@ def evaluate(
         batch = make_batch(make, n, vector_mode, name)
     batch.name = name
     try:
-        cap = horizon if limit is None else None
-        run = run_episodes(victim, batch, attacker, range(seed, seed + episodes), progress, cap)
+        run = run_episodes(victim, batch, attacker, range(seed, seed + episodes), progress, horizon)
     finally:
         batch.close()
     return EvalResult(

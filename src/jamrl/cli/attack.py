@@ -132,8 +132,8 @@ def attack(
     horizon: Annotated[
         int | None,
         typer.Option(
-            help="For an env with no step limit: every episode stops after this many steps "
-            "(and the timings plan over it)."
+            help="Episode length T in agent steps: every episode stops there and the "
+            "timings plan over it. Needed for an env with no step limit; wins over the spec's."
         ),
     ] = None,
     adversary: Annotated[
