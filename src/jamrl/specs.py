@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 
 from jamrl.errors import JamrlError, SpecError, VictimError
-from jamrl.manifest import Entry, read_entry, resolve
+from jamrl.manifest import Entry, read_entry, read_folder_manifest, resolve, zoo_folder
 from jamrl.processing import ProcessedVictim, Processing, processing_of
 from jamrl.timing.pepg import AdversaryPolicy, load_adversary
 from jamrl.victims import TorchVictim, Victim, from_sb3
@@ -99,6 +99,9 @@ def parse_victim(spec: str) -> SpecKind:
         SpecKind(kind='sb3', path=PosixPath('models/cartpole.zip'), algo='dqn')
     """
     if spec.startswith("zoo:"):
+        folder = zoo_folder(spec[4:])
+        if folder is not None:  # a shipped rl-zoo3 folder (zoo:pong-a2c)
+            return SpecKind("rlzoo", folder)
         try:
             return SpecKind("zoo", resolve(spec, "victim"))
         except JamrlError:
@@ -212,6 +215,12 @@ def load_victim(spec: str, observation_space: gym.Space[Any] | None = None) -> V
     path = parsed.path
     assert path is not None
     if parsed.kind == "rlzoo":
+        if spec.startswith("zoo:"):  # a shipped folder: its model's hash checked first
+            try:
+                meta = read_folder_manifest(spec[4:])
+            except JamrlError as exc:
+                raise VictimError(str(exc)) from exc
+            return _load_rlzoo(path / str(meta["model"]))
         return _load_rlzoo(path)
     return _load_sb3(path, parsed.algo, observation_space)
 
@@ -250,6 +259,11 @@ def victim_fingerprint(spec: str) -> str | None:
     For a zoo or ``.json`` entry the manifest's recorded hash; for a file its contents' hash.
     """
     parsed = parse_victim(spec)
+    if parsed.kind == "rlzoo" and spec.startswith("zoo:"):  # a shipped folder: its model's
+        try:
+            return str(read_folder_manifest(spec[4:])["sha256"])
+        except (JamrlError, OSError, ValueError, KeyError):
+            return None
     if parsed.path is None or not parsed.path.is_file():
         return None
     if parsed.kind in ("zoo", "entry"):

@@ -91,17 +91,26 @@ class QuantileSpend:
         self.seen[row] = []
 
     def gate(
-        self, rows: np.ndarray, steps: np.ndarray, c: np.ndarray, view: BlackBoxView
+        self,
+        rows: np.ndarray,
+        steps: np.ndarray,
+        c: np.ndarray,
+        view: BlackBoxView,
+        floor: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Which of ``rows`` may spend a frame now; records each row's potential."""
+        """Which of ``rows`` may spend a frame now; records each row's potential.
+
+        ``floor``: a share ``f`` below which a row's gate never closes (a rate's pace).
+        """
         out = np.zeros(len(rows), bool)
         remaining = view.remaining.tolist()
+        floors = [0.0] * len(rows) if floor is None else floor.tolist()
         for i, (row, step, ci) in enumerate(
             zip(rows.tolist(), steps.tolist(), c.tolist(), strict=True)
         ):
             seen = self.seen[row]
             n = len(seen)
-            f = remaining[i] / max(self.horizon - step, 1)
+            f = max(remaining[i] / max(self.horizon - step, 1), floors[i])
             if f >= 1.0:
                 out[i] = True
             elif f > 0.0:
@@ -210,15 +219,20 @@ class ThresholdTiming(Timing):
         frames to spend (fewer if the attacker's budget has less left), and never more
         than ``RATE_BURST`` frames ahead of ``R * t``: an episode the jamming ends early
         (Donkey off the track) has jammed about R of its frames, not a burst of 40%.
-        Frames saved up may be spent later in a burst.
+        Behind the pace by k frames, the gate's share is at least ``R * (1 + k)``, so an
+        episode far shorter than T (Pong's games against its 27,000-step cap) still
+        jams about R of its frames. Frames saved up may be spent later in a burst.
         """
         if self.rate is not None and view is not None:
             left = self._rate_left[rows]
             gate_view = dataclasses.replace(view, remaining=np.minimum(view.remaining, left))
             score = -self.last_gaps if self.last_gaps is not None else c
             spent = self._rate_frames - left
-            on_pace = spent + 1 <= self.rate * (steps + 1) + RATE_BURST
-            passed = attack & self._spend.gate(rows, steps, score, gate_view) & on_pace
+            pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
+            on_pace = spent + 1 <= pace + RATE_BURST
+            share = self.rate * (1.0 + np.maximum(pace - spent, 0.0))  # looser when behind
+            share = np.where(gate_view.remaining > 0, share, 0.0)  # nothing left: shut
+            passed = attack & self._spend.gate(rows, steps, score, gate_view, share) & on_pace
             self._rate_left[rows[passed]] -= 1
             return passed
         if self.spend == "quantile" and view is not None:

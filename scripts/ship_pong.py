@@ -1,0 +1,172 @@
+"""Ship the A2C Pong victim: an rl-zoo3 folder trained by ``python -m rl_zoo3.train``.
+
+    .venv/bin/python scripts/ship_pong.py RUN_DIR [--model rl_model_N_steps.zip]
+        [--episodes 30] [--seconds S] [--load TEXT]
+
+Copies the run's model (the optimizer state dropped: inference needs none) and its
+``PongNoFrameskip-v4/`` hyperparameters into ``src/jamrl/zoo/pong-a2c/``, writes the
+learning curve from the run's Monitor files, scores the victim clean through jamrl
+(``zoo:pong-a2c``: SB3's AtariWrapper per env, whole games, frame stack 4 as the
+victim's own processing) and checks the first seeds against SB3's ``evaluate_policy``
+on rl_zoo3's own env, then writes ``jamrl.json``: how it was made and its score.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import platform
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+OUT = Path(__file__).resolve().parents[1] / "src" / "jamrl" / "zoo" / "pong-a2c"
+ENV_ID = "PongNoFrameskip-v4"
+SEED = 10_000
+"""Clean episodes are seeded 10000 + i, as jamrl train's victims are."""
+
+
+def monitor_curve(run: Path) -> list[tuple[int, float, float]]:
+    """(agent steps so far, episode return, wall seconds) over the run's Monitor files."""
+    rows = []
+    for f in run.glob("*.monitor.csv"):
+        with open(f) as fh:
+            next(fh)
+            rows += [(float(r["t"]), float(r["r"]), int(r["l"])) for r in csv.DictReader(fh)]
+    rows.sort()
+    frames, out = 0, []
+    for t, r, frames_ep in rows:
+        frames += frames_ep
+        out.append((frames // 4, r, t))  # Monitor counts emulator frames; 4 a step
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--model", default=None)
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--seconds", type=float, required=True, help="training wall time")
+    ap.add_argument("--load", required=True, help="how loaded the machine was while training")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from stable_baselines3 import A2C
+
+    model_path = (
+        args.run / args.model
+        if args.model
+        else max(
+            args.run.glob("rl_model_*_steps.zip"),
+            key=lambda p: int(re.findall(r"\d+", p.name)[0]),
+        )
+    )
+    steps = int(re.findall(r"\d+", model_path.name)[0])
+    OUT.mkdir(parents=True, exist_ok=True)
+    model = A2C.load(str(model_path), device="cpu")
+    policy = model.policy
+    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=7e-4)  # no state
+    model.save(str(OUT / f"{ENV_ID}.zip"))
+    shutil.copytree(args.run / ENV_ID, OUT / ENV_ID, dirs_exist_ok=True)
+    curve = monitor_curve(args.run)
+    with open(OUT / "curve.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["agent_steps", "episode_return", "wall_seconds"])
+        w.writerows(curve)
+    plot(curve)
+
+    import jamrl
+    from jamrl.specs import entry_env, load_victim
+
+    spec = f"rlzoo:{OUT}"
+    victim = load_victim(spec)
+    clean = jamrl.evaluate(victim, entry_env(spec), None, episodes=args.episodes, seed=SEED,
+                           n_envs=4)  # fmt: skip
+    parity = [
+        [s, evaluate_policy_once(model, s), float(clean.returns[s - SEED])]
+        for s in (SEED, SEED + 1)
+    ]
+    meta = {
+        "kind": "victim",
+        "format": "rl-zoo3 folder",
+        "name": "pong-a2c",
+        "algo": "a2c",
+        "env": ENV_ID,
+        "model": f"{ENV_ID}.zip",
+        "sha256": hashlib.sha256((OUT / f"{ENV_ID}.zip").read_bytes()).hexdigest(),
+        "train": {
+            "command": (args.run / ENV_ID / "command.txt").read_text().strip()
+            if (args.run / ENV_ID / "command.txt").is_file()
+            else "",
+            "steps": steps,
+            "checkpoint": model_path.name,
+            "seconds": args.seconds,
+            "machine": f"{platform.machine()}, 2 cores, 1 torch thread, no GPU",
+            "load": args.load,
+            "hyperparameters": "rl_zoo3's a2c.yml 'atari' entry: 16 envs, AtariWrapper, "
+            "frame stack 4, CnnPolicy, RMSpropTFLike, ent_coef 0.01, vf_coef 0.25",
+            "episodes": len(curve),
+            "last_100_mean": float(np.mean([r for _, r, _ in curve[-100:]])) if curve else None,
+        },
+        "clean": {
+            "episodes": clean.episodes,
+            "seed": SEED,
+            "mean_return": clean.mean_return,
+            "std_return": clean.std_return,
+            "mean_length": float(clean.lengths.mean()),
+            "how": "jamrl.evaluate on rlzoo:<this folder>: whole games, raw score",
+        },
+        "evaluate_policy_parity": [
+            {"seed": s, "evaluate_policy": a, "jamrl": b} for s, a, b in parity
+        ],
+    }
+    (OUT / "jamrl.json").write_text(json.dumps(meta, indent=2) + "\n")
+    print(json.dumps(meta["clean"]), json.dumps(meta["evaluate_policy_parity"]))
+
+
+def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-def]
+    """SB3's ``evaluate_policy``, one episode on rl_zoo3's own test env for the folder."""
+    import contextlib
+    import copy
+    import io
+
+    from rl_zoo3.utils import create_test_env, get_saved_hyperparams
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    hp, stats = get_saved_hyperparams(str(OUT / ENV_ID), norm_reward=False, test_mode=True)
+    with contextlib.redirect_stdout(io.StringIO()):
+        venv = create_test_env(ENV_ID, n_envs=1, stats_path=stats, seed=seed, log_dir=None,
+                               should_render=False, hyperparams=copy.deepcopy(hp))  # fmt: skip
+    returns, _ = evaluate_policy(model, venv, n_eval_episodes=1, deterministic=True,
+                                 return_episode_rewards=True)  # fmt: skip
+    venv.close()
+    return float(returns[0])
+
+
+def plot(curve: list[tuple[int, float, float]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([c[0] for c in curve])
+    ret = np.array([c[1] for c in curve])
+    k = 20
+    smooth = np.convolve(ret, np.ones(k) / k, mode="valid") if len(ret) >= k else ret
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.plot(steps, ret, ".", ms=2, alpha=0.3, label="training episode")
+    ax.plot(steps[len(steps) - len(smooth) :], smooth, label=f"mean of {k}")
+    ax.set_xlabel("agent steps (4 frames each)")
+    ax.set_ylabel("game score")
+    ax.set_title("pong-a2c: A2C on PongNoFrameskip-v4 (rl_zoo3.train)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(OUT / "curve.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
