@@ -107,6 +107,12 @@ class A3CConfig:
             picks by the observation's rank.
         seed: worker ``i`` uses ``seed + i``; the shared model is initialised with ``seed``.
         start_method: ``torch.multiprocessing`` start method for the workers.
+        env_wrapper: optional ``env_wrapper(env, local_model, rank) -> env``, applied in
+            each worker to its environment with the worker's own local network (the
+            copy it acts with, synchronised from the shared one before every rollout);
+            it must pickle (a module-level function or a dataclass) under ``spawn``.
+            A wrapper whose ``info`` says ``attacked`` (``TimedAttack``) has its jammed
+            frames counted in :attr:`TrainingEpisode.jammed`.
     """
 
     env_id: str = "CartPole-v1"
@@ -127,6 +133,7 @@ class A3CConfig:
     torso: Torso = "auto"
     seed: int = 0
     start_method: Literal["spawn", "fork", "forkserver"] = "spawn"
+    env_wrapper: Callable[[gym.Env[Any, Any], ActorCritic, int], gym.Env[Any, Any]] | None = None
 
     def __post_init__(self) -> None:
         if self.total_steps < 1 or self.n_workers < 1 or self.n_steps < 1:
@@ -226,6 +233,10 @@ class TrainingEpisode(NamedTuple):
     length: int
     worker: int
     pid: int
+    jammed: int = 0
+    """Frames of the episode the agent acted on jammed (``info["attacked"]``; 0 unwrapped)."""
+    jam: str = ""
+    """The env's ``info["jam"]`` at the episode's end (which attack it ran), if any."""
 
 
 @dataclass(frozen=True)
@@ -360,17 +371,20 @@ def _worker(
         seed = config.seed + rank
         torch.manual_seed(seed)
         rng = np.random.default_rng(seed)
-        env = gym.make(env_spec, **config.env_kwargs)
-        env.action_space.seed(seed)
         local = ActorCritic.from_arch(shared.arch)
+        env = gym.make(env_spec, **config.env_kwargs)
+        if config.env_wrapper is not None:
+            env = config.env_wrapper(env, local, rank)
+        env.action_space.seed(seed)
         shared_params = list(shared.parameters())
         local_params = list(local.parameters())
-        obs, _ = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed)
+        obs_jammed = bool(info.get("attacked", False))
         importlib.import_module("torch._dynamo")  # optimizer.step imports it (~1 s): now
 
         ready.wait(timeout=300.0)  # start together, or the first worker eats T_max alone
         parent = os.getppid()
-        ep_return, ep_len, steps, updates = 0.0, 0, 0, 0
+        ep_return, ep_len, ep_jammed, steps, updates = 0.0, 0, 0, 0, 0
         out_of_steps = False
         while not out_of_steps:
             if os.getppid() != parent:  # the trainer died: stop rather than run orphaned
@@ -392,7 +406,9 @@ def _worker(
                     x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
                     probs = torch.softmax(local.logits(x)[0], dim=-1).numpy()
                 action = min(int(np.searchsorted(np.cumsum(probs), rng.random())), len(probs) - 1)
-                next_obs, reward, terminated, truncated, _ = env.step(action)
+                ep_jammed += obs_jammed
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                obs_jammed = bool(info.get("attacked", False))
                 batch_obs.append(np.array(obs))  # a copy: envs may reuse their buffers
                 batch_act.append(action)
                 batch_rew.append(float(reward))
@@ -402,8 +418,10 @@ def _worker(
                 ep_len += 1
                 obs = next_obs
                 if terminated or truncated:
-                    messages.put(("episode", rank, pid, global_step, ep_return, ep_len))
-                    ep_return, ep_len = 0.0, 0
+                    jam = str(info.get("jam", ""))
+                    episode = (global_step, ep_return, ep_len, ep_jammed, jam)
+                    messages.put(("episode", rank, pid, *episode))
+                    ep_return, ep_len, ep_jammed = 0.0, 0, 0
                     break
             if not batch_obs:
                 break
@@ -414,7 +432,8 @@ def _worker(
                     x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
                     bootstrap = float(local(x)[1][0])
             if terminated or truncated:
-                obs, _ = env.reset()
+                obs, info = env.reset()
+                obs_jammed = bool(info.get("attacked", False))
             returns = np.empty(len(batch_rew), dtype=np.float32)
             ret = bootstrap
             for i in reversed(range(len(batch_rew))):  # R ← r_i + γR
@@ -449,7 +468,9 @@ def _worker(
 
 
 def train_a3c(
-    config: A3CConfig, progress: Callable[[int, int], Any] | None = None
+    config: A3CConfig,
+    progress: Callable[[int, int], Any] | None = None,
+    init_state: dict[str, torch.Tensor] | None = None,
 ) -> tuple[ActorCritic, A3CCurve]:
     """Train an :class:`ActorCritic` with ``config.n_workers`` asynchronous workers.
 
@@ -461,6 +482,8 @@ def train_a3c(
         config: the run.
         progress: called in the parent as ``progress(steps_done, total_steps)``
             about 5 times a second while it waits, and once at the end.
+        init_state: start from these weights (an :class:`ActorCritic` state dict of
+            the same architecture) instead of a fresh initialisation.
 
     Returns:
         The trained shared model and the learning curve (an :class:`A3CCurve`,
@@ -481,6 +504,8 @@ def train_a3c(
         raise ValueError(f"A3C here needs Box observations; {config.env_id} has {obs_space}")
     torch.manual_seed(config.seed)
     model = ActorCritic(obs_space.shape, int(act_space.n), config.hidden, config.torso)
+    if init_state is not None:
+        model.load_state_dict(init_state)
     model.share_memory()
     optimizer = _make_optimizer(model, config)
 
@@ -521,7 +546,8 @@ def train_a3c(
             if msg is not None:
                 kind, rank, pid = msg[0], msg[1], msg[2]
                 if kind == "episode":
-                    rows.append(TrainingEpisode(msg[3], msg[4], msg[5], rank, pid))
+                    step, ret, length, jammed, jam = msg[3:8]
+                    rows.append(TrainingEpisode(step, ret, length, rank, pid, jammed, jam))
                 elif kind == "done":
                     pids[rank] = pid
                 else:

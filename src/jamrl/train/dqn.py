@@ -125,10 +125,18 @@ def train_dqn(
     steps: int | None = None,
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
+    wrap_env: Callable[[gym.Env[Any, Any]], gym.Env[Any, Any]] | None = None,
+    on_model: Callable[[Any], None] | None = None,
+    sb3_overrides: dict[str, Any] | None = None,
 ) -> tuple[torch.nn.Module, dict[str, Any], list[tuple[int, float]]]:
     """Train an SB3 DQN on ``env_id``; return (Q-module, architecture, learning curve).
 
     The curve holds ``(step, episode return)`` for every finished training episode.
+
+    Hooks (``jamrl.train.harden`` uses them): ``wrap_env`` wraps the training env
+    (inside SB3's ``Monitor``); ``on_model`` gets the SB3 model once it is built and
+    before it learns (to bind the network being trained, or load starting weights);
+    ``sb3_overrides`` replace the recipe's SB3 keywords.
     """
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
@@ -140,16 +148,19 @@ def train_dqn(
 
     recipe = recipe_for(env_id)
     total = steps if steps is not None else recipe.steps
-    env = Monitor(gym.make(env_id, **recipe.env_kwargs))
+    raw = gym.make(env_id, **recipe.env_kwargs)
+    env = Monitor(wrap_env(raw) if wrap_env is not None else raw)
     policy_kwargs: dict[str, Any] = {"net_arch": list(recipe.hidden)}
     if recipe.policy == "CnnPolicy":
         policy_kwargs = {
             "net_arch": [],
             "features_extractor_kwargs": {"features_dim": recipe.hidden[0]},
         }
-    sb3 = dict(recipe.sb3)
+    sb3 = {**recipe.sb3, **(sb3_overrides or {})}
     sb3["learning_starts"] = min(sb3.get("learning_starts", 100), max(total // 10, 1))
     model = DQN(recipe.policy, env, seed=seed, device="cpu", policy_kwargs=policy_kwargs, **sb3)
+    if on_model is not None:
+        on_model(model)
     if recipe.prefill_reference:
         prefill_with_reference(model, env_id, recipe.env_kwargs, recipe.prefill_reference, seed)
     curve: list[tuple[int, float]] = []
@@ -206,6 +217,15 @@ def prefill_with_reference(
             episode += 1
             obs, _ = env.reset(seed=seed + 1_000_000 + episode)
     env.close()
+
+
+def import_q_network(model: Any, state: dict[str, torch.Tensor]) -> None:
+    """Load a saved jamrl Q-network (``export_q_network``'s) into an SB3 DQN's online and
+    target networks; ``RuntimeError`` if the layers do not fit."""
+    q = model.q_net
+    target = q if len(model.observation_space.shape) == 3 else q.q_net
+    target.load_state_dict(state)
+    model.q_net_target.load_state_dict(q.state_dict())
 
 
 def export_q_network(model: Any) -> tuple[torch.nn.Module, dict[str, Any]]:

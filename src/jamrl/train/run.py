@@ -159,19 +159,7 @@ def train_victim(
     torch.set_num_threads(1)
     start = time.perf_counter()
     run = _train(env_id, algo, steps, seed, progress)
-    saved, acting, kind, arch, curve, total = (
-        run.saved,
-        run.acting,
-        run.kind,
-        run.arch,
-        run.curve,
-        run.steps,
-    )
     seconds = time.perf_counter() - start
-    scored_on = eval_env or env_id
-    victim = _victim(acting, kind, scored_on)
-    log(f"trained in {seconds:.0f} s; scoring {CLEAN_EPISODES} clean episodes on {scored_on}...")
-    clean = evaluate(victim, scored_on, None, episodes=CLEAN_EPISODES, seed=EVAL_SEED, n_envs=4)
     command = [
         "jamrl",
         "train",
@@ -180,12 +168,47 @@ def train_victim(
         "--algo",
         algo,
         "--steps",
-        str(total),
+        str(run.steps),
         "--seed",
         str(seed),
         "--out",
         str(out),
     ]
+    return write_victim(
+        out, run, env_id, algo, seed, seconds, command, _recipe(env_id, algo), eval_env, log
+    )
+
+
+def write_victim(
+    out: Path,
+    run: Trained,
+    env_id: str,
+    algo: str,
+    seed: int,
+    seconds: float,
+    command: list[str],
+    recipe: dict[str, Any],
+    eval_env: str | None = None,
+    log: Callable[[str], None] = print,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Score a finished run over 100 clean episodes and write it as a victim entry.
+
+    ``out.safetensors``, ``out.json``, ``out.curve.csv`` and ``out.curve.png``;
+    ``extra`` holds more top-level manifest keys (``jamrl harden``'s ``harden`` block).
+    """
+    saved, acting, kind, arch, curve, total = (
+        run.saved,
+        run.acting,
+        run.kind,
+        run.arch,
+        run.curve,
+        run.steps,
+    )
+    scored_on = eval_env or env_id
+    victim = _victim(acting, kind, scored_on)
+    log(f"trained in {seconds:.0f} s; scoring {CLEAN_EPISODES} clean episodes on {scored_on}...")
+    clean = evaluate(victim, scored_on, None, episodes=CLEAN_EPISODES, seed=EVAL_SEED, n_envs=4)
     meta: dict[str, Any] = {
         "kind": "victim",
         "env": scored_on,
@@ -201,7 +224,7 @@ def train_victim(
             "machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)",
             "episodes": len(curve),
             "last_100_mean": float(np.mean([r for _, r in curve[-100:]])) if curve else None,
-            "recipe": _recipe(env_id, algo),
+            "recipe": recipe,
         },
         "clean": {
             "episodes": clean.episodes,
@@ -210,6 +233,7 @@ def train_victim(
             "std_return": clean.std_return,
         },
         "probe": probe(scored_on, victim, PROBE_SEEDS),
+        **(extra or {}),
     }
     write_entry(out, saved.state_dict(), meta)
     steps_, returns = (list(c) for c in zip(*curve, strict=True)) if curve else ([], [])
