@@ -18,7 +18,7 @@ from typing import Annotated, Any
 import typer
 
 import jamrl
-from jamrl.cli import attack, catalog, common, demo, experiments, train
+from jamrl.cli import attack, catalog, common, demo, experiments, harden, train
 from jamrl.cli.common import UsageError, console
 from jamrl.errors import JamrlError, JamrlWarning
 
@@ -57,6 +57,7 @@ app.command("envs")(catalog.envs)
 app.command("zoo")(catalog.zoo)
 app.command("train")(train.train)
 app.command("train-adversary")(train.train_adversary)
+app.command("harden")(harden.harden)
 app.command("demo")(demo.demo)
 app.command("reproduce")(experiments.reproduce)
 app.command("sweep")(experiments.sweep)

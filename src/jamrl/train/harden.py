@@ -474,7 +474,7 @@ def expected_arch(env_id: str, algo: str) -> dict[str, Any]:
     from jamrl.train.a3c import A3CConfig
 
     recipe_kwargs = dict(A3C_RECIPES.get(env_id, {}))
-    config = A3CConfig(env_id=env_id, n_workers=1, **recipe_kwargs)
+    config = A3CConfig(env_id=env_id, **{**recipe_kwargs, "n_workers": 1})
     env = gym.make(env_id, **config.env_kwargs)
     space, n = env.observation_space, int(env.action_space.n)  # type: ignore[attr-defined]
     env.close()

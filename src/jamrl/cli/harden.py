@@ -1,0 +1,118 @@
+"""``jamrl harden``: train a DQN or A3C victim with timed jamming during training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from jamrl.cli.attack import check_flags
+from jamrl.cli.common import UsageError, check_out_prefix, console, err, make_env
+from jamrl.cli.progress import progress_bar
+from jamrl.cli.train import ENTRY_FILES, MAX_TRAIN_SEED
+from jamrl.noise import NOISES
+
+HARDEN_FLAGS = {"--beta": "beta", "--eps": "eps", "--sigma": "sigma"}
+"""Single-spec flags and the timing or noise parameter each one sets."""
+
+
+def harden(
+    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. jamrl/Banana-v0.")],
+    out: Annotated[
+        Path, typer.Option(help="Path prefix: writes OUT.safetensors, .json, .curve.csv/.png.")
+    ],
+    algo: Annotated[
+        str, typer.Option(help="dqn (Stable-Baselines3) or a3c (jamrl's own).")
+    ] = "dqn",
+    from_: Annotated[
+        str | None,
+        typer.Option(
+            "--from",
+            help="Fine-tune this victim (zoo:NAME or a jamrl train PREFIX.json) instead of "
+            "training from scratch; same algorithm and architecture.",
+        ),
+    ] = None,
+    timing: Annotated[
+        str | None,
+        typer.Option(help="When to jam during training: random, lin, wma, pepg, always."),
+    ] = None,
+    noise: Annotated[str, typer.Option(help="What to inject: " + ", ".join(NOISES))] = "zero",
+    rate: Annotated[
+        float | None,
+        typer.Option(help="lin / wma: jam round(R*T) frames of every episode, R in (0, 1)."),
+    ] = None,
+    budget: Annotated[
+        int | None, typer.Option(help="H: at most this many jammed frames per episode.")
+    ] = None,
+    beta: Annotated[float | None, typer.Option(help="lin / wma threshold.")] = None,
+    eps: Annotated[float | None, typer.Option(help="l-inf size of fgsm / uniform.")] = None,
+    sigma: Annotated[float | None, typer.Option(help="Width of the gaussian filter.")] = None,
+    adversary: Annotated[
+        str | None, typer.Option(help="pepg's trained adversary: PATH or zoo:NAME.")
+    ] = None,
+    mix: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="In place of --timing/--noise, repeatable: one spec per training episode, "
+            "drawn by weight: TIMING/NOISE[/H=N][/name=value...][:WEIGHT], or clean:WEIGHT "
+            "for a share of clean episodes (e.g. --mix lin/zero/rate=0.1:0.5 "
+            "--mix random/gaussian/H=40:0.3 --mix clean:0.2)."
+        ),
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option(help="Environment steps (default: the recipe's).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    lr: Annotated[
+        float | None, typer.Option(help="Learning rate in place of the recipe's.")
+    ] = None,
+) -> None:
+    """Train a DQN or A3C victim under timed jamming (adversarial training), write a zoo entry."""
+    from jamrl.train.harden import JamMix, harden_victim, load_start, make_spec
+    from jamrl.train.run import ALGOS
+
+    if algo not in ALGOS:
+        raise UsageError(f"unknown algorithm {algo!r}; choose one of: {', '.join(ALGOS)}")
+    if steps is not None and steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {steps}")
+    if not 0 <= seed <= MAX_TRAIN_SEED:
+        raise UsageError(f"--seed must be in [0, {MAX_TRAIN_SEED}], got {seed}")
+    if lr is not None and not lr >= 0:
+        raise UsageError(f"--lr must be >= 0, got {lr}")
+    given: dict[str, object] = {"--beta": beta, "--eps": eps, "--sigma": sigma, "--rate": rate}
+    single: dict[str, object] = {**given, "--budget": budget, "--adversary": adversary}
+    if mix:
+        if timing is not None or any(v is not None for v in single.values()):
+            raise UsageError(
+                "give --mix or --timing/--noise with their flags, not both: a --mix item "
+                "carries its own parameters (lin/zero/rate=0.1:0.5)"
+            )
+        jam = JamMix.parse(mix)
+    else:
+        if timing is None:
+            raise UsageError("give --timing (and --noise), or one or more --mix specs")
+        check_flags(timing, noise, single)
+        if budget is not None and budget < 0:
+            raise UsageError(f"--budget must be >= 0 jammed frames per episode, got {budget}")
+        params: dict[str, object] = {
+            HARDEN_FLAGS[f]: v for f, v in given.items() if f in HARDEN_FLAGS and v is not None
+        }
+        if rate is not None:
+            params["rate"] = rate
+        if adversary is not None:
+            params["adversary"] = adversary
+        jam = JamMix.single(make_spec(timing, noise, budget, params, f"--timing {timing}"))
+    check_out_prefix(out, ENTRY_FILES)
+    make_env(env).close()
+    start = load_start(from_) if from_ is not None else None
+    with progress_bar(f"harden {algo}", unit="steps") as update:
+        meta = harden_victim(
+            env, algo, out, jam, start, steps, seed, lr, progress=update, log=err.print
+        )
+    c, h = meta["clean"], meta["harden"]
+    console.print(
+        f"{out.name}: clean return {c['mean_return']:.2f} ± {c['std_return']:.2f} over "
+        f"{c['episodes']} episodes; trained {h['steps']} steps with "
+        f"{100 * h['applied']['rate']:.1f}% of frames jammed ({h['seconds']:.0f} s)"
+    )
