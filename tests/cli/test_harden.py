@@ -27,8 +27,8 @@ def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
 @pytest.mark.parametrize("algo", ["dqn", "a3c"])
 def test_harden_runs_end_to_end(tmp_path: Path, algo: str, capsys) -> None:
     out = tmp_path / "hard"
-    argv = ["harden", "--env", "CartPole-v1", "--algo", algo, "--out", str(out),
-            "--timing", "wma", "--noise", "zero", "--rate", "0.2", "--steps", "400", "--seed", "2"]  # fmt: skip
+    argv = ["harden", "--env", "CartPole-v1", "--algo", algo, "--out", str(out), "--timing",
+            "wma", "--noise", "zero", "--rate", "0.2", "--steps", "400", "--seed", "2"]  # fmt: skip
     code, stdout, stderr = _run(argv, capsys)
     assert code == 0, stderr
     text = " ".join(stdout.split())  # rich wraps long lines
