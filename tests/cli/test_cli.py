@@ -610,3 +610,18 @@ def test_a_recurrent_ppo_file_is_refused_in_one_line(capsys, recurrent_ppo_cartp
         line = assert_one_error_line(code, err)
         assert line.startswith("error: RecurrentPPO is recurrent: each action depends on an LSTM")
         assert out == ""
+
+
+@pytest.mark.parametrize(
+    "command",
+    ["attack", "list", "envs", "zoo", "train", "train-adversary", "harden", "demo", "reproduce",
+     "sweep"],
+)  # fmt: skip
+def test_every_command_prints_its_help(capsys, command):
+    from jamrl.cli import app
+
+    names = {c.name for c in app.registered_commands}
+    assert command in names  # the list above keeps up with the app
+    code, out, err = run([command, "--help"], capsys)
+    assert code == 0, err
+    assert f"{command} [OPTIONS]" in " ".join(out.split()) and "error" not in err

@@ -316,4 +316,5 @@ def test_a_rate_holds_in_an_episode_far_shorter_than_its_horizon():
     qs = [[g, 0.0] for g in rng.uniform(0.0, 1.0, length)]
     timing = Lin(rate=0.05)
     (count,) = _play_rate(timing, [qs], horizon)
-    assert 0.04 * length <= count <= 0.05 * length + 1, count
+    # short of R by at most the R * RATE_WINDOW frames it may save: within 1.5 points
+    assert 0.035 * length <= count <= 0.05 * length + 1, count

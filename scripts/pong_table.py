@@ -1,0 +1,113 @@
+"""The Pong victim's timing table: every timing at about 5% of frames, per noise.
+
+    .venv/bin/python scripts/pong_table.py [--victim zoo:pong-a2c] [--episodes 10]
+        [--n-envs 4] [--out docs/results/pong.md]
+
+Rows: zero-out, gaussian filter, FGSM (eps 0.3 of the pixel range). Columns: the
+clean games, then random (H = 5% of the 27,000-step cap: jammed frames drawn
+uniformly, about 5% of a game's steps), lin and wma holding 5% of every game
+(``rate=0.05``) and always-attack. Each cell: the mean game score ± std over the
+episodes (seeds 0..N-1, the same games for every column), the attack rate, and a 95%
+BCa bootstrap interval on the paired difference against the clean game of the same
+seed. Noise lands on the sensor (one 84x84 frame), so a jam stays in the victim's
+4-frame stack for three more steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+import jamrl
+from jamrl.attack import episode_horizon
+from jamrl.envs.make import make_env
+from jamrl.experiments.damage_curves import paired_interval
+from jamrl.specs import entry_env, load_victim
+
+NOISES = ("zero", "gaussian", "fgsm")
+
+
+def attacks(horizon: int) -> list[tuple[str, jamrl.AttackSpec]]:
+    budget = round(0.05 * horizon)
+    return [
+        ("random, H = 5% of T", jamrl.AttackSpec("random", "zero", budget=budget)),
+        ("lin, 5% a game", jamrl.AttackSpec("lin", "zero", rate=0.05)),
+        ("wma, 5% a game", jamrl.AttackSpec("wma", "zero", rate=0.05)),
+        ("always", jamrl.AttackSpec("always", "zero")),
+    ]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--victim", default="zoo:pong-a2c")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--n-envs", type=int, default=4)
+    ap.add_argument("--out", type=Path, default=Path("docs/results/pong.md"))
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    env = entry_env(args.victim) or "PongNoFrameskip-v4"
+    victim = load_victim(args.victim)
+    start, load0 = time.perf_counter(), os.getloadavg()
+    run = dict(episodes=args.episodes, seed=0, n_envs=args.n_envs)
+    clean = jamrl.evaluate(victim, env, None, **run)
+    probe = make_env(env)
+    horizon = episode_horizon(probe)  # the ALE's frame cap in agent steps: 27,000
+    probe.close()
+    cells: dict[str, dict[str, object]] = {}
+    for noise in NOISES:
+        for name, spec in attacks(horizon):
+            spec = jamrl.AttackSpec(spec.timing, noise, spec.budget, spec.params)
+            r = jamrl.evaluate(victim, env, spec, **run)
+            low, high = paired_interval(r.returns - clean.returns)
+            cells[f"{noise}|{name}"] = {
+                "mean": r.mean_return, "std": r.std_return, "rate": r.attack_rate,
+                "diff": float((r.returns - clean.returns).mean()), "low": low, "high": high,
+                "seconds": r.seconds,
+            }  # fmt: skip
+            print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
+    seconds = time.perf_counter() - start
+    names = [n for n, _ in attacks(horizon)]
+    lines = [
+        f"## {args.victim}: Pong timing table ({args.episodes} games a cell)",
+        "",
+        f"Clean: {clean.mean_return:.2f} ± {clean.std_return:.2f} over {clean.episodes} games "
+        f"(seeds 0–{args.episodes - 1}), {clean.lengths.mean():.0f} agent steps a game. Each "
+        "cell: score mean ± std, attack rate, and the paired difference against the clean "
+        "game of the same seed with its 95% BCa bootstrap interval. Sensor-level jamming "
+        "(one 84×84 frame; the victim's 4-frame stack keeps it).",
+        "",
+        "| noise | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for noise in NOISES:
+        row = []
+        for name in names:
+            c = cells[f"{noise}|{name}"]
+            row.append(
+                f"{c['mean']:.2f} ± {c['std']:.2f}, {100 * float(c['rate']):.1f}%, "  # type: ignore[arg-type]
+                f"Δ {c['diff']:+.2f} [{c['low']:+.2f}, {c['high']:+.2f}]"
+            )
+        lines.append(f"| {noise} | " + " | ".join(row) + " |")
+    lines += [
+        "",
+        f"Made by `scripts/pong_table.py --episodes {args.episodes} --n-envs {args.n_envs}` in "
+        f"{seconds / 60:.1f} min on {platform.machine()}, 2 cores, 1 torch thread, load "
+        f"average {load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end.",
+        "",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    args.out.with_suffix(".json").write_text(
+        json.dumps({"clean": clean.to_dict(), "cells": cells, "seconds": seconds}) + "\n"
+    )
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
