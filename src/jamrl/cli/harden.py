@@ -55,8 +55,8 @@ def harden(
         list[str] | None,
         typer.Option(
             help="In place of --timing/--noise, repeatable: one spec per training episode, "
-            "drawn by weight: TIMING/NOISE, then optional /H=N, /name=value and :WEIGHT, or clean:WEIGHT "
-            "for a share of clean episodes (e.g. --mix lin/zero/rate=0.1:0.5 "
+            "drawn by weight: TIMING/NOISE, then optional /H=N, /name=value and :WEIGHT, "
+            "or clean:WEIGHT for a share of clean episodes (e.g. --mix lin/zero/rate=0.1:0.5 "
             "--mix random/gaussian/H=40:0.3 --mix clean:0.2)."
         ),
     ] = None,
