@@ -15,7 +15,13 @@ frozen normalisation, transpose) is attacked where ``attack_at`` says:
 * ``"observation"``: the noise lands on the processed observation the policy
   reads, and the processing keeps the clean reading (nothing persists).
 
-Without processing both are the same: the reading is the observation.
+Without processing both are the same: the reading is the observation. A
+recurrent victim's LSTM state (``jamrl.recurrent``) is the last, ``memory``
+stage of its processing: it advances once per step on what the policy read, the
+jammed observation at either level, so a jam persists in its memory.
+
+On a Dict observation space (flattened, ``jamrl.dict_obs``) the noise is applied
+key by key in each key's own space: every Box key, or only ``obs_key``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from typing import Any, Literal, NamedTuple, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
+from jamrl.dict_obs import Key, flatten_env, layout_of
 from jamrl.errors import JamrlError, NonFiniteError, VictimError
 from jamrl.noise import NOISES, Noise, make_noise
 from jamrl.processing import Processing, processing_of
@@ -78,11 +85,15 @@ def check_attack_at(attack_at: Any) -> None:
 
 @dataclass
 class _SensorVictim:
-    """A victim read through its processing on given rows: FGSM's view of a sensor reading."""
+    """A victim read through its processing on given rows: FGSM's view of a sensor reading.
+
+    ``start``: the stage the input enters at (the memory's, for an observation-level jam).
+    """
 
     victim: Victim
     processing: Processing
     rows: np.ndarray
+    start: int = 0
 
     @property
     def kind(self) -> Any:
@@ -93,7 +104,32 @@ class _SensorVictim:
         return getattr(self.victim, "device", None)
 
     def torch_preferences(self, x: Any) -> Any:
-        return self.victim.torch_preferences(self.processing.torch_view(x, self.rows))
+        return self.victim.torch_preferences(self.processing.torch_view(x, self.rows, self.start))
+
+
+@dataclass
+class _KeyVictim:
+    """FGSM's view of one Dict key: the other keys held at their clean readings."""
+
+    victim: Any
+    clean: np.ndarray
+    key: Key
+
+    @property
+    def kind(self) -> Any:
+        return self.victim.kind
+
+    @property
+    def device(self) -> Any:
+        return getattr(self.victim, "device", None)
+
+    def torch_preferences(self, x: Any) -> Any:
+        import torch
+
+        full = torch.as_tensor(self.clean, dtype=x.dtype, device=x.device)
+        k = self.key
+        parts = [full[:, : k.start], x.reshape(len(x), -1), full[:, k.stop :]]
+        return self.victim.torch_preferences(torch.cat(parts, dim=1))
 
 
 def _any(mask: np.ndarray) -> bool:
@@ -129,6 +165,8 @@ class Attacker:
         n_envs: number of environment rows.
         attack_at: ``"sensor"`` or ``"observation"`` (module docstring); only a
             victim with processing tells them apart.
+        keys: on a flattened Dict observation, the keys to jam (``jamrl.dict_obs``);
+            None jams the whole observation.
 
     ``observation_space`` is the environment's: for a victim with processing, its
     sensor readings. Calling the attacker delivers each row's reading to the
@@ -145,6 +183,7 @@ class Attacker:
         budget: int | None = None,
         n_envs: int = 1,
         attack_at: AttackAt = "sensor",
+        keys: Sequence[Key] | None = None,
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box):
             raise VictimError(f"jamrl attacks Box observations, not {observation_space}")
@@ -154,8 +193,8 @@ class Attacker:
         if template is not None and timing.needs_envs:
             raise JamrlError(
                 f"timing {timing.name!r} simulates ahead on the environment and cannot "
-                "snapshot this victim's own processing (its frame stack or normalisation); "
-                "attack a victim without processing, or use another timing"
+                "snapshot this victim's own processing (its frame stack, normalisation or "
+                "recurrent state); attack a victim without processing, or use another timing"
             )
         if timing.needs_preferences and victim.kind == "continuous":
             raise VictimError(
@@ -176,9 +215,15 @@ class Attacker:
             self.space = (
                 self.processing.sensor_space
                 if attack_at == "sensor"
-                else self.processing.observation_space
+                else self.processing.policy_space
             )
             self.axes = self.processing.spatial_axes(attack_at)
+        if keys is not None and self.processing is not None and self.processing.n_front:
+            raise VictimError(
+                "a victim on a Dict observation with its own frame stack or normalisation "
+                "cannot be attacked key by key; jamrl jams Dict keys of victims without one"
+            )
+        self.keys = list(keys) if keys is not None else None
         self._noise_kw: dict[str, Any] = (
             {"axes": self.axes} if self.noise.spatial and self.axes is not None else {}
         )
@@ -232,21 +277,32 @@ class Attacker:
         follows, injects the very same noise.
         """
         rng = copy.deepcopy(self._rngs[row]) if self.noise.uses_rng else self._rngs[row]
-        return np.asarray(self.noise(obs[None], self.space, rng, self.victim, **self._noise_kw))[0]
+        return np.asarray(self._noisy(obs[None], rng, self.victim))[0]
+
+    def _noisy(self, x: np.ndarray, rng: np.random.Generator, victim: Any) -> np.ndarray:
+        """The noise on a batch ``x``: whole, or key by key on a flattened Dict."""
+        if self.keys is None:
+            return self.noise(x, self.space, rng, victim, **self._noise_kw)
+        out = x.copy()
+        for key in self.keys:
+            space: gym.spaces.Box = key.space  # type: ignore[assignment]
+            kw = {"axes": key.axes} if self.noise.spatial and key.axes is not None else {}
+            sub = key.take(x).astype(space.dtype)
+            v = _KeyVictim(victim, x, key) if self.noise.needs_gradient else victim
+            noisy = self.noise(sub, space, rng, v, **kw)  # type: ignore[arg-type]
+            out[:, key.start : key.stop] = np.asarray(noisy).reshape(len(x), -1)
+        return out
 
     def _jam(self, x: np.ndarray, rows: np.ndarray, idx: np.ndarray, victim: Any) -> np.ndarray:
         """``x`` with the noise on entries ``idx`` (rows ``rows[idx]``), each row its own RNG."""
         out = x.copy()
-        kw = self._noise_kw
         if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
             for i in idx:
                 rng = self._rngs[int(rows[i])]
-                out[i : i + 1] = self.noise(
-                    x[i : i + 1], self.space, rng, victim(idx[i : i + 1]), **kw
-                )
+                out[i : i + 1] = self._noisy(x[i : i + 1], rng, victim(idx[i : i + 1]))
         else:
             rng = self._rngs[int(rows[idx[0]])]
-            out[idx] = self.noise(x[idx], self.space, rng, victim(idx), **kw)
+            out[idx] = self._noisy(x[idx], rng, victim(idx))
         return out
 
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
@@ -271,9 +327,12 @@ class Attacker:
             out = self._jam(obs, rows, idx, lambda _: self.victim)
             return StepDecision(out, attacked, potential, prefs, out)
         if self.attack_at == "observation":
-            out = self._jam(clean, rows, idx, lambda _: self.victim)
-            proc.push(obs, rows)
-            return StepDecision(out, attacked, potential, prefs, obs)
+            k = proc.n_front
+            seen = clean if not proc.has_memory else proc.view(obs, rows, stop=k)
+            jammed = self._jam(
+                seen, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i], start=k)
+            )
+            return StepDecision(proc.push(obs, rows, jammed), attacked, potential, prefs, obs)
         reading = self._jam(obs, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i]))
         return StepDecision(proc.push(reading, rows), attacked, potential, prefs, reading)
 
@@ -445,6 +504,7 @@ class AttackSpec:
         n_envs: int = 1,
         horizon: int | None = None,
         attack_at: AttackAt = "sensor",
+        obs_key: str | None = None,
     ) -> Attacker:
         """A fresh ``Attacker`` for ``env`` (see ``build_attacker``)."""
         return build_attacker(
@@ -456,6 +516,7 @@ class AttackSpec:
             n_envs,
             horizon,
             attack_at=attack_at,
+            obs_key=obs_key,
             **dict(self.params),
         )
 
@@ -477,15 +538,25 @@ def build_attacker(
     n_envs: int = 1,
     horizon: int | None = None,
     attack_at: AttackAt = "sensor",
+    obs_key: str | None = None,
     **params: Any,
 ) -> Attacker:
     """Make an ``Attacker`` for ``env`` from names or objects, checking the victim fits.
 
     ``params`` (``beta``, ``eps``, ``sigma``, ...) go to whichever of the timing
     and noise takes them; a parameter neither takes is a ``TypeError``. For
-    ``random``, ``budget`` is H. ``attack_at``: see ``Attacker``.
+    ``random``, ``budget`` is H. ``attack_at``: see ``Attacker``. On an env that
+    observes a flattened Dict (``jamrl.dict_obs``), ``obs_key`` names the one key
+    to jam (default: every Box key); elsewhere it is refused.
     """
     check_attack_at(attack_at)
+    layout = layout_of(env)
+    if obs_key is not None and layout is None:
+        raise JamrlError(
+            f"obs_key (--obs-key) applies to a Dict observation space; this environment "
+            f"observes {env.observation_space}"
+        )
+    keys = layout.targets(obs_key) if layout is not None else None
     _check_name(timing, TIMINGS, "timing")
     _check_name(noise, NOISES, "noise")
     check_compatible(victim, env.observation_space, env.action_space)
@@ -503,6 +574,7 @@ def build_attacker(
         budget,
         n_envs,
         attack_at,
+        keys,
     )
 
 
@@ -516,7 +588,9 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
 
     For a victim with its own processing (``jamrl.processing``) the wrapper runs
     it: the env gives sensor readings, the wrapper's observations are the
-    processed ones the victim's policy reads.
+    processed ones the victim's policy reads (for a recurrent victim, its LSTM's
+    output: ``victim_action`` is the action). On a Dict env the wrapper flattens
+    the readings to jam them key by key and hands back Dicts.
 
     Args:
         env: the environment.
@@ -528,6 +602,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         budget: at most this many attacked frames per episode.
         horizon: the episode length T, if the env's spec has no step limit.
         attack_at: ``"sensor"`` or ``"observation"`` (see ``Attacker``).
+        obs_key: on a Dict observation space, the one key to jam (default: every Box key).
         **params: timing and noise parameters (``beta``, ``eps``, ``sigma``...).
 
     Example:
@@ -550,18 +625,30 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         budget: int | None = None,
         horizon: int | None = None,
         attack_at: AttackAt = "sensor",
+        obs_key: str | None = None,
         **params: Any,
     ) -> None:
-        super().__init__(env)
-        agent = as_victim(
-            victim, observation_space=env.observation_space, action_space=env.action_space
-        )
+        space = env.observation_space
+        super().__init__(flatten_env(env))
+        agent = as_victim(victim, observation_space=space, action_space=env.action_space)
         self.attacker = build_attacker(
-            agent, env, timing, noise, budget, 1, horizon, attack_at=attack_at, **params
+            agent,
+            self.env,
+            timing,
+            noise,
+            budget,
+            1,
+            horizon,
+            attack_at=attack_at,
+            obs_key=obs_key,
+            **params,
         )
-        self.attacker.bind_envs([env])
+        self.attacker.bind_envs([self.env])
+        self._dict = space if isinstance(space, gym.spaces.Dict) else None
+        self.observation_space = space
         if self.attacker.processing is not None:
             self.observation_space = self.attacker.processing.observation_space
+            self._dict = None
         self._step = 0
         self._rows = np.zeros(1, int)
         self._seeds = np.random.SeedSequence()
@@ -578,6 +665,8 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
             "potential": float(d.potential[0]),
             "victim_action": actions[0],
         }
+        if self._dict is not None:
+            return gym.spaces.unflatten(self._dict, d.obs[0]), info
         return d.obs[0], info
 
     def reset(

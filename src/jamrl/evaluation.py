@@ -16,7 +16,8 @@ A victim with its own processing (``jamrl.processing``: frame stack, frozen
 normalisation, transpose) gets the env's sensor readings, processed per row; an
 env factory whose outermost wrappers are ``FrameStackObservation`` /
 ``NormalizeObservation`` is split there (``jamrl.sensor.split_env``): those
-wrappers become the victim's processing and the env below is the sensor.
+wrappers become the victim's processing and the env below is the sensor. A
+Dict observation space is flattened to one Box per row (``jamrl.dict_obs``).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from jamrl.attack import AttackAt, Attacker, AttackSpec, check_attack_at, episode_horizon
+from jamrl.dict_obs import flatten_env
 from jamrl.errors import JamrlError, NonFiniteError, RolloutError
 from jamrl.processing import ProcessedVictim, Processing, processing_of
 from jamrl.sensor import split_env
@@ -187,6 +189,7 @@ def evaluate(
     env_kwargs: dict[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
     attack_at: AttackAt = "sensor",
+    obs_key: str | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes of ``victim`` on ``env`` under ``attack``.
 
@@ -209,6 +212,8 @@ def evaluate(
         attack_at: for a victim with its own processing, where the noise lands:
             ``"sensor"`` (the reading, kept by the victim's frame stack) or
             ``"observation"`` (the processed observation; see ``jamrl.attack``).
+        obs_key: on a Dict observation space, the one key to jam (default: every
+            Box key; ``jamrl.dict_obs``); refused on other spaces.
 
     Example:
         >>> import torch
@@ -244,9 +249,15 @@ def evaluate(
         if stages:  # the env's outer wrappers are the victim's own processing
             victim = ProcessedVictim(victim, Processing(stages, sensor.observation_space))
             probe, make = sensor, _sensor_maker(make)
+        if isinstance(probe.observation_space, gym.spaces.Dict):  # one flat Box per row
+            probe, make = flatten_env(probe), _flat_maker(make)
+        if obs_key is not None and attack is None:
+            raise JamrlError("obs_key names the Dict key to attack; a clean run takes none")
         check_compatible(victim, probe.observation_space, probe.action_space)
         attacker = (
-            attack.build(victim, probe, n, horizon, attack_at) if attack is not None else None
+            attack.build(victim, probe, n, horizon, attack_at, obs_key)
+            if attack is not None
+            else None
         )
     except BaseException:
         probe.close()
@@ -288,6 +299,15 @@ def _sensor_maker(make: Callable[[], gym.Env[Any, Any]]) -> Callable[[], gym.Env
         return split_env(make())[0]
 
     return sensor
+
+
+def _flat_maker(make: Callable[[], gym.Env[Any, Any]]) -> Callable[[], gym.Env[Any, Any]]:
+    """``make`` with its Dict observations flattened (``jamrl.dict_obs``)."""
+
+    def flat() -> gym.Env[Any, Any]:
+        return flatten_env(make())
+
+    return flat
 
 
 def env_name(env: Any) -> str:

@@ -28,7 +28,7 @@ import copy
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -57,7 +57,15 @@ Padding = Literal["zero", "reset"]
 
 
 class Stage(ABC):
-    """One step of a victim's processing; stateful stages keep one state per row."""
+    """One step of a victim's processing; stateful stages keep one state per row.
+
+    A ``memory`` stage (a recurrent policy's LSTM, ``jamrl.recurrent``) is part of
+    the policy, not of its observation: it comes last in a chain, and the
+    observation the policy reads (where ``attack_at="observation"`` jams) is the
+    input of the first memory stage.
+    """
+
+    memory: ClassVar[bool] = False
 
     def out_space(self, space: gym.spaces.Box) -> gym.spaces.Box:
         """The space of this stage's output for inputs from ``space``."""
@@ -274,15 +282,26 @@ class Processing:
         if not isinstance(sensor_space, gym.spaces.Box):
             raise VictimError(f"a victim's processing reads Box readings, not {sensor_space}")
         self.stages = list(stages)
+        kinds = [s.memory for s in self.stages]
+        if kinds != sorted(kinds):
+            raise VictimError("a memory stage (a recurrent policy's state) must come last")
+        self.n_front = kinds.count(False)
         self.sensor_space: gym.spaces.Box = sensor_space
         self.spaces = [sensor_space]
         for stage in self.stages:
             self.spaces.append(stage.out_space(self.spaces[-1]))
         self.observation_space: gym.spaces.Box = self.spaces[-1]
+        self.policy_space: gym.spaces.Box = self.spaces[self.n_front]
+        """The observation the policy reads: the input of its memory, if it has one."""
         self.n = 0
 
     def __repr__(self) -> str:
         return f"Processing({self.stages!r}, sensor shape {tuple(self.sensor_space.shape)})"
+
+    @property
+    def has_memory(self) -> bool:
+        """Whether the chain ends in a memory stage (a recurrent policy's state)."""
+        return self.n_front < len(self.stages)
 
     def start(self, n: int) -> Processing:
         """A fresh copy of the chain with the state of ``n`` rows (every row at reset)."""
@@ -298,33 +317,47 @@ class Processing:
         for stage in self.stages:
             stage.reset(rows)
 
-    def view(self, readings: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """The observations ``rows`` would see if ``readings`` arrived now (no state change)."""
+    def view(
+        self, readings: np.ndarray, rows: np.ndarray, start: int = 0, stop: int | None = None
+    ) -> np.ndarray:
+        """The observations ``rows`` would see if ``readings`` arrived now (no state change).
+
+        ``start`` / ``stop`` run only ``stages[start:stop]`` (``readings`` then
+        come from ``spaces[start]``).
+        """
         x = readings
-        for stage in self.stages:
+        for stage in self.stages[start:stop]:
             x = stage.view(x, rows)
         return x
 
-    def torch_view(self, readings: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
+    def torch_view(self, readings: torch.Tensor, rows: np.ndarray, start: int = 0) -> torch.Tensor:
         """``view`` of a float batch of readings, differentiable."""
         x = readings
-        for stage in self.stages:
+        for stage in self.stages[start:]:
             x = stage.torch_view(x, rows)
         return x
 
-    def push(self, readings: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Deliver the readings ``rows`` really received; their observations."""
+    def push(
+        self, readings: np.ndarray, rows: np.ndarray, policy_obs: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Deliver the readings ``rows`` really received; their observations.
+
+        ``policy_obs``: what the policy read instead of its processed readings (an
+        observation-level jam): the memory stages take it, the others the readings.
+        """
         x = readings
-        for stage in self.stages:
+        for i, stage in enumerate(self.stages):
+            if i == self.n_front and policy_obs is not None:
+                x = policy_obs
             x = stage.push(x, rows)
-        return x
+        return x if policy_obs is None or self.has_memory else policy_obs
 
     def spatial_axes(self, at: Literal["sensor", "observation"]) -> tuple[int, ...] | None:
         """The spatial axes of one reading (``sensor``) or one observation, None for a vector."""
         axes = spatial_axes(self.sensor_space)
         if at == "sensor" or axes is None:
             return axes
-        for stage in self.stages:
+        for stage in self.stages[: self.n_front]:
             axes = stage.out_axes(axes)
         return axes
 

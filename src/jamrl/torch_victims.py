@@ -28,7 +28,6 @@ __all__ = [
     "QuantileMean",
     "adapt_module",
     "is_cleanrl_agent",
-    "refuse_recurrent",
 ]
 
 NO_PREFERENCES = (
@@ -82,17 +81,6 @@ class QuantileMean(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.quantile_net(x).mean(dim=1)
-
-
-def refuse_recurrent(model: Any) -> None:
-    """``VictimError`` for a recurrent SB3 model (sb3-contrib's RecurrentPPO)."""
-    if type(model).__name__ == "RecurrentPPO" or hasattr(model.policy, "lstm_actor"):
-        raise VictimError(
-            f"{type(model).__name__} is recurrent: each action depends on an LSTM state "
-            "carried from step to step, which jamrl does not yet keep per environment, so "
-            "attacking it would give wrong numbers; use a feed-forward model (PPO, A2C, "
-            "DQN, ...) for now"
-        )
 
 
 def is_cleanrl_agent(module: nn.Module) -> bool:

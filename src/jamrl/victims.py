@@ -18,8 +18,17 @@ import numpy as np
 import torch
 from torch import nn
 
+from jamrl.dict_obs import DictLayout
 from jamrl.errors import NonFiniteError, VictimError
-from jamrl.processing import ProcessedVictim, Processing, infer_processing, sensor_space
+from jamrl.processing import (
+    ProcessedVictim,
+    Processing,
+    Stage,
+    Transpose,
+    infer_processing,
+    sensor_space,
+)
+from jamrl.recurrent import LSTMMemory, RecurrentHead, is_recurrent
 from jamrl.torch_victims import (
     NO_GRADIENT,
     NO_PREFERENCES,
@@ -27,7 +36,6 @@ from jamrl.torch_victims import (
     EvalMode,
     QuantileMean,
     adapt_module,
-    refuse_recurrent,
 )
 from jamrl.types import PreferenceKind
 
@@ -169,16 +177,18 @@ class ContinuousSB3Victim:
 
     kind: PreferenceKind = "continuous"
 
-    def __init__(self, model: Any) -> None:
+    def __init__(self, model: Any, unflatten: Any = None, observation_space: Any = None) -> None:
         self.policy = model.policy
         self.policy.set_training_mode(False)
-        self.observation_space = model.observation_space
+        self.observation_space = observation_space or model.observation_space
         self.action_space = model.action_space
+        self._unflatten = unflatten  # a Dict policy's: flat batch -> dict of tensors
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             x = torch.as_tensor(obs, dtype=torch.float32, device=self.policy.device)
-            actions = self.policy._predict(_sb3_layout(x, self.policy), deterministic=True)
+            x = _sb3_layout(x, self.policy) if self._unflatten is None else self._unflatten(x)
+            actions = self.policy._predict(x, deterministic=True)
             actions = actions.cpu().numpy()
         space = self.action_space
         if getattr(self.policy, "squash_output", False):
@@ -246,9 +256,10 @@ def from_sb3(model: Any, observation_space: gym.Space[Any] | None = None) -> Vic
     """Wrap a Stable-Baselines3 model as a victim.
 
     Discrete actions: DQN and sb3-contrib's QR-DQN (Q-values; QR-DQN's are the mean
-    over its quantiles), A2C, PPO and TRPO (log-probabilities). Continuous actions
-    (SAC, TD3, DDPG, or an actor-critic on a Box): a ``ContinuousSB3Victim``, which
-    acts but has no preferences. RecurrentPPO is refused (``refuse_recurrent``).
+    over its quantiles), A2C, PPO, TRPO and RecurrentPPO (log-probabilities).
+    Continuous actions (SAC, TD3, DDPG, or an actor-critic on a Box): a victim
+    that acts but has no preferences. RecurrentPPO's LSTM state is carried per env
+    row as the last stage of its processing (``jamrl.recurrent.LSTMMemory``).
 
     ``observation_space`` is the environment's (its sensor readings). Equal to the
     model's saved space, the victim reads it as it is; its channel-last transpose,
@@ -256,44 +267,123 @@ def from_sb3(model: Any, observation_space: gym.Space[Any] | None = None) -> Vic
     two (``jamrl.processing.infer_processing``, e.g. ``(84, 84, 1)`` readings of
     SB3's ``AtariWrapper`` -> stack 4 -> ``(4, 84, 84)``) becomes the victim's own
     processing. None (or spaces nothing maps): the layout is guessed from the model.
+    A model on a ``Dict`` space (``MultiInputPolicy``) reads the flattened Dict
+    (``jamrl.dict_obs``) and unflattens it itself.
     """
     saved = model.observation_space
-    if observation_space is None or observation_space.shape == _env_obs_space(saved).shape:
-        return _sb3_victim(model, _env_obs_space(saved))
-    if observation_space.shape == saved.shape:
-        return _sb3_victim(model, saved)
-    stages = None
-    if isinstance(observation_space, gym.spaces.Box) and isinstance(saved, gym.spaces.Box):
-        stages = infer_processing(observation_space, saved)
-    if not stages:  # nothing maps one to the other: check_compatible says so
-        return _sb3_victim(model, _env_obs_space(saved))
-    return ProcessedVictim(_sb3_victim(model, saved), Processing(stages, observation_space))
+    if isinstance(saved, gym.spaces.Dict):
+        env_space = observation_space if isinstance(observation_space, gym.spaces.Dict) else saved
+        return _dict_victim(model, env_space)
+    guess = _env_obs_space(saved)
+    front: list[Stage] | None = None
+    if observation_space is None or observation_space.shape == guess.shape:
+        sensor, front = guess, ([] if guess.shape == saved.shape else None)
+    elif observation_space.shape == saved.shape:
+        sensor, front = saved, []
+    else:
+        stages = None
+        if isinstance(observation_space, gym.spaces.Box) and isinstance(saved, gym.spaces.Box):
+            stages = infer_processing(observation_space, saved)
+        if stages:
+            sensor, front = observation_space, stages
+        else:  # nothing maps one to the other: check_compatible says so
+            sensor, front = guess, ([] if guess.shape == saved.shape else None)
+    if is_recurrent(model):
+        stages = [Transpose()] if front is None else front
+        return _recurrent_victim(model, stages, sensor)  # type: ignore[arg-type]
+    if front is None or not front:  # the victim transposes a channel-last layout itself
+        return _sb3_victim(model, sensor)
+    return ProcessedVictim(_sb3_victim(model, saved), Processing(front, sensor))
+
+
+@dataclass
+class _Unflatten:
+    """A flat float batch to the dict of tensors a Dict policy reads (``DictLayout``)."""
+
+    layout: DictLayout
+    shapes: dict[str, tuple[int, ...]]
+
+    def __call__(self, x: torch.Tensor) -> Any:
+        return self.layout.torch_unflatten(x, self.shapes)
+
+
+class _DictInput(nn.Module):
+    """``module`` on the dict of tensors unflattened from a flat batch."""
+
+    def __init__(self, module: nn.Module, unflatten: _Unflatten) -> None:
+        super().__init__()
+        self.module, self.unflatten = module, unflatten
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out: torch.Tensor = self.module(self.unflatten(x))
+        return out
+
+
+def _dict_victim(model: Any, env_space: gym.spaces.Dict) -> Victim:
+    """A ``MultiInputPolicy`` model reading the flattened ``env_space`` (``jamrl.dict_obs``)."""
+    layout = DictLayout(env_space)
+    saved = model.observation_space
+    if sorted(saved.spaces) != sorted(env_space.spaces):
+        raise VictimError(
+            f"victim observes the Dict keys {', '.join(saved.spaces)}, the environment gives "
+            f"{', '.join(env_space.spaces)}"
+        )
+    shapes = {k: tuple(s.shape or ()) for k, s in saved.spaces.items()}
+    unflatten = _Unflatten(layout, shapes)
+    flat = layout.flat_space
+    if is_recurrent(model):
+        return _recurrent_victim(model, [], flat, unflatten)
+    model.policy.set_training_mode(False)
+    if not isinstance(model.action_space, gym.spaces.Discrete):
+        return ContinuousSB3Victim(model, unflatten, flat)
+    module, kind = _sb3_module(model)
+    return TorchVictim(_DictInput(module, unflatten), kind, flat, model.action_space)
+
+
+def _recurrent_victim(
+    model: Any, front: list[Stage], sensor: gym.spaces.Box, unflatten: Any = None
+) -> Victim:
+    """RecurrentPPO: its front stages, then its LSTM as a memory stage, then its head."""
+    policy = model.policy
+    policy.set_training_mode(False)
+    proc = Processing([*front, LSTMMemory(policy, unflatten)], sensor)
+    head = RecurrentHead(policy)
+    latent = proc.observation_space
+    if isinstance(model.action_space, gym.spaces.Discrete):
+        inner: Victim = TorchVictim(head, "policy", latent, model.action_space)
+    else:
+        inner = ContinuousTorchVictim(head, latent, model.action_space)
+    return ProcessedVictim(inner, proc)
+
+
+def _sb3_module(model: Any) -> tuple[nn.Module, PreferenceKind]:
+    """The preference module of a discrete-action SB3 model and its kind."""
+    from stable_baselines3 import A2C, DQN, PPO
+
+    policy = model.policy
+    if isinstance(model, DQN):
+        return policy.q_net, "q"
+    if type(model).__name__ == "QRDQN":
+        return QuantileMean(policy.quantile_net), "q"
+    if isinstance(model, (A2C, PPO)) or type(model).__name__ == "TRPO":
+        return _SB3PolicyLogits(policy), "policy"
+    raise VictimError(
+        f"unsupported Stable-Baselines3 algorithm {type(model).__name__}; jamrl adapts "
+        "DQN, QR-DQN, A2C, PPO, TRPO and RecurrentPPO on discrete actions"
+    )
 
 
 def _sb3_victim(model: Any, obs_space: gym.Space[Any]) -> Victim:
-    from stable_baselines3 import A2C, DQN, PPO
+    from stable_baselines3 import A2C, PPO
 
-    refuse_recurrent(model)
     policy = model.policy
     policy.set_training_mode(False)
     if not isinstance(model.action_space, gym.spaces.Discrete):
         if isinstance(model, (A2C, PPO)) or hasattr(policy, "_predict"):
             return ContinuousSB3Victim(model)
         raise VictimError(f"unsupported action space {model.action_space}")
-    transform = _SB3Transform(policy)
-    if isinstance(model, DQN):
-        return TorchVictim(policy.q_net, "q", obs_space, model.action_space, transform)
-    if type(model).__name__ == "QRDQN":
-        q_net = QuantileMean(policy.quantile_net)
-        return TorchVictim(q_net, "q", obs_space, model.action_space, transform)
-    if isinstance(model, (A2C, PPO)) or type(model).__name__ == "TRPO":
-        return TorchVictim(
-            _SB3PolicyLogits(policy), "policy", obs_space, model.action_space, transform
-        )
-    raise VictimError(
-        f"unsupported Stable-Baselines3 algorithm {type(model).__name__}; "
-        "jamrl adapts DQN, QR-DQN, A2C, PPO and TRPO on discrete actions"
-    )
+    module, kind = _sb3_module(model)
+    return TorchVictim(module, kind, obs_space, model.action_space, _SB3Transform(policy))
 
 
 def as_victim(
