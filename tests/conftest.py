@@ -325,3 +325,9 @@ def trpo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
 def recurrent_ppo_cartpole(sb3_dir: Path) -> tuple[Any, Path]:
     """(model, saved .zip) of an sb3-contrib RecurrentPPO trained 128 steps on CartPole-v1."""
     return _contrib("recurrentppo", "CartPole-v1", sb3_dir)
+
+
+@pytest.fixture(scope="session")
+def recurrent_ppo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
+    """(model, saved .zip) of a continuous-action RecurrentPPO trained 128 steps on Pendulum-v1."""
+    return _contrib("recurrentppo", "Pendulum-v1", sb3_dir)

@@ -204,11 +204,16 @@ def test_load_victim_reads_a_continuous_trpo(trpo_pendulum) -> None:
     np.testing.assert_allclose(v.act(obs), model.predict(obs, deterministic=True)[0], atol=1e-6)
 
 
-def test_load_victim_loads_a_recurrent_ppo_and_refuses_it(recurrent_ppo_cartpole) -> None:
+def test_load_victim_loads_a_recurrent_ppo_with_its_lstm_as_memory(recurrent_ppo_cartpole) -> None:
+    from jamrl.processing import processing_of
+    from jamrl.recurrent import LSTMMemory
+
     _, path = recurrent_ppo_cartpole
     for spec in (str(path), f"recurrentppo:{path}"):
-        with pytest.raises(VictimError, match=r"RecurrentPPO is recurrent: .* LSTM state"):
-            load_victim(spec)
+        proc = processing_of(load_victim(spec))
+        assert proc is not None and isinstance(proc.stages[-1], LSTMMemory)
+    with pytest.raises(VictimError, match="saved by RecurrentPPO, not PPO"):
+        load_victim(f"ppo:{path}")
 
 
 def test_load_victim_missing_file(tmp_path):

@@ -300,12 +300,6 @@ def test_trpo_on_discrete_actions_gives_log_probabilities(trpo_cartpole, cartpol
     np.testing.assert_allclose(np.exp(v.preferences(obs)), probs, rtol=1e-5, atol=1e-6)
 
 
-def test_recurrent_ppo_is_refused_saying_it_is_recurrent(recurrent_ppo_cartpole):
-    model, _ = recurrent_ppo_cartpole
-    with pytest.raises(VictimError, match="RecurrentPPO is recurrent: each action depends on an"):
-        as_victim(model)
-
-
 # --- an SB3 image model fitted to the environment's space -----------------------------------
 
 

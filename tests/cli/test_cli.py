@@ -603,10 +603,19 @@ def test_every_sb3_algorithm_attacks_from_the_cli_read_from_its_zip_or_named(
         assert message in assert_one_error_line(code, err) and out == ""
 
 
-def test_a_recurrent_ppo_file_is_refused_in_one_line(capsys, recurrent_ppo_cartpole):
+@pytest.mark.parametrize("timing", ["lin", "wma", "random"])
+def test_a_recurrent_ppo_file_is_attacked_with_its_lstm_state(capsys, recurrent_ppo_cartpole, timing):
     _, path = recurrent_ppo_cartpole
-    for spec in (str(path), f"recurrentppo:{path}"):
-        code, out, err = run(["attack", "--env", "CartPole-v1", "--victim", spec], capsys)
-        line = assert_one_error_line(code, err)
-        assert line.startswith("error: RecurrentPPO is recurrent: each action depends on an LSTM")
-        assert out == ""
+    rate = ["--beta", "0.001", "--episodes", "3"] if timing != "random" else []
+    for spec, noise in ((str(path), "fgsm"), (f"recurrentppo:{path}", "gaussian")):
+        row = attack_json(capsys, spec, "--timing", timing, "--noise", noise, *rate)
+        assert sum(row["attacks"]) > 0 and row["attack_at"] == "sensor"
+    row = attack_json(capsys, path, "--timing", timing, "--noise", "zero", *rate)
+    assert sum(row["attacks"]) > 0
+
+
+def test_the_oracle_refuses_a_recurrent_ppo_in_one_line(capsys, recurrent_ppo_cartpole):
+    _, path = recurrent_ppo_cartpole
+    args = ["attack", "--env", "CartPole-v1", "--victim", str(path), "--timing", "oracle"]
+    code, out, err = run([*args, "--episodes", "1"], capsys)
+    assert "recurrent state" in assert_one_error_line(code, err) and out == ""
