@@ -27,7 +27,9 @@ def _sb3_returns(model, env_id: str, seeds: range) -> list[float]:
     out = []
     for s in seeds:
         venv = make_vec_env(lambda: gym.make(env_id, **SHORT), n_envs=1, seed=s)
-        rewards, _ = evaluate_policy(model, venv, 1, deterministic=True, return_episode_rewards=True)
+        rewards, _ = evaluate_policy(
+            model, venv, 1, deterministic=True, return_episode_rewards=True
+        )
         out.append(float(rewards[0]))
     return out
 

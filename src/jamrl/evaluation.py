@@ -288,7 +288,8 @@ def evaluate(
         params=attacker.params() if attacker is not None else {},
         label=attack.label if attack else CLEAN,
         extra={"n_envs": n, "horizon": horizon_used}
-        | ({"attack_at": attack_at} if processing_of(victim) is not None else {}),
+        | ({"attack_at": attack_at} if processing_of(victim) is not None else {})
+        | ({"obs_key": obs_key} if obs_key is not None else {}),
     )
 
 

@@ -604,7 +604,9 @@ def test_every_sb3_algorithm_attacks_from_the_cli_read_from_its_zip_or_named(
 
 
 @pytest.mark.parametrize("timing", ["lin", "wma", "random"])
-def test_a_recurrent_ppo_file_is_attacked_with_its_lstm_state(capsys, recurrent_ppo_cartpole, timing):
+def test_a_recurrent_ppo_file_is_attacked_with_its_lstm_state(
+    capsys, recurrent_ppo_cartpole, timing
+):
     _, path = recurrent_ppo_cartpole
     rate = ["--beta", "0.001", "--episodes", "3"] if timing != "random" else []
     for spec, noise in ((str(path), "fgsm"), (f"recurrentppo:{path}", "gaussian")):

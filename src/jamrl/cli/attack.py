@@ -148,6 +148,14 @@ def attack(
             "observation the policy reads.",
         ),
     ] = "sensor",
+    obs_key: Annotated[
+        str | None,
+        typer.Option(
+            "--obs-key",
+            help="For an env with a Dict observation space: jam this key only (default: "
+            "every Box key; Discrete and MultiBinary keys are never jammed).",
+        ),
+    ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object on stdout.")
     ] = False,
@@ -255,6 +263,7 @@ def attack(
             n_envs=n_envs,
             horizon=horizon,
             attack_at=attack_at,  # type: ignore[arg-type]
+            obs_key=obs_key,
         )
         params.update(calibration.threshold)
     spec = AttackSpec(timing, noise, budget, params)
@@ -269,6 +278,7 @@ def attack(
             horizon=horizon,
             progress=update,
             attack_at=attack_at,  # type: ignore[arg-type]
+            obs_key=obs_key,
         )
     row = {"env": env, "victim": victim, **result.to_dict()}
     if calibration is not None:

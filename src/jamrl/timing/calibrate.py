@@ -306,6 +306,7 @@ def calibrate_beta(
     env_kwargs: dict[str, Any] | None = None,
     horizon: int | None = None,
     attack_at: AttackAt = "sensor",
+    obs_key: str | None = None,
 ) -> Calibration:
     """The threshold at which ``timing`` attacks a fraction ``rate`` of the frames.
 
@@ -331,6 +332,7 @@ def calibrate_beta(
         horizon: the step cap of an env without a step limit (as ``evaluate``'s).
         attack_at: where the noise lands, for a victim with its own processing
             (as ``evaluate``'s).
+        obs_key: on a Dict observation space, the one key to jam (as ``evaluate``'s).
 
     Example:
         >>> import gymnasium as gym, torch
@@ -359,7 +361,7 @@ def calibrate_beta(
         spec = AttackSpec(recorder, noise, budget, np_)
         res = evaluate(
             victim, env, spec, episodes=n, seed=seed, n_envs=n_envs, env_kwargs=env_kwargs,
-            horizon=horizon, attack_at=attack_at,
+            horizon=horizon, attack_at=attack_at, obs_key=obs_key,
         )  # fmt: skip
         return res.attack_rate, [e for e in recorder.episodes if e]
 
