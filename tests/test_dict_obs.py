@@ -199,3 +199,25 @@ def test_the_cli_takes_obs_key(ppo_dict, capsys):
     assert exc.value.code == 2 and err == [
         "error: unknown obs key 'lidar'; the keys are: camera, position"
     ]
+
+
+def test_a_recurrent_multi_input_victim_scores_as_evaluate_policy():
+    sb3_contrib = pytest.importorskip("sb3_contrib")
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        kw = {"lstm_hidden_size": 8, "net_arch": [16]}
+        model = sb3_contrib.RecurrentPPO("MultiInputLstmPolicy", ENV_ID, n_steps=32,
+                                         batch_size=32, n_epochs=1, seed=0, device="cpu",
+                                         policy_kwargs=kw)  # fmt: skip
+        model.learn(64)
+    want = []
+    for s in range(3):
+        venv = make_vec_env(ENV_ID, n_envs=1, seed=s)
+        r, _ = evaluate_policy(model, venv, 1, deterministic=True, return_episode_rewards=True)
+        want.append(float(r[0]))
+    assert evaluate(model, ENV_ID, episodes=3, n_envs=2).returns.tolist() == want
+    spec = AttackSpec("random", "fgsm", budget=5)
+    assert evaluate(model, ENV_ID, spec, episodes=1, obs_key="camera").attacks.tolist() == [5]

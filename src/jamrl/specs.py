@@ -6,8 +6,8 @@ Victim specs:
 * ``PREFIX.json`` — a victim that ``jamrl train --out PREFIX`` wrote;
 * ``PATH.zip`` — a Stable-Baselines3 model, its algorithm read from the file;
 * ``ALGO:PATH`` (``dqn:``, ``ppo:``, ``a2c:``, ``sac:``, ``td3:``, ``ddpg:``; with
-  sb3-contrib installed also ``qrdqn:``, ``trpo:``, ``recurrentppo:``, which loads
-  and is then refused: jamrl keeps no LSTM state yet) — the same, the algorithm
+  sb3-contrib installed also ``qrdqn:``, ``trpo:``, ``recurrentppo:``, its LSTM
+  state carried per env row: ``jamrl.recurrent``) — the same, the algorithm
   named; a name that contradicts the file is refused.
 * ``rlzoo:DIR`` (or ``rlzoo:DIR/MODEL.zip``) — an rl-zoo3 experiment folder: its
   model, with the folder's ``VecNormalize`` statistics (frozen) and frame stack as
