@@ -42,8 +42,9 @@ DEFAULT_BETA = 0.3
 RATE_BURST = 1.0
 """How many frames a ``rate`` may run ahead of its pace ``R * t`` at step t."""
 RATE_WINDOW = 200
-"""A ``rate`` may fall this many steps' worth of frames (``R * 200``) behind its pace
-before its gate loosens: room to save frames for a burst."""
+"""A ``rate`` may fall this many steps' worth of frames (``R * 200``; ``R * (t + 1) / 2``
+in an episode's first 400 steps) behind its pace before its gate loosens: room to save
+frames for a burst."""
 
 
 def rate_frames(rate: float, horizon: int) -> int:
@@ -222,10 +223,10 @@ class ThresholdTiming(Timing):
         frames to spend (fewer if the attacker's budget has less left), and never more
         than ``RATE_BURST`` frames ahead of ``R * t``: an episode the jamming ends early
         (Donkey off the track) has jammed about R of its frames, not a burst of 40%.
-        Behind the pace by more than the frames of ``RATE_WINDOW`` steps, by k frames
-        more, the gate's share is at least ``R * (1 + k)``, so an episode far shorter
-        than T (Pong's games against a 27,000-step cap) still jams about R of its frames,
-        while up to ``R * RATE_WINDOW`` frames may be saved for a burst.
+        Behind the pace by more than the frames of ``W = min(RATE_WINDOW, (t + 1) / 2)``
+        steps, by k frames more, the gate's share is at least ``R * (1 + k)``, so an episode far
+        shorter than T (Pong's games against a 27,000-step cap) still jams about R of its
+        frames, while up to ``R * W`` frames may be saved for a burst.
         """
         if self.rate is not None and view is not None:
             left = self._rate_left[rows]
@@ -234,7 +235,8 @@ class ThresholdTiming(Timing):
             spent = self._rate_frames - left
             pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
             on_pace = spent + 1 <= pace + RATE_BURST
-            behind = np.maximum(pace - spent - self.rate * RATE_WINDOW, 0.0)
+            window = np.minimum(RATE_WINDOW, (steps + 1) / 2)  # steps of frames it may save
+            behind = np.maximum(pace - spent - self.rate * window, 0.0)
             share = self.rate * (1.0 + behind)  # looser once far behind the pace
             share = np.where(gate_view.remaining > 0, share, 0.0)  # nothing left: shut
             passed = attack & self._spend.gate(rows, steps, score, gate_view, share) & on_pace
