@@ -83,8 +83,23 @@ def check_attack_at(attack_at: Any) -> None:
         raise JamrlError(f"attack_at must be 'sensor' or 'observation', got {attack_at!r}")
 
 
+class _FGSMView:
+    """What FGSM reads of a wrapped ``victim``: its kind and device (and, in subclasses,
+    ``torch_preferences`` on the part of the input the noise may move)."""
+
+    victim: Any
+
+    @property
+    def kind(self) -> Any:
+        return self.victim.kind
+
+    @property
+    def device(self) -> Any:
+        return getattr(self.victim, "device", None)
+
+
 @dataclass
-class _SensorVictim:
+class _SensorVictim(_FGSMView):
     """A victim read through its processing on given rows: FGSM's view of a sensor reading.
 
     ``start``: the stage the input enters at (the memory's, for an observation-level jam).
@@ -95,33 +110,17 @@ class _SensorVictim:
     rows: np.ndarray
     start: int = 0
 
-    @property
-    def kind(self) -> Any:
-        return self.victim.kind
-
-    @property
-    def device(self) -> Any:
-        return getattr(self.victim, "device", None)
-
     def torch_preferences(self, x: Any) -> Any:
         return self.victim.torch_preferences(self.processing.torch_view(x, self.rows, self.start))
 
 
 @dataclass
-class _KeyVictim:
+class _KeyVictim(_FGSMView):
     """FGSM's view of one Dict key: the other keys held at their clean readings."""
 
     victim: Any
     clean: np.ndarray
     key: Key
-
-    @property
-    def kind(self) -> Any:
-        return self.victim.kind
-
-    @property
-    def device(self) -> Any:
-        return getattr(self.victim, "device", None)
 
     def torch_preferences(self, x: Any) -> Any:
         import torch
