@@ -33,7 +33,10 @@ def test_the_shipped_zoo_lists_every_entry_as_good(capsys: pytest.CaptureFixture
     code, out, err = run(["zoo", "--json"], capsys)
     entries = json.loads(out)
     assert code == 0 and err == ""
-    assert len(entries) == len(list(zoo.ZOO_DIR.glob("*.json"))) == 12
+    from jamrl.manifest import folder_names
+
+    shipped = len(list(zoo.ZOO_DIR.glob("*.json"))) + len(folder_names())
+    assert len(entries) == shipped == 13  # 12 entries and zoo:pong-a2c, an rl-zoo3 folder
     assert not [name for name, m in entries.items() if "error" in m]
 
 

@@ -86,3 +86,10 @@ def test_limits_that_count_agent_steps_pass() -> None:
     above = TimeLimit(MaxAndSkipObservation(gym.make("CartPole-v1"), skip=4), 50)
     assert step_unit_note(above) is None  # the outermost limit counts agent steps
     assert frame_skips(above) == [("MaxAndSkipObservation", 4)]
+
+
+def test_the_outermost_limit_is_found_after_rl_zoo3_swapped_time_limit() -> None:
+    import rl_zoo3.gym_patches  # noqa: F401 - replaces gym.wrappers.TimeLimit by a subclass
+
+    above = TimeLimit(MaxAndSkipObservation(gym.make("CartPole-v1"), skip=4), 50)
+    assert step_unit_note(above) is None

@@ -63,12 +63,19 @@ def _name(env: gym.Env[Any, Any]) -> str:
     return spec.id if spec is not None else type(env.unwrapped).__name__
 
 
+def _is_time_limit(layer: Any) -> bool:
+    """A Gymnasium ``TimeLimit``, or a subclass: rl_zoo3 swaps ``gym.wrappers.TimeLimit``
+    for its own subclass on import, so the class the name holds now may not be the
+    class an env was wrapped in."""
+    return any(c.__name__ == "TimeLimit" for c in type(layer).__mro__)
+
+
 def _limit_note(env: gym.Env[Any, Any]) -> str | None:
     """A ``TimeLimit`` below a frame skip: its limit counts the frames of the env it wraps."""
     above: list[tuple[str, int]] = []
     layer: Any = env
     while isinstance(layer, gym.Wrapper):
-        if isinstance(layer, gym.wrappers.TimeLimit):
+        if _is_time_limit(layer):
             skip = 1
             for _, k in above:
                 skip *= k
