@@ -36,7 +36,7 @@ def test_shipped_victim_matches_hash_and_probe(name: str) -> None:
     for key in ("mean_return", "std_return", "episodes"):
         assert key in meta["clean"]
     assert meta["clean"]["episodes"] == 100
-    assert meta["train"]["command"].startswith("jamrl train ")
+    assert meta["train"]["command"].startswith(("jamrl train ", "jamrl harden "))
 
 
 def _entry(folder: Path) -> tuple[torch.nn.Module, dict]:
