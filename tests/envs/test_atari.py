@@ -15,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack  # noqa:
 
 from jamrl.attack import AttackSpec  # noqa: E402
 from jamrl.envs.atari import make_atari  # noqa: E402
+from jamrl.envs.horizon import StepUnitWarning  # noqa: E402
 from jamrl.errors import JamrlError  # noqa: E402
 from jamrl.evaluation import evaluate  # noqa: E402
 from jamrl.processing import FrameStack, Transpose, processing_of  # noqa: E402
@@ -111,7 +112,10 @@ def test_gymnasium_atari_preprocessing_model_is_not_taken_for_channel_last(tmp_p
         return v
 
     want = _sb3_returns(model, make_venv)
-    assert _jamrl_returns(model, stacked) == want  # the stack split off; lengths too
+    # gym.make's limit sits below AtariPreprocessing's frame skip: counted in frames
+    with pytest.warns(StepUnitWarning, match="at most 150 agent steps"):
+        got = _jamrl_returns(model, stacked)
+    assert got == want  # the stack split off; lengths too
     frames = _jamrl_returns(model, lambda: make_atari(GAME, "gymnasium", max_episode_steps=FRAMES))
     assert frames == want  # atari-preprocessing:ID readings, the stack inferred
     sensor = gym.wrappers.AtariPreprocessing(gym.make(GAME, max_episode_steps=FRAMES))
