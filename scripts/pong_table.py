@@ -33,13 +33,14 @@ from jamrl.specs import entry_env, load_victim
 NOISES = ("zero", "gaussian", "fgsm")
 
 
-def attacks(horizon: int) -> list[tuple[str, jamrl.AttackSpec]]:
+def attacks(horizon: int, noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
+    """The table's columns under ``noise``: every timing at about 5% of frames, and always."""
     budget = round(0.05 * horizon)
     return [
-        ("random, H = 5% of T", jamrl.AttackSpec("random", "zero", budget=budget)),
-        ("lin, 5% a game", jamrl.AttackSpec("lin", "zero", rate=0.05)),
-        ("wma, 5% a game", jamrl.AttackSpec("wma", "zero", rate=0.05)),
-        ("always", jamrl.AttackSpec("always", "zero")),
+        ("random, H = 5% of T", jamrl.AttackSpec("random", noise, budget=budget)),
+        ("lin, 5% a game", jamrl.AttackSpec("lin", noise, rate=0.05)),
+        ("wma, 5% a game", jamrl.AttackSpec("wma", noise, rate=0.05)),
+        ("always", jamrl.AttackSpec("always", noise)),
     ]
 
 
@@ -61,8 +62,7 @@ def main() -> None:
     probe.close()
     cells: dict[str, dict[str, object]] = {}
     for noise in NOISES:
-        for name, spec in attacks(horizon):
-            spec = jamrl.AttackSpec(spec.timing, noise, spec.budget, spec.params)
+        for name, spec in attacks(horizon, noise):
             r = jamrl.evaluate(victim, env, spec, **run)
             low, high = paired_interval(r.returns - clean.returns)
             cells[f"{noise}|{name}"] = {
@@ -72,7 +72,7 @@ def main() -> None:
             }  # fmt: skip
             print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
     seconds = time.perf_counter() - start
-    names = [n for n, _ in attacks(horizon)]
+    names = [n for n, _ in attacks(horizon, "zero")]
     lines = [
         f"## {args.victim}: Pong timing table ({args.episodes} games a cell)",
         "",

@@ -117,9 +117,9 @@ def test_lin_params_include_spend_and_refuse_an_unknown_one():
         Lin(spend="best")  # type: ignore[arg-type]
 
 
-def view(remaining: list[int]) -> BlackBoxView:
-    n = len(remaining)
-    return BlackBoxView(np.zeros((n, 1)), np.full(n, -1), np.array(remaining), np.zeros(n))
+def view(remaining: list[int]) -> np.ndarray:
+    """Each row's frames left to spend, as the gate takes them."""
+    return np.array(remaining)
 
 
 def test_quantile_gate_by_hand():

@@ -81,7 +81,7 @@ def _limit_note(env: gym.Env[Any, Any]) -> str | None:
                 skip *= k
             if skip == 1:
                 return None  # the outermost limit counts agent steps
-            limit = int(layer._max_episode_steps)
+            limit = int(layer.get_wrapper_attr("_max_episode_steps"))
             cap = _frame_cap(env)
             bound = min(limit // skip, cap[0]) if cap is not None else limit // skip
             names = " and ".join(name for name, _ in above)

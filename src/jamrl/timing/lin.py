@@ -7,7 +7,6 @@ share (``spend="quantile"``).
 from __future__ import annotations
 
 import bisect
-import dataclasses
 import math
 from typing import Any, ClassVar, Literal
 
@@ -80,7 +79,7 @@ class QuantileSpend:
     is open and the timing behaves as "first".
 
     State: one sorted list of potentials per row, emptied by ``reset``; the
-    remaining budget is read from the attacker's ``BlackBoxView.remaining``.
+    frames left to spend come with each call (``remaining``).
     """
 
     def __init__(self) -> None:
@@ -99,22 +98,23 @@ class QuantileSpend:
         rows: np.ndarray,
         steps: np.ndarray,
         c: np.ndarray,
-        view: BlackBoxView,
+        remaining: np.ndarray,
         floor: np.ndarray | None = None,
     ) -> np.ndarray:
         """Which of ``rows`` may spend a frame now; records each row's potential.
 
-        ``floor``: a share ``f`` below which a row's gate never closes (a rate's pace).
+        ``remaining``: each row's frames left to spend. ``floor``: a share ``f`` below
+        which the gate of a row with frames left never closes (a rate's pace).
         """
         out = np.zeros(len(rows), bool)
-        remaining = view.remaining.tolist()
+        left = remaining.tolist()
         floors = [0.0] * len(rows) if floor is None else floor.tolist()
         for i, (row, step, ci) in enumerate(
             zip(rows.tolist(), steps.tolist(), c.tolist(), strict=True)
         ):
             seen = self.seen[row]
             n = len(seen)
-            f = max(remaining[i] / max(self.horizon - step, 1), floors[i])
+            f = max(left[i] / max(self.horizon - step, 1), floors[i]) if left[i] > 0 else 0.0
             if f >= 1.0:
                 out[i] = True
             elif f > 0.0:
@@ -230,7 +230,7 @@ class ThresholdTiming(Timing):
         """
         if self.rate is not None and view is not None:
             left = self._rate_left[rows]
-            gate_view = dataclasses.replace(view, remaining=np.minimum(view.remaining, left))
+            remaining = np.minimum(view.remaining, left)
             score = -self.last_gaps if self.last_gaps is not None else c
             spent = self._rate_frames - left
             pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
@@ -238,12 +238,11 @@ class ThresholdTiming(Timing):
             window = np.minimum(RATE_WINDOW, (steps + 1) / 2)  # steps of frames it may save
             behind = np.maximum(pace - spent - self.rate * window, 0.0)
             share = self.rate * (1.0 + behind)  # looser once far behind the pace
-            share = np.where(gate_view.remaining > 0, share, 0.0)  # nothing left: shut
-            passed = attack & self._spend.gate(rows, steps, score, gate_view, share) & on_pace
+            passed = attack & self._spend.gate(rows, steps, score, remaining, share) & on_pace
             self._rate_left[rows[passed]] -= 1
             return passed
         if self.spend == "quantile" and view is not None:
-            return attack & self._spend.gate(rows, steps, c, view)
+            return attack & self._spend.gate(rows, steps, c, view.remaining)
         return attack
 
 
