@@ -151,7 +151,8 @@ def resolve(spec: str | Path, kind: str) -> Path:
             )
         path = entry_paths(zoo.ZOO_DIR / name)[0]
         if not path.is_file():
-            known = ", ".join(names(kind)) or "none yet"
+            shipped = names(kind) + (folder_names() if kind == "victim" else [])
+            known = ", ".join(sorted(shipped)) or "none yet"
             raise JamrlError(f"no zoo {kind} {text[4:]!r}; the zoo's {kind}s: {known}")
         return path
     path = entry_paths(text)[0]
