@@ -487,6 +487,10 @@ def test_a_jam_at_step_zero_is_what_reset_padding_repeats() -> None:
     np.testing.assert_array_equal(rec.seen[1][:, 0], [0, 0, 0, 2])
 
 
+def _stacked_counter_sensor() -> gym.Env:
+    return gym.wrappers.TimeLimit(_Counter(), 12)
+
+
 def _linear_stack_victim(seed: int = 0) -> TorchVictim:
     torch.manual_seed(seed)
     net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(12, 2))
@@ -544,19 +548,6 @@ def test_fgsm_at_the_sensor_stays_within_eps_in_sensor_units() -> None:
         (g,) = torch.autograd.grad(loss, x)
     free = (second > 25) & (second < 230)  # away from the clip at 0 and 255
     np.testing.assert_array_equal(grad_sign[free], np.sign(g.numpy())[free])
-
-
-def test_a_simulating_timing_refuses_a_victim_with_processing() -> None:
-    proc = Processing([FrameStack(4, axis=None)], _Counter.observation_space)
-    victim = ProcessedVictim(_linear_stack_victim(), proc)
-    with pytest.raises(JamrlError, match="cannot snapshot this victim's own processing"):
-        evaluate(
-            victim, _stacked_counter_sensor, AttackSpec("oracle", "zero", budget=2), horizon=12
-        )
-
-
-def _stacked_counter_sensor() -> gym.Env:
-    return gym.wrappers.TimeLimit(_Counter(), 12)
 
 
 def test_timed_attack_runs_the_victims_processing() -> None:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from jamrl.attack import Attacker, AttackSpec, build_attacker
-from jamrl.errors import JamrlError
 from jamrl.evaluation import evaluate
 from jamrl.processing import processing_of
 from jamrl.recurrent import LSTMMemory, is_recurrent
@@ -157,10 +158,21 @@ def test_fgsm_stays_within_eps_of_the_clean_reading(recurrent_ppo_cartpole):
     assert max(moved) <= 0.1 + 1e-6 and min(moved) > 0.05
 
 
-def test_the_oracle_refuses_a_recurrent_victim(recurrent_ppo_cartpole):
+def test_the_oracle_simulates_a_recurrent_victim_from_its_memory(recurrent_ppo_cartpole):
     model, _ = recurrent_ppo_cartpole
-    with pytest.raises(JamrlError, match="recurrent state"):
-        evaluate(model, "CartPole-v1", AttackSpec("oracle", "zero"), episodes=1)
+
+    def env():
+        return gym.make("CartPole-v1", max_episode_steps=60)
+
+    clean = evaluate(model, env, episodes=2, seed=0)
+    spec = AttackSpec("oracle", "zero", budget=6, lookahead=6, burst=1, threshold=math.inf)
+    never = evaluate(model, env, spec, episodes=2, seed=0)
+    # simulating ahead on copies of the LSTM state leaves the real one as it was
+    assert never.returns.tolist() == clean.returns.tolist()
+    hit = evaluate(
+        model, env, AttackSpec("oracle", "zero", budget=6, lookahead=6, burst=1), episodes=2, seed=0
+    )
+    assert (hit.attacks > 0).all() and (hit.attacks <= 6).all()
 
 
 def test_a_continuous_recurrent_victim_acts_as_predict(recurrent_ppo_pendulum):

@@ -38,7 +38,16 @@ from jamrl.dict_obs import Key, flatten_env, layout_of
 from jamrl.errors import JamrlError, NonFiniteError, VictimError
 from jamrl.noise import NOISES, Noise, make_noise
 from jamrl.processing import Processing, processing_of
-from jamrl.timing import TIMINGS, BlackBoxView, EnvAccess, Timing, check_params, make_timing
+from jamrl.timing import (
+    TIMINGS,
+    BlackBoxView,
+    EnvAccess,
+    LookaheadPlayer,
+    StatelessPlayer,
+    Timing,
+    check_params,
+    make_timing,
+)
 from jamrl.victims import TorchVictim, Victim, as_victim, check_compatible
 
 AttackAt = Literal["sensor", "observation"]
@@ -131,6 +140,46 @@ class _KeyVictim(_FGSMView):
         return self.victim.torch_preferences(torch.cat(parts, dim=1))
 
 
+class _ProcessedPlayer:
+    """A victim with its own processing in the lookahead (``LookaheadPlayer``).
+
+    Plays on a one-row copy of the attacker's processing, loaded from the real
+    row's state at ``begin``; a jammed reading goes through ``attack_at`` as in
+    the real attack, with a copy of the row's noise stream (later simulated jams
+    reuse the frame's draw).
+    """
+
+    stateful = True
+    _ROW = np.zeros(1, int)
+
+    def __init__(self, attacker: Attacker) -> None:
+        assert attacker.processing is not None
+        self._attacker, self._real = attacker, attacker.processing
+        self._proc = attacker.processing.start(1)
+        self._row = 0
+
+    def begin(self, row: int) -> None:
+        self._row = row
+        self._proc.load(0, self._real.save(row))
+
+    def act(self, reading: np.ndarray, jam: bool) -> Any:
+        a, x = self._attacker, reading[None]
+        if jam:
+            rng = a._rngs[self._row]
+            obs, _ = a._deliver_jammed(
+                self._proc, x, self._ROW, self._ROW, copy.deepcopy(rng) if a.noise.uses_rng else rng
+            )
+        else:
+            obs = self._proc.push(x, self._ROW)
+        return a.victim.act(obs)[0]
+
+    def save(self) -> list[Any]:
+        return self._proc.save(0)
+
+    def load(self, state: list[Any]) -> None:
+        self._proc.load(0, state)
+
+
 def _any(mask: np.ndarray) -> bool:
     """``mask.any()``, without numpy's call overhead on the one-env batch of every step."""
     return bool(mask[0]) if len(mask) == 1 else bool(mask.any())
@@ -190,12 +239,6 @@ class Attacker:
         check_budget(budget)
         check_attack_at(attack_at)
         template = processing_of(victim)
-        if template is not None and timing.needs_envs:
-            raise JamrlError(
-                f"timing {timing.name!r} simulates ahead on the environment and cannot "
-                "snapshot this victim's own processing (its frame stack, normalisation or "
-                "recurrent state); attack a victim without processing, or use another timing"
-            )
         if timing.needs_preferences and victim.kind == "continuous":
             raise VictimError(
                 f"timing {timing.name!r} reads per-action preferences, but this victim has "
@@ -268,7 +311,12 @@ class Attacker:
             )
         if len(envs) != len(self.counts):
             raise JamrlError(f"{len(envs)} environments for {len(self.counts)} attacker rows")
-        self.timing.bind_envs(EnvAccess(tuple(envs), self.victim, self.preview))
+        player: LookaheadPlayer = (
+            StatelessPlayer(self.victim, self.preview)
+            if self.processing is None
+            else _ProcessedPlayer(self)
+        )
+        self.timing.bind_envs(EnvAccess(tuple(envs), player))
 
     def preview(self, obs: np.ndarray, row: int) -> np.ndarray:
         """The noisy observation an attack on ``row`` would deliver for ``obs`` (one row).
@@ -293,17 +341,46 @@ class Attacker:
             out[:, key.start : key.stop] = np.asarray(noisy).reshape(len(x), -1)
         return out
 
-    def _jam(self, x: np.ndarray, rows: np.ndarray, idx: np.ndarray, victim: Any) -> np.ndarray:
-        """``x`` with the noise on entries ``idx`` (rows ``rows[idx]``), each row its own RNG."""
+    def _jam(
+        self,
+        x: np.ndarray,
+        rows: np.ndarray,
+        idx: np.ndarray,
+        victim: Any,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """``x`` with the noise on entries ``idx`` (rows ``rows[idx]``), each row its own RNG
+        (or ``rng``, for one entry)."""
         out = x.copy()
         if self.noise.uses_rng and len(idx) > 1:  # each row draws from its own stream
             for i in idx:
                 rng = self._rngs[int(rows[i])]
                 out[i : i + 1] = self._noisy(x[i : i + 1], rng, victim(idx[i : i + 1]))
         else:
-            rng = self._rngs[int(rows[idx[0]])]
+            rng = self._rngs[int(rows[idx[0]])] if rng is None else rng
             out[idx] = self._noisy(x[idx], rng, victim(idx))
         return out
+
+    def _deliver_jammed(
+        self,
+        proc: Processing,
+        obs: np.ndarray,
+        rows: np.ndarray,
+        idx: np.ndarray,
+        rng: np.random.Generator | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Push readings ``obs`` into ``proc`` with entries ``idx`` jammed where ``attack_at``
+        says: the policy's observations, and the readings the processing kept."""
+        if self.attack_at == "observation":
+            k = proc.n_front
+            seen = proc.view(obs, rows, stop=k)
+            jammed = self._jam(
+                seen, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i], start=k), rng
+            )
+            return proc.push(obs, rows, jammed), obs
+        sensor = lambda i: _SensorVictim(self.victim, proc, rows[i])  # noqa: E731
+        reading = self._jam(obs, rows, idx, sensor, rng)
+        return proc.push(reading, rows), reading
 
     def __call__(self, obs: np.ndarray, rows: np.ndarray, steps: np.ndarray) -> StepDecision:
         """Decide and apply the attack for a batch of rows at their episode steps.
@@ -326,15 +403,8 @@ class Attacker:
         if proc is None:
             out = self._jam(obs, rows, idx, lambda _: self.victim)
             return StepDecision(out, attacked, potential, prefs, out)
-        if self.attack_at == "observation":
-            k = proc.n_front
-            seen = clean if not proc.has_memory else proc.view(obs, rows, stop=k)
-            jammed = self._jam(
-                seen, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i], start=k)
-            )
-            return StepDecision(proc.push(obs, rows, jammed), attacked, potential, prefs, obs)
-        reading = self._jam(obs, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i]))
-        return StepDecision(proc.push(reading, rows), attacked, potential, prefs, reading)
+        seen, reading = self._deliver_jammed(proc, obs, rows, idx)
+        return StepDecision(seen, attacked, potential, prefs, reading)
 
     def _decide(
         self, rows: np.ndarray, steps: np.ndarray, prefs: np.ndarray | None

@@ -93,6 +93,13 @@ class Stage(ABC):
         """Deliver ``x`` to ``rows`` (their state moves on) and return their output."""
         return self.view(x, rows)
 
+    def save(self, row: int) -> Any:
+        """A copy of ``row``'s state (None for a stateless stage), for :meth:`load`."""
+        return None
+
+    def load(self, row: int, state: Any) -> None:  # noqa: B027 - stateless default
+        """Put ``row`` back in a state :meth:`save` returned (of this or a same-shaped chain)."""
+
 
 @dataclass
 class FrameStack(Stage):
@@ -187,6 +194,12 @@ class FrameStack(Stage):
         self._frames[rows] = frames[:, 1:]
         self._fresh[rows] = False
         return np.asarray(self._join(frames))
+
+    def save(self, row: int) -> tuple[np.ndarray, bool]:
+        return self._frames[row].copy(), bool(self._fresh[row])
+
+    def load(self, row: int, state: tuple[np.ndarray, bool]) -> None:
+        self._frames[row], self._fresh[row] = state
 
 
 @dataclass(eq=False)
@@ -351,6 +364,16 @@ class Processing:
                 x = policy_obs
             x = stage.push(x, rows)
         return x if policy_obs is None or self.has_memory else policy_obs
+
+    def save(self, row: int) -> list[Any]:
+        """A copy of ``row``'s state in every stage (what the oracle's lookahead restores)."""
+        return [stage.save(row) for stage in self.stages]
+
+    def load(self, row: int, state: list[Any]) -> None:
+        """Put ``row`` back in a state :meth:`save` returned, of this chain or another
+        ``start`` of the same template (a simulation copy)."""
+        for stage, part in zip(self.stages, state, strict=True):
+            stage.load(row, part)
 
     def spatial_axes(self, at: Literal["sensor", "observation"]) -> tuple[int, ...] | None:
         """The spatial axes of one reading (``sensor``) or one observation, None for a vector."""

@@ -113,6 +113,12 @@ class LSTMMemory(Stage):
         self._h[:, idx], self._c[:, idx] = h, c
         return np.asarray(out.cpu().numpy())
 
+    def save(self, row: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._h[:, row].clone(), self._c[:, row].clone()
+
+    def load(self, row: int, state: tuple[torch.Tensor, torch.Tensor]) -> None:
+        self._h[:, row], self._c[:, row] = state
+
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Every row's (h, c), each ``(layers, n, hidden)``: a copy."""
         return self._h.cpu().numpy().copy(), self._c.cpu().numpy().copy()

@@ -88,3 +88,37 @@ def test_rng_state_round_trips_even_before_the_first_draw() -> None:
     assert env._np_random is None
     restore_rng(env, drawn)
     assert env.np_random.random() == x and env.np_random_seed == 3
+
+
+def _replay(env: gym.Env[Any, Any], actions: np.ndarray) -> list[tuple[Any, ...]]:
+    out = []
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(int(a))
+        out.append((np.asarray(obs).copy(), float(reward), terminated, truncated))
+        if terminated or truncated:
+            break
+    return out
+
+
+@pytest.mark.parametrize("preprocessing", ["sb3", "gymnasium"])
+def test_an_ale_game_in_its_atari_wrappers_and_a_monitor_replays_exactly(
+    preprocessing: str,
+) -> None:
+    pytest.importorskip("ale_py")
+    from stable_baselines3.common.monitor import Monitor
+
+    from jamrl.envs.atari import make_atari
+
+    env = Monitor(make_atari("PongNoFrameskip-v4", preprocessing=preprocessing))  # type: ignore[arg-type]
+    env.reset(seed=3)
+    actions = np.random.default_rng(0).integers(0, 6, 400)
+    _replay(env, actions[:50])
+    snap = snapshot_env(env)
+    first = _replay(env, actions[50:])
+    restore_env(env, snap)
+    again = _replay(env, actions[50:])
+    assert len(again) == len(first) and sum(r for _, r, *_ in first) != 0  # points were scored
+    for a, b in zip(first, again, strict=True):
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:] == b[1:]
+    assert len(env.get_episode_rewards()) == 0 and env.total_steps == 400

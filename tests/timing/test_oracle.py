@@ -350,3 +350,114 @@ def test_ending_the_episode_forfeits_the_rest_of_the_horizon() -> None:
     assert timing.jam_loss(0, obs) == 3.0 - 1.0  # the window alone
     # and 10 steps left: 7 beyond the window at the clean branch's 1 a step
     assert timing.jam_loss(0, obs, steps_left=10) == 3.0 - 1.0 + 7.0
+
+
+class _Clock(gym.Env[np.ndarray, int]):
+    """Reading ``t + 1`` at step t, reward = action; snapshots itself (its step count)."""
+
+    observation_space = gym.spaces.Box(0, 1000, (3,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        super().reset(seed=seed)
+        self.t = 0
+        return np.full(3, 1.0, np.float32), {}
+
+    def step(self, action: Any) -> Any:
+        self.t += 1
+        return np.full(3, self.t + 1.0, np.float32), float(action), False, False, {}
+
+    def snapshot(self) -> int:
+        return self.t
+
+    def restore(self, state: int) -> None:
+        self.t = state
+
+
+def _previous_frame_victim() -> Any:
+    """Over a 4-stack of clock readings: action 1 iff the frame before the newest is not 0.
+
+    A jam (zero) never changes the action of its own step, only the next one's.
+    """
+    from jamrl.processing import FrameStack, ProcessedVictim, Processing
+
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(12, 2))
+    with torch.no_grad():
+        net[1].weight.zero_()
+        net[1].weight[1, 6:9] = 1 / 3  # frame 2 of 4: the previous reading
+        net[1].bias[:] = torch.tensor([0.5, 0.0])
+    proc = Processing([FrameStack(4, axis=None)], _Clock.observation_space)
+    space = gym.spaces.Box(0, 1000, (4, 3), np.float32)
+    return ProcessedVictim(TorchVictim(net, "q", space, gym.spaces.Discrete(2)), proc)
+
+
+def _clock() -> gym.Env[Any, Any]:
+    return gym.make("jamrl-test/Clock-v0")
+
+
+gym.register("jamrl-test/Clock-v0", _Clock, max_episode_steps=12)
+
+
+def test_a_jam_kept_in_the_frame_stack_counts_though_it_changes_no_action_now() -> None:
+    v = _previous_frame_victim()
+    clean = evaluate(v, _clock, episodes=1)
+    assert clean.returns.tolist() == [11.0]  # step 0 sees the zero padding
+    spec = AttackSpec("oracle", "zero", budget=2, lookahead=3, burst=1)
+    for at in ("sensor", "observation"):
+        r = evaluate(v, _clock, spec, episodes=1, attack_at=at)
+        # at the sensor a jam costs the next step's reward (the zeroed reading is the
+        # previous frame then); at the observation it costs its own step's
+        assert (r.returns.tolist(), r.attacks.tolist()) == ([9.0], [2])
+
+
+def test_the_lookahead_leaves_the_real_frame_stack_as_it_was() -> None:
+    v = _previous_frame_victim()
+    env = _clock()
+    attacker = build_attacker(v, env, "oracle", "zero", 2, lookahead=3)
+    attacker.bind_envs([env])
+    attacker.reset(0, 0)
+    obs, _ = env.reset(seed=0)
+    timing = attacker.timing
+    assert isinstance(timing, Oracle)
+    proc = attacker.processing
+    assert proc is not None
+    before = proc.save(0)
+    # the zeroed reading is step 1's previous frame: step 1 loses its reward, gamma^1
+    assert timing.jam_loss(0, obs) == pytest.approx(0.95)
+    after = proc.save(0)
+    np.testing.assert_array_equal(before[0][0], after[0][0])  # the real stack is untouched
+    assert before[0][1] == after[0][1] and env.unwrapped.t == 0  # type: ignore[attr-defined]
+    first = proc.push(obs[None], np.zeros(1, int))
+    obs = env.step(int(v.act(first)[0]))[0]
+    np.testing.assert_array_equal(proc.view(obs[None], np.zeros(1, int))[0, 2], np.ones(3))
+
+
+def test_the_oracle_plays_an_atari_model_through_its_frame_stack(tmp_path: Any) -> None:
+    pytest.importorskip("ale_py")
+    from stable_baselines3 import A2C
+    from stable_baselines3.common.env_util import make_atari_env
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from jamrl.envs.atari import make_atari
+
+    game = "PongNoFrameskip-v4"
+    venv = VecFrameStack(make_atari_env(game, n_envs=1, seed=0), 4)
+    A2C("CnnPolicy", venv, seed=0, device="cpu").save(tmp_path / "pong.zip")
+    venv.close()
+    model = A2C.load(tmp_path / "pong.zip", device="cpu")
+
+    def env() -> gym.Env[Any, Any]:
+        return make_atari(game, max_episode_steps=400)
+
+    clean = evaluate(model, env, episodes=1, seed=3)
+    never = evaluate(
+        model,
+        env,
+        AttackSpec("oracle", "zero", budget=5, threshold=math.inf, lookahead=8),
+        episodes=1,
+        seed=3,
+    )
+    assert (never.returns.tolist(), never.lengths.tolist()) == (
+        clean.returns.tolist(),
+        clean.lengths.tolist(),
+    )  # simulating ahead leaves the ALE, its wrappers and the frame stack as they were

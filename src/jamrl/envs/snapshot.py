@@ -14,7 +14,10 @@ Each layer is saved by the first of these that applies:
   ``OrderEnforcing``'s reset flag, ``PassiveEnvChecker``'s flags and data) and
   :data:`STATELESS_WRAPPERS`, those known to hold no state
   (:class:`jamrl.envs.discrete.DiscreteActions`);
-* an adapter for a few third-party base environments (CartPole, the demo's).
+* an adapter for a few third-party base environments and wrappers: CartPole, the
+  demo's, ALE games (the emulator cloned with its RNG) inside SB3's Atari
+  wrappers or Gymnasium's ``AtariPreprocessing``, and SB3's ``Monitor`` (what
+  rl-zoo3 folders' envs are made of).
 
 Anything else raises :class:`SnapshotError` naming the layer, rather than being
 copied wholesale and silently missing state.
@@ -22,6 +25,7 @@ copied wholesale and silently missing state.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -152,6 +156,76 @@ def _cartpole_saver() -> dict[type, Saver]:
     return {CartPoleEnv: (save, load)}
 
 
+def _copied(*names: str) -> Saver:
+    """Save and restore these attributes as copies: buffers a step overwrites in place."""
+
+    def save(layer: Any) -> dict[str, Any]:
+        return {n: copy.copy(vars(layer)[n]) for n in names if n in vars(layer)}
+
+    def load(layer: Any, state: dict[str, Any]) -> None:
+        for n, v in state.items():
+            setattr(layer, n, copy.copy(v))
+
+    return save, load
+
+
+def _joined(*savers: Saver) -> Saver:
+    """One saver doing each of ``savers`` in turn."""
+
+    def save(layer: Any) -> tuple[Any, ...]:
+        return tuple(saver[0](layer) for saver in savers)
+
+    def load(layer: Any, state: tuple[Any, ...]) -> None:
+        for saver, part in zip(savers, state, strict=True):
+            saver[1](layer, part)
+
+    return save, load
+
+
+def _atari_savers() -> dict[type, Saver]:
+    """ALE games, SB3's Atari wrappers and ``Monitor``, Gymnasium's ``AtariPreprocessing``."""
+    try:
+        from ale_py.env import AtariEnv
+        from stable_baselines3.common import atari_wrappers as aw
+        from stable_baselines3.common.monitor import Monitor
+    except ImportError:  # pragma: no cover - the atari extra
+        return {}
+    from gymnasium.wrappers import AtariPreprocessing
+
+    def save_ale(env: AtariEnv) -> tuple[Any, RngState]:
+        return env.ale.cloneState(include_rng=True), snapshot_rng(env)
+
+    def load_ale(env: AtariEnv, saved: tuple[Any, RngState]) -> None:
+        env.ale.restoreState(saved[0])
+        restore_rng(env, saved[1])
+
+    def save_monitor(env: Monitor) -> tuple[Any, ...]:
+        ends = (len(env.episode_returns), len(env.episode_lengths), len(env.episode_times))
+        return list(env.rewards), env.needs_reset, env.total_steps, ends
+
+    def load_monitor(env: Monitor, saved: tuple[Any, ...]) -> None:
+        rewards, env.needs_reset, env.total_steps, ends = saved
+        env.rewards = list(rewards)
+        names = ("episode_returns", "episode_lengths", "episode_times")
+        for name, n in zip(names, ends, strict=True):
+            del getattr(env, name)[n:]  # episodes a simulation ended never happened
+
+    return {
+        AtariEnv: (save_ale, load_ale),
+        aw.NoopResetEnv: _STATELESS,
+        aw.FireResetEnv: _STATELESS,
+        aw.WarpFrame: _STATELESS,
+        aw.ClipRewardEnv: _STATELESS,
+        aw.AtariWrapper: _STATELESS,
+        # Its max-pool buffer is rewritten each step, except on an episode ending mid-skip.
+        aw.MaxAndSkipEnv: _copied("_obs_buffer"),
+        aw.EpisodicLifeEnv: _attrs("lives", "was_real_done"),
+        aw.StickyActionEnv: _attrs("_sticky_action"),
+        AtariPreprocessing: _joined(_attrs("game_over", "lives"), _copied("obs_buffer")),
+        Monitor: (save_monitor, load_monitor),
+    }
+
+
 _SAVERS: dict[type, Saver] = {}
 
 
@@ -163,6 +237,7 @@ def _saver(layer: gym.Env[Any, Any], top: gym.Env[Any, Any]) -> Saver:
     if not _SAVERS:  # first call: the known wrappers and adapters
         _SAVERS.update(_wrapper_savers())
         _SAVERS.update(_cartpole_saver())
+        _SAVERS.update(_atari_savers())
         return _saver(layer, top)
     if isinstance(layer, Snapshotable):
         saver = _SAVERS[type(layer)] = (type(layer).snapshot, type(layer).restore)

@@ -10,7 +10,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from jamrl.timing.base import BlackBoxView, EnvAccess, Timing
+from jamrl.timing.base import (
+    BlackBoxView,
+    EnvAccess,
+    LookaheadPlayer,
+    StatelessPlayer,
+    Timing,
+)
 from jamrl.timing.bounds import Always, Never
 from jamrl.timing.lin import Lin, lin_potential
 from jamrl.timing.oracle import Oracle
@@ -58,10 +64,12 @@ __all__ = [
     "BlackBoxView",
     "EnvAccess",
     "Lin",
+    "LookaheadPlayer",
     "Never",
     "Oracle",
     "PEPGTiming",
     "RandomJamming",
+    "StatelessPlayer",
     "Timing",
     "check_params",
     "lin_potential",

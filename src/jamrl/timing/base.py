@@ -7,7 +7,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
@@ -93,22 +93,65 @@ class BlackBoxView:
     elapsed: np.ndarray
 
 
+class LookaheadPlayer(Protocol):
+    """The victim as a simulating timing plays it on one row: readings in, actions out.
+
+    ``begin(row)`` starts from the row's real state (its processing's frame stack,
+    normalisation, recurrent memory); ``act(reading, jam)`` delivers one reading
+    (jammed by the attack's noise, or clean) and returns the victim's greedy
+    action; ``save`` / ``load`` copy the simulated state, so a branch can be
+    resumed. ``stateful``: whether a jam that leaves this action unchanged can
+    still change later ones (a jammed frame kept in a stack or a memory).
+    """
+
+    stateful: bool
+
+    def begin(self, row: int) -> None: ...
+
+    def act(self, reading: np.ndarray, jam: bool) -> Any: ...
+
+    def save(self) -> Any: ...
+
+    def load(self, state: Any) -> None: ...
+
+
+@dataclass
+class StatelessPlayer:
+    """A victim without processing in the lookahead: each action from its reading alone."""
+
+    victim: Victim
+    jam: Callable[[np.ndarray, int], np.ndarray]
+    """``jam(obs, row)``: the noisy observation the attack would deliver on ``row``."""
+    stateful: bool = False
+    row: int = 0
+
+    def begin(self, row: int) -> None:
+        self.row = row
+
+    def act(self, reading: np.ndarray, jam: bool) -> Any:
+        x = self.jam(reading, self.row) if jam else reading
+        return self.victim.act(x[None])[0]
+
+    def save(self) -> None:
+        return None
+
+    def load(self, state: Any) -> None:
+        pass
+
+
 @dataclass(frozen=True)
 class EnvAccess:
-    """What a simulating timing (``needs_envs``) is handed: the rows' envs, the victim, the jam.
+    """What a simulating timing (``needs_envs``) is handed: the rows' envs and the victim.
 
     Attributes:
         envs: row ``i``'s environment, the very wrapper chain the victim plays
-            on, positioned where its current observation came from.
-        victim: the agent under attack.
-        jam: ``jam(obs, row)``, the noisy observation the attack would deliver on
-            ``row`` for its clean observation ``obs`` (one row, no batch axis),
-            without advancing the row's noise stream.
+            on, positioned where its current reading came from.
+        player: the victim and the attack's noise as the lookahead plays them
+            (readings in, actions out, the row's noise stream not advanced).
     """
 
     envs: Sequence[gym.Env[Any, Any]]
-    victim: Victim
-    jam: Callable[[np.ndarray, int], np.ndarray]
+    player: LookaheadPlayer
 
 
 class Timing(ABC):

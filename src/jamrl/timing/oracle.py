@@ -24,7 +24,10 @@ while each frame's loss stays above ``threshold`` (the rule's pace would cut it
 short, yet it pays only as a whole). Later frames of a simulated burst reuse the
 frame's noise draw: exact for ``zero``. A frame whose jam leaves the victim's
 action unchanged has loss 0 exactly (both branches are the same trajectory: the
-envs are deterministic given their state, RNG included), so it costs no simulation.
+envs are deterministic given their state, RNG included), so it costs no simulation
+-- unless the victim has its own processing (``jamrl.processing``): a jammed frame
+kept in its frame stack or recurrent memory can change later actions, so every
+frame is simulated, the victim's processing copied per branch.
 
 Rules for spending the budget H on the losses (``rule``):
 
@@ -108,6 +111,7 @@ class _Branch:
     rewards: list[float]
     end: EnvSnapshot | None  # the state after the last played step; None: the episode ended
     next_action: Any  # the victim's greedy action there
+    memory: Any  # the victim's simulated processing state there (its last reading taken)
     terminated: bool = False  # the branch ended the episode by termination
 
 
@@ -120,7 +124,8 @@ class Oracle(Timing):
     differs from the clean one only through the oracle's decisions. It needs the
     rows' environments in this process (``evaluate`` with ``n_envs=1`` or
     ``vector_mode="sync"``, or ``TimedAttack``) with ``snapshot()``/``restore()``
-    (jamrl's scenarios and CartPole), and a deterministic victim.
+    (jamrl's scenarios, CartPole, ALE games in SB3's or Gymnasium's Atari
+    wrappers, rl-zoo3 folders' envs), and a deterministic victim.
 
     Args:
         lookahead: K, the steps simulated per branch (the jammed step included).
@@ -177,11 +182,14 @@ class Oracle(Timing):
         for env in access.envs:
             check_snapshotable(env)
         self._access = access
+        self._jammed = np.zeros(len(access.envs), bool)  # the row's last real frame was jammed
 
     def reset(self, row: int, seed: int) -> None:
         self._seen[row] = 0
         self._commit[row] = 0
         self._branches[row] = None
+        if self._access is not None:
+            self._jammed[row] = False
 
     def decide(
         self,
@@ -202,10 +210,11 @@ class Oracle(Timing):
             if step > 0:
                 self._follow(row, view.last_actions[i])
             left = int(view.remaining[i])
+            self._jammed[row] = False
             if left <= 0:
                 continue
             loss[i], how = self._loss(row, view.obs[i], left, self.horizon - step)
-            attack[i] = self._choose(row, step, left, float(loss[i]), how)
+            attack[i] = self._jammed[row] = self._choose(row, step, left, float(loss[i]), how)
         return attack, loss
 
     def jam_loss(self, row: int, obs: np.ndarray, budget: int = 1, steps_left: int = 0) -> float:
@@ -221,23 +230,27 @@ class Oracle(Timing):
     ) -> tuple[float, Verdict]:
         """``jam_loss``, and its source: an unchanged action, the single jam or the burst."""
         assert self._access is not None
-        victim, env = self._access.victim, self._access.envs[row]
-        clean = victim.act(obs[None])[0]
-        jammed = victim.act(self._access.jam(obs, row)[None])[0]
-        if np.array_equal(clean, jammed):
+        player, env = self._access.player, self._access.envs[row]
+        player.begin(row)
+        clean = player.act(obs, False)
+        after_clean = player.save()
+        player.begin(row)
+        jammed = player.act(obs, True)
+        after_jam = player.save()
+        if np.array_equal(clean, jammed) and not player.stateful:
             return 0.0, "same"
         here = snapshot_env(env)
         burst = min(self.burst, self.lookahead, budget)
         burst_run: tuple[list[float], bool] = ([], False)
         try:
-            jammed_run = self._rollout(env, row, jammed, 1)
+            jammed_run = self._rollout(env, jammed, after_jam, 1)
             if burst > 1:
                 restore_env(env, here)
-                burst_run = self._rollout(env, row, jammed, burst)
+                burst_run = self._rollout(env, jammed, after_jam, burst)
             branch = self._branches[row]
             if branch is None:
                 restore_env(env, here)
-                branch = self._branches[row] = _Branch([], [], here, clean)
+                branch = self._branches[row] = _Branch([], [], here, clean, after_clean)
             self._extend(env, branch)
             rewards = branch.rewards[: self.lookahead]
             clean_ends = branch.terminated and len(branch.rewards) <= self.lookahead
@@ -258,21 +271,21 @@ class Oracle(Timing):
         return (per_frame, "burst") if per_frame > loss else (loss, "single")
 
     def _rollout(
-        self, env: gym.Env[Any, Any], row: int, first: Any, jams: int
+        self, env: gym.Env[Any, Any], first: Any, memory: Any, jams: int
     ) -> tuple[list[float], bool]:
         """Rewards of K steps and whether they end the episode (terminated): ``first``,
-        then the victim's greedy actions, on frames ``1 .. jams - 1`` jammed and on
-        clean frames after them."""
+        then the victim's greedy actions (its simulated processing from ``memory``), on
+        frames ``1 .. jams - 1`` jammed and on clean frames after them."""
         assert self._access is not None
-        victim, jam, action, rewards = self._access.victim, self._access.jam, first, []
+        player, action, rewards = self._access.player, first, []
+        player.load(memory)
         for k in range(self.lookahead):
             obs, reward, terminated, truncated, _ = env.step(action)
             rewards.append(float(reward))
             if terminated or truncated:
                 return rewards, bool(terminated)
             if k + 1 < self.lookahead:
-                seen = jam(np.asarray(obs), row) if k + 1 < jams else np.asarray(obs)
-                action = victim.act(seen[None])[0]
+                action = player.act(np.asarray(obs), k + 1 < jams)
         return rewards, False
 
     def _extend(self, env: gym.Env[Any, Any], branch: _Branch) -> None:
@@ -280,8 +293,9 @@ class Oracle(Timing):
         assert self._access is not None
         if branch.end is None or len(branch.rewards) >= self.lookahead:
             return
-        victim = self._access.victim
+        player = self._access.player
         restore_env(env, branch.end)
+        player.load(branch.memory)
         while len(branch.rewards) < self.lookahead:
             action = branch.next_action
             obs, reward, terminated, truncated, _ = env.step(action)
@@ -290,15 +304,22 @@ class Oracle(Timing):
             if terminated or truncated:
                 branch.end, branch.terminated = None, bool(terminated)
                 return
-            branch.next_action = victim.act(np.asarray(obs)[None])[0]
-        branch.end = snapshot_env(env)
+            branch.next_action = player.act(np.asarray(obs), False)
+        branch.end, branch.memory = snapshot_env(env), player.save()
 
     def _follow(self, row: int, last_action: Any) -> None:
         """Keep the row's clean branch if the real step just taken was its first one."""
         branch = self._branches[row]
         if branch is None:
             return
-        if self._reuse and branch.actions and np.array_equal(branch.actions[0], last_action):
+        assert self._access is not None
+        kept = not (self._jammed[row] and self._access.player.stateful)  # no jam stays in memory
+        if (
+            kept
+            and self._reuse
+            and branch.actions
+            and np.array_equal(branch.actions[0], last_action)
+        ):
             del branch.actions[0], branch.rewards[0]
         else:
             self._branches[row] = None
