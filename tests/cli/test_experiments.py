@@ -225,3 +225,27 @@ def test_the_progress_line_names_what_it_counts() -> None:
     show(GridProgress(3, 12, 0, 0, 3.0, 12.0, 5.0, "calibrations"))
     show(GridProgress(2, 8, 10, 40, 25.0, 100.0, 5.0))
     assert seen == [(3.0, 12.0, "3/12 calibrations"), (25.0, 100.0, "2/8 cells, 2.0 ep/s")]
+
+
+def test_reproduce_defense_asks_for_the_defence_report(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from jamrl.experiments import table1
+    from jamrl.experiments.engine import RunSummary
+    from jamrl.experiments.report import Layout
+    from jamrl.experiments.table1 import ReproduceResult
+
+    asked = []
+
+    def fake(out, *args, **kwargs):
+        asked.append(kwargs.get("defense"))
+        layout = Layout("t", [], [], {})
+        return ReproduceResult(
+            RunSummary(Path(out), 1.0, 1, 1, [], {"cells": 1}), {}, (layout,) * 2
+        )
+
+    monkeypatch.setattr(table1, "reproduce", fake)
+    for flags in ([], ["--defense"]):
+        result = invoke("reproduce", "--quick", *flags, "--out", str(tmp_path / "o"))
+        assert result.exit_code == 0, result.output
+    assert asked == [False, True]

@@ -64,6 +64,9 @@ REPRODUCE_FILES = (
     "curves.csv",
     "curves.png",
     "curves.md",
+    "defense.csv",
+    "defense.png",
+    "defense.md",
 )
 """The files each command writes into its folder: none may be a folder."""
 SHOWN_FAILURES = 10
@@ -125,6 +128,15 @@ def reproduce(
             "fraction of the oracle's.",
         ),
     ] = False,
+    defense: Annotated[
+        bool,
+        typer.Option(
+            "--defense",
+            help="Also every hardened zoo victim against its original: clean cost, every "
+            "timing x noise at 5% and 10% and H = 40, transferred and adaptive PEPG, the "
+            "oracle, with 95% intervals; defense.csv, defense.png, defense.md.",
+        ),
+    ] = False,
 ) -> None:
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
     from jamrl.experiments.table1 import reproduce as run
@@ -135,7 +147,7 @@ def reproduce(
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
             result = run(
                 out, quick, backend, workers, address, progress=_grid(update), curves=curves,
-                oracle=oracle,
+                oracle=oracle, defense=defense,
             )  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc

@@ -172,6 +172,7 @@ def reproduce(
     env_kwargs: Mapping[str, Mapping[str, object]] | None = None,
     curves: bool = False,
     oracle: bool = False,
+    defense: bool = False,
 ) -> ReproduceResult:
     """Run Table 1's grid into ``out_dir`` and write the tables, figures and report.
 
@@ -183,7 +184,9 @@ def reproduce(
     ``curves.csv``, ``curves.png``, ``curves.md``); ``quick`` always writes a small
     version of them (the Banana victims, zero-out, 5% and 10%). ``oracle`` adds the
     oracle timing at H = 40 (``jamrl.experiments.oracle_bound``: ``oracle.md``, every
-    timing's damage as a fraction of the oracle's).
+    timing's damage as a fraction of the oracle's). ``defense`` adds the defence report
+    (``jamrl.experiments.defense``: ``defense.csv``, ``defense.png``, ``defense.md``, every
+    hardened zoo victim against its original; ``quick``: a small version).
 
     The local backend spawns worker processes: from a script, call this under
     ``if __name__ == "__main__":``. The folder is locked for the whole run, reports and
@@ -195,7 +198,7 @@ def reproduce(
     with folder_lock(out_dir):
         return _reproduce(
             out_dir, quick, backend, workers, address, progress, victims, adversaries,
-            env_kwargs, curves, oracle,
+            env_kwargs, curves, oracle, defense,
         )  # fmt: skip
 
 
@@ -211,6 +214,7 @@ def _reproduce(
     env_kwargs: Mapping[str, Mapping[str, object]] | None,
     curves: bool,
     oracle: bool,
+    defense: bool = False,
 ) -> ReproduceResult:
     from jamrl.experiments import figures, report
 
@@ -270,6 +274,15 @@ def _reproduce(
             if victim_fingerprint(spec) is not None:  # a missing victim has no curves
                 chosen[label] = (spec, entry_env(spec) or SCENARIO_ENVS[scenario])
         files.update(run_curves(out, job, SEED, chosen, backend, workers, address, progress))
+    if defense:
+        from jamrl.experiments import defense as report_defense
+
+        plan = report_defense.QUICK_JOB if quick else report_defense.DefenseJob()
+        files.update(
+            report_defense.run_defense(
+                out, plan, backend=backend, workers=workers, address=address, progress=progress
+            )
+        )
     return ReproduceResult(summary, files, layouts)
 
 
