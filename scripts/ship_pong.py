@@ -1,7 +1,11 @@
 """Ship the A2C Pong victim: an rl-zoo3 folder trained by ``python -m rl_zoo3.train``.
 
     .venv/bin/python scripts/ship_pong.py RUN_DIR [--model rl_model_N_steps.zip]
-        [--episodes 30] [--seconds S] [--load TEXT]
+        [--episodes 30] [--seconds S] [--load TEXT] [--resumes PREVIOUS_DIR]
+
+``--resumes``: the run went on from an earlier shipped model (``rl_zoo3.train -i``);
+PREVIOUS_DIR holds that entry's ``jamrl.json`` and ``curve.csv``, whose steps, wall
+time and curve this one carries on from.
 
 Copies the run's model (the optimizer state dropped: inference needs none) and its
 ``PongNoFrameskip-v4/`` hyperparameters into ``src/jamrl/zoo/pong-a2c/``, writes the
@@ -53,6 +57,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--seconds", type=float, required=True, help="training wall time")
     ap.add_argument("--load", required=True, help="how loaded the machine was while training")
+    ap.add_argument("--resumes", type=Path, default=None, help="the earlier entry's folder")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from stable_baselines3 import A2C
@@ -73,11 +78,27 @@ def main() -> None:
     model.save(str(OUT / f"{ENV_ID}.zip"))
     shutil.copytree(args.run / ENV_ID, OUT / ENV_ID, dirs_exist_ok=True)
     curve = monitor_curve(args.run)
+    stages: list[dict[str, object]] = []
+    command = (args.run / ENV_ID / "command.txt").read_text().strip()
+    seconds, s0 = args.seconds, 0
+    if args.resumes is not None:
+        before = json.loads((args.resumes / "jamrl.json").read_text())["train"]
+        with open(args.resumes / "curve.csv") as fh:
+            earlier = [(int(r["agent_steps"]), float(r["episode_return"]),
+                        float(r["wall_seconds"])) for r in csv.DictReader(fh)]  # fmt: skip
+        s0, t0 = int(before["steps"]), float(before["seconds"])
+        curve = earlier + [(s0 + a, r, t0 + t) for a, r, t in curve]
+        stages = [*before.get("stages", [{k: before[k] for k in
+                  ("command", "steps", "seconds", "load") if k in before}])]  # fmt: skip
+        stages.append({"command": command, "steps": steps, "seconds": args.seconds,
+                       "load": args.load})  # fmt: skip
+        steps, seconds = s0 + steps, t0 + args.seconds
+        command = " ; then ".join(str(st["command"]) for st in stages)
     with open(OUT / "curve.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["agent_steps", "episode_return", "wall_seconds"])
         w.writerows(curve)
-    plot(curve)
+    plot(curve, [s0] if args.resumes is not None else [])
 
     import jamrl
     from jamrl.specs import entry_env, load_victim
@@ -99,14 +120,14 @@ def main() -> None:
         "model": f"{ENV_ID}.zip",
         "sha256": hashlib.sha256((OUT / f"{ENV_ID}.zip").read_bytes()).hexdigest(),
         "train": {
-            "command": (args.run / ENV_ID / "command.txt").read_text().strip()
-            if (args.run / ENV_ID / "command.txt").is_file()
-            else "",
+            "command": command,
             "steps": steps,
             "checkpoint": model_path.name,
-            "seconds": args.seconds,
-            "machine": f"{platform.machine()}, 2 cores, 1 torch thread, no GPU",
-            "load": args.load,
+            "seconds": seconds,
+            "machine": f"{platform.machine()}, 2 cores, {torch_threads(command)} torch "
+            "thread(s), no GPU",
+            "load": args.load if not stages else "; ".join(str(s["load"]) for s in stages),
+            **({"stages": stages} if stages else {}),
             "hyperparameters": "rl_zoo3's a2c.yml 'atari' entry: 16 envs, AtariWrapper, "
             "frame stack 4, CnnPolicy, RMSpropTFLike, ent_coef 0.01, vf_coef 0.25",
             "episodes": len(curve),
@@ -128,6 +149,12 @@ def main() -> None:
     print(json.dumps(meta["clean"]), json.dumps(meta["evaluate_policy_parity"]))
 
 
+def torch_threads(command: str) -> str:
+    """The ``--num-threads`` of each stage's command, e.g. ``1, then 2``."""
+    found = re.findall(r"--num-threads (\d+)", command)
+    return ", then ".join(found) if found else "1"
+
+
 def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-def]
     """SB3's ``evaluate_policy``, one episode on rl_zoo3's own test env for the folder."""
     import contextlib
@@ -147,7 +174,7 @@ def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-
     return float(returns[0])
 
 
-def plot(curve: list[tuple[int, float, float]]) -> None:
+def plot(curve: list[tuple[int, float, float]], resumed: list[int]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -160,6 +187,8 @@ def plot(curve: list[tuple[int, float, float]]) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.plot(steps, ret, ".", ms=2, alpha=0.3, label="training episode")
     ax.plot(steps[len(steps) - len(smooth) :], smooth, label=f"mean of {k}")
+    for at in resumed:
+        ax.axvline(at, color="0.5", lw=1, ls="--", label="resumed (rl_zoo3.train -i)")
     ax.set_xlabel("agent steps (4 frames each)")
     ax.set_ylabel("game score")
     ax.set_title("pong-a2c: A2C on PongNoFrameskip-v4 (rl_zoo3.train)")
