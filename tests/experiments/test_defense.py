@@ -39,6 +39,7 @@ def test_the_plan_matches_rates_and_plays_the_same_seeds_everywhere(pair: d.Defe
     by = {(c.role, c.attack): c.cell for c in cells}
     assert by[("original", "random/zero/rate=0.1")].budget == 50  # 10% of 500 steps
     assert by[("original", "random/zero/H=40")].budget == 40
+    assert d.DefenseJob().episodes_on("jamrl/DonkeyDiscrete-v0") == 10
     lin = by[("hardened", "lin/zero/rate=0.01")]
     assert lin.budget is None and lin.param("rate") == 0.01
     assert ("original", d.PEPG_ADAPTIVE) not in by  # retrained against the hardened only

@@ -76,18 +76,28 @@ class DefensePair:
 class DefenseJob:
     """What the report measures: the full run, or ``--quick``'s small version."""
 
-    episodes: int = 30
+    episodes: int = 20
+    fewer: tuple[tuple[str, int], ...] = (
+        ("jamrl/ReacherDiscrete-v0", 15),
+        ("jamrl/DonkeyDiscrete-v0", 10),
+    )
+    """Fewer episodes on envs whose episodes cost more (Reacher's 1000 MuJoCo steps,
+    Donkey's 1250 rendered frames through a CNN: 2-5x and 5-10x a Banana episode)."""
     oracle_episodes: int = 10
-    rates: tuple[float, ...] = (0.025, 0.05, 0.10, 0.25)
+    rates: tuple[float, ...] = (0.05, 0.10, 0.25)
     """The curves' rates (the table reads ``table_rates`` among them)."""
     table_rates: tuple[float, ...] = (0.05, 0.10)
     noises: tuple[str, ...] = ("zero", "gaussian", "fgsm")
     timings: tuple[str, ...] = ("random", "lin", "wma")
     oracle: bool = True
 
+    def episodes_on(self, env: str) -> int:
+        """The episodes a cell plays on ``env``."""
+        return min([self.episodes, *(n for e, n in self.fewer if e == env)])
+
 
 QUICK_JOB = DefenseJob(
-    episodes=3, oracle_episodes=1, rates=(0.05, 0.10), noises=("zero",), oracle=False
+    episodes=3, fewer=(), oracle_episodes=1, rates=(0.05, 0.10), noises=("zero",), oracle=False
 )
 
 
@@ -167,9 +177,8 @@ def plan(
     """The clean cell of each (pair, role) and the attacked cells of the report."""
     clean: dict[tuple[str, str], Cell] = {}
     cells: list[DefenseCell] = []
-    n = job.episodes
     for pair in pairs:
-        horizon = horizon_of(pair.env)
+        horizon, n = horizon_of(pair.env), job.episodes_on(pair.env)
         for role in ROLES:
             victim, env = pair.victim(role), pair.env
 
@@ -373,6 +382,13 @@ def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair], job: 
         original, hardened = (v.removeprefix("zoo:") for v in (pair.original, pair.hardened))
         lines += [
             f"\n## {original} against {hardened} ({pair.env})\n",
+            f"{job.episodes_on(pair.env)} episodes a cell"
+            + (
+                f", the oracle {min(job.oracle_episodes, job.episodes_on(pair.env))}"
+                if job.oracle
+                else ""
+            )
+            + ".\n",
             verdict(points, pair).text() + "\n",
             f"| attack | {original} | {hardened} | gain (hardened − original) |",
             "|---|---|---|---|",
@@ -492,15 +508,11 @@ def run_defense(
         "defense_csv": write_csv(points, out / "defense.csv"),
         "defense_png": plot(points, out / "defense.png"),
     }
-    oracle = (
-        f" The oracle rows play the first {min(job.oracle_episodes, job.episodes)} of them."
-        if job.oracle
-        else ""
-    )
     text = (
         "# Hardened victims against their originals\n\n"
-        f"{job.episodes} episodes a cell, seeds {seed}–{seed + job.episodes - 1} for every "
-        f"cell and both victims.{oracle} Each cell: return mean ± std, the attack rate "
+        f"Every cell of a pair plays the same seeds from {seed} on, for both victims (the "
+        "episodes a cell are under each pair's heading; the oracle plays the first of them). "
+        "Each cell: return mean ± std, the attack rate "
         "achieved, and Δ, the paired difference against the same victim's clean episode of "
         "the same seed; the last column is the hardened victim's return minus the "
         "original's under the same attack and seed (the clean row: what hardening costs). "
