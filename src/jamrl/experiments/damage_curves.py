@@ -300,15 +300,9 @@ def plot(points: Sequence[CurvePoint], path: Path) -> Path:
                 ax.set_xlabel("attacked frames (share)")
             if j == 0:
                 ax.set_ylabel("return")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    ncol = min(len(labels), 2 * len(noises) + 1)
-    rows = math.ceil(len(labels) / ncol)
-    fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8)
-    height = fig.get_size_inches()[1]
-    fig.tight_layout(rect=(0, 0, 1, 1 - (0.1 + 0.22 * rows) / height))
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    from jamrl.experiments.figures import save_with_top_legend
+
+    return save_with_top_legend(fig, axes[0][0], path, 2 * len(noises) + 1)
 
 
 def rate_table(points: Sequence[CurvePoint], rates: Sequence[float] = (0.05, 0.10)) -> str:

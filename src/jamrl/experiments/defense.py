@@ -25,7 +25,6 @@ what it costs clean. ``defense.png`` overlays both victims' damage-vs-rate curve
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -464,15 +463,9 @@ def plot(points: Sequence[DefensePoint], path: Path) -> Path:
                 ax.set_xlabel("attacked frames")
             if j == 0:
                 ax.set_ylabel("return")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    ncol = min(3, max(1, len(labels)))
-    fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8)
-    rows = math.ceil(len(labels) / ncol)
-    height = fig.get_size_inches()[1]
-    fig.tight_layout(rect=(0, 0, 1, 1 - (0.1 + 0.22 * rows) / height))
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    from jamrl.experiments.figures import save_with_top_legend
+
+    return save_with_top_legend(fig, axes[0][0], path, 3)
 
 
 def run_defense(

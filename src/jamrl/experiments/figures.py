@@ -34,6 +34,21 @@ def _plt() -> Any:
     return plt
 
 
+def save_with_top_legend(fig: Any, ax: Any, path: Path, ncol: int) -> Path:
+    """Put ``ax``'s legend above every panel (``ncol`` wide), leave it room, save, close."""
+    import math
+
+    handles, labels = ax.get_legend_handles_labels()
+    ncol = min(ncol, max(1, len(labels)))
+    fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8)
+    rows = math.ceil(len(labels) / ncol)
+    height = fig.get_size_inches()[1]
+    fig.tight_layout(rect=(0, 0, 1, 1 - (0.1 + 0.22 * rows) / height))
+    fig.savefig(path, dpi=90)
+    _plt().close(fig)
+    return path
+
+
 def _note(ax: Any, text: str) -> None:
     ax.text(0.5, 0.5, text, ha="center", va="center", wrap=True, transform=ax.transAxes)
     ax.set_xticks([])
