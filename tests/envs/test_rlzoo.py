@@ -111,6 +111,16 @@ def test_normalised_runs_do_not_depend_on_n_envs(folder: Path) -> None:
     assert one.returns.tolist() == two.returns.tolist()
 
 
+def test_the_oracle_simulates_on_the_folders_env_through_its_normalisation(folder: Path) -> None:
+    victim = load_victim(f"rlzoo:{folder}")  # Monitor, CartPole, frozen VecNormalize
+    env, kw = f"rlzoo:{folder}", {"episodes": 2, "seed": 5, "horizon": 80}
+    clean = evaluate(victim, env, **kw)
+    spec = AttackSpec("oracle", "zero", budget=5, lookahead=6, burst=1, threshold=float("inf"))
+    never = evaluate(victim, env, spec, **kw)
+    # simulating every step on the folder's own env leaves no trace on the real episode
+    assert never.returns.tolist() == clean.returns.tolist() == [80.0, 80.0]
+
+
 def test_the_cli_takes_the_folder_and_its_env(folder: Path, capsys) -> None:
     args = ["attack", "--victim", f"rlzoo:{folder}", "--timing", "always", "--noise", "zero"]
     with pytest.raises(SystemExit) as exc:
