@@ -149,12 +149,12 @@ class _ProcessedPlayer:
     reuse the frame's draw).
     """
 
-    stateful = True
     _ROW = np.zeros(1, int)
 
     def __init__(self, attacker: Attacker) -> None:
         assert attacker.processing is not None
         self._attacker, self._real = attacker, attacker.processing
+        self.persistence = attacker.processing.persistence
         self._proc = attacker.processing.start(1)
         self._row = 0
 

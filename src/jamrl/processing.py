@@ -66,6 +66,8 @@ class Stage(ABC):
     """
 
     memory: ClassVar[bool] = False
+    persistence: ClassVar[int | None] = 0
+    """Steps an input stays in the stage's state after it arrives (None: it may never leave)."""
 
     def out_space(self, space: gym.spaces.Box) -> gym.spaces.Box:
         """The space of this stage's output for inputs from ``space``."""
@@ -138,6 +140,10 @@ class FrameStack(Stage):
             raise VictimError(f"axis must be None (a new axis), 0 or -1, got {self.axis!r}")
         if self.padding not in ("zero", "reset"):
             raise VictimError(f"padding must be 'zero' or 'reset', got {self.padding!r}")
+
+    @property
+    def persistence(self) -> int:  # type: ignore[override]
+        return self.n_stack - 1
 
     def out_space(self, space: gym.spaces.Box) -> gym.spaces.Box:
         n = self.n_stack
@@ -310,6 +316,17 @@ class Processing:
 
     def __repr__(self) -> str:
         return f"Processing({self.stages!r}, sensor shape {tuple(self.sensor_space.shape)})"
+
+    @property
+    def persistence(self) -> int | None:
+        """Steps a reading stays in the chain's state after it arrives: the frame stacks'
+        ``n - 1`` summed, None with a memory stage."""
+        total = 0
+        for stage in self.stages:
+            if stage.persistence is None:
+                return None
+            total += stage.persistence
+        return total
 
     @property
     def has_memory(self) -> bool:

@@ -52,6 +52,7 @@ class LSTMMemory(Stage):
     """
 
     memory: ClassVar[bool] = True
+    persistence: ClassVar[int | None] = None
 
     def __init__(self, policy: Any, unflatten: Callable[[torch.Tensor], Any] | None = None) -> None:
         self.policy = policy

@@ -100,11 +100,13 @@ class LookaheadPlayer(Protocol):
     normalisation, recurrent memory); ``act(reading, jam)`` delivers one reading
     (jammed by the attack's noise, or clean) and returns the victim's greedy
     action; ``save`` / ``load`` copy the simulated state, so a branch can be
-    resumed. ``stateful``: whether a jam that leaves this action unchanged can
-    still change later ones (a jammed frame kept in a stack or a memory).
+    resumed. ``persistence``: how many steps a jammed reading stays in the
+    victim's state after it arrives (0 without processing, ``n - 1`` for a frame
+    stack of n, None for a recurrent memory, which may never forget it): a jam
+    that changes no action while it stays changes nothing after.
     """
 
-    stateful: bool
+    persistence: int | None
 
     def begin(self, row: int) -> None: ...
 
@@ -122,7 +124,7 @@ class StatelessPlayer:
     victim: Victim
     jam: Callable[[np.ndarray, int], np.ndarray]
     """``jam(obs, row)``: the noisy observation the attack would deliver on ``row``."""
-    stateful: bool = False
+    persistence: int | None = 0
     row: int = 0
 
     def begin(self, row: int) -> None:

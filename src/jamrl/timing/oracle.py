@@ -62,6 +62,10 @@ from jamrl.types import PreferenceKind
 
 RULES = ("greedy", "quantile")
 
+_Run = tuple[list[float], bool, bool]
+"""A simulated branch: its rewards, whether it ended the episode (terminated), and whether
+it rejoined the clean branch (same actions until no jammed reading is left in the state)."""
+
 Verdict = Literal["same", "single", "burst"]
 """Where a frame's loss came from: the jam changes no action, the single jam, the burst."""
 
@@ -237,21 +241,21 @@ class Oracle(Timing):
         player.begin(row)
         jammed = player.act(obs, True)
         after_jam = player.save()
-        if np.array_equal(clean, jammed) and not player.stateful:
+        if np.array_equal(clean, jammed) and player.persistence == 0:
             return 0.0, "same"
         here = snapshot_env(env)
         burst = min(self.burst, self.lookahead, budget)
-        burst_run: tuple[list[float], bool] = ([], False)
+        burst_run: _Run = ([], False, False)
         try:
-            jammed_run = self._rollout(env, jammed, after_jam, 1)
-            if burst > 1:
-                restore_env(env, here)
-                burst_run = self._rollout(env, jammed, after_jam, burst)
             branch = self._branches[row]
             if branch is None:
-                restore_env(env, here)
                 branch = self._branches[row] = _Branch([], [], here, clean, after_clean)
             self._extend(env, branch)
+            restore_env(env, here)
+            jammed_run = self._rollout(env, jammed, after_jam, 1, branch.actions)
+            if burst > 1:
+                restore_env(env, here)
+                burst_run = self._rollout(env, jammed, after_jam, burst, branch.actions)
             rewards = branch.rewards[: self.lookahead]
             clean_ends = branch.terminated and len(branch.rewards) <= self.lookahead
         finally:
@@ -262,7 +266,9 @@ class Oracle(Timing):
         left = max(0, steps_left - len(rewards))
         forfeit = 0.0 if clean_ends or not rewards else float(np.mean(rewards)) * left
 
-        def value(run: tuple[list[float], bool]) -> float:
+        def value(run: _Run) -> float:
+            if run[2]:  # it rejoined the clean branch
+                return clean_return
             return self._discounted(run[0]) - (forfeit if run[1] else 0.0)
 
         burst_return = value(burst_run)
@@ -271,22 +277,37 @@ class Oracle(Timing):
         return (per_frame, "burst") if per_frame > loss else (loss, "single")
 
     def _rollout(
-        self, env: gym.Env[Any, Any], first: Any, memory: Any, jams: int
-    ) -> tuple[list[float], bool]:
-        """Rewards of K steps and whether they end the episode (terminated): ``first``,
-        then the victim's greedy actions (its simulated processing from ``memory``), on
-        frames ``1 .. jams - 1`` jammed and on clean frames after them."""
+        self, env: gym.Env[Any, Any], first: Any, memory: Any, jams: int, clean: list[Any]
+    ) -> _Run:
+        """Rewards of K steps, whether they end the episode (terminated), and whether the
+        run rejoined the clean branch: ``first``, then the victim's greedy actions (its
+        simulated processing from ``memory``), on frames ``1 .. jams - 1`` jammed and on
+        clean frames after them.
+
+        A run whose actions equal the clean branch's ``clean`` until its last jammed
+        reading has left the victim's state (``persistence`` steps after it) is the
+        clean branch from there on (the env is deterministic given its state): it
+        stops there, and its value is the clean branch's.
+        """
         assert self._access is not None
-        player, action, rewards = self._access.player, first, []
+        player, action, rewards = self._access.player, first, list[float]()
         player.load(memory)
+        persistence = player.persistence
+        settle = None if persistence is None else jams - 1 + persistence
+        same = bool(clean) and np.array_equal(first, clean[0])
+        if same and settle is not None and settle <= 0:
+            return rewards, False, True
         for k in range(self.lookahead):
             obs, reward, terminated, truncated, _ = env.step(action)
             rewards.append(float(reward))
             if terminated or truncated:
-                return rewards, bool(terminated)
+                return rewards, bool(terminated), False
             if k + 1 < self.lookahead:
                 action = player.act(np.asarray(obs), k + 1 < jams)
-        return rewards, False
+                same = same and k + 1 < len(clean) and np.array_equal(action, clean[k + 1])
+                if same and settle is not None and k + 1 >= settle:
+                    return rewards, False, True
+        return rewards, False, False
 
     def _extend(self, env: gym.Env[Any, Any], branch: _Branch) -> None:
         """Play the clean branch on from where it stopped until it covers K steps."""
@@ -313,7 +334,7 @@ class Oracle(Timing):
         if branch is None:
             return
         assert self._access is not None
-        kept = not (self._jammed[row] and self._access.player.stateful)  # no jam stays in memory
+        kept = not (self._jammed[row] and self._access.player.persistence != 0)  # no jam held
         if (
             kept
             and self._reuse
