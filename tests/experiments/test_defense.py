@@ -108,7 +108,11 @@ def _point(attack: str, low: float, high: float) -> d.DefensePoint:
     [
         ((-1.0, 0.5), (-1.0, 0.5), "**Hardening buys nothing here.**"),
         ((0.5, 2.0), (-1.0, 0.5), "**It holds only against attacks that do not adapt to it.**"),
-        ((0.5, 2.0), (0.2, 1.0), "It holds against the adaptive attackers too."),
+        (
+            (0.5, 2.0),
+            (0.2, 1.0),
+            "It also scores above the original under the attacks that adapt to it",
+        ),
     ],
 )
 def test_the_verdict_reads_the_intervals(

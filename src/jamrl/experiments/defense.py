@@ -336,12 +336,14 @@ class Verdict:
         for p in self.adaptive:
             if p.gain is None:
                 continue
+            damage = _interval(p.damage, p.damage_low, p.damage_high)
             gain = _interval(p.gain, p.gain_low, p.gain_high)
             parts.append(
-                f"Under the PEPG adversary retrained against it, it scores {gain} against the "
-                "original under the original's own adversary."
+                f"The PEPG adversary retrained against it changes its return by {damage}; "
+                f"it scores {gain} against the original under the original's own adversary."
                 if p.attack == PEPG_ADAPTIVE
-                else f"Under the oracle at H = {H}: {gain}."
+                else f"The oracle at H = {H} changes its return by {damage} ({gain} against "
+                "the original under the oracle)."
             )
         helped = [
             p for p in (*self.trained, *self.fixed) if _significant(p.gain_low, p.gain_high) > 0
@@ -358,7 +360,10 @@ class Verdict:
         elif not any(p.attack.startswith("pepg") for p in self.adaptive):
             parts.append("No PEPG adversary has been retrained against it yet.")
         else:
-            parts.append("It holds against the adaptive attackers too.")
+            parts.append(
+                "It also scores above the original under the attacks that adapt to it; "
+                "their Δ is what it still loses to them."
+            )
         return " ".join(parts)
 
 
