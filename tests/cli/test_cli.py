@@ -631,8 +631,11 @@ def test_every_command_prints_its_help(capsys, command):
     assert f"{command} [OPTIONS]" in " ".join(out.split()) and "error" not in err
 
 
-def test_the_oracle_refuses_a_recurrent_ppo_in_one_line(capsys, recurrent_ppo_cartpole):
+def test_the_oracle_attacks_a_recurrent_ppo_from_the_cli(capsys, recurrent_ppo_cartpole):
     _, path = recurrent_ppo_cartpole
     args = ["attack", "--env", "CartPole-v1", "--victim", str(path), "--timing", "oracle"]
-    code, out, err = run([*args, "--episodes", "1"], capsys)
-    assert "recurrent state" in assert_one_error_line(code, err) and out == ""
+    code, out, err = run([*args, "--episodes", "1", "--budget", "3", "--horizon", "30", "--json"],
+                         capsys)  # fmt: skip
+    assert code == 0, err
+    row = json.loads(out)
+    assert row["timing"] == "oracle" and row["lengths"][0] <= 30 and row["attacks"][0] <= 3
