@@ -88,6 +88,9 @@ def test_gains_pair_the_hardened_episode_with_the_originals_of_the_same_seed(
     assert [p.attack for p in verdict.trained] == ["lin/zero/rate=0.1"]
     text = verdict.text()
     assert "**It holds only against attacks that do not adapt to it.**" in text
+    (row,) = [r for r in d.summary_markdown(points, [pair]).splitlines() if "hard.zip" in r]
+    assert row.count("|") == len(d.SUMMARY_COLUMNS) + 3  # victim, the columns, the verdict
+    assert "| holds only against non-adaptive attacks |" in row and "-1.33 [" in row
     md = d.markdown(points, [pair], job)
     assert md.count("\n| ") == 5 and "| clean |" in md  # clean, lin, two PEPG rows + header
     path = d.write_csv(points, tmp_path / "defense.csv")

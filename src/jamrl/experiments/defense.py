@@ -345,6 +345,22 @@ class Verdict:
                 else f"The oracle at H = {H} changes its return by {damage} ({gain} against "
                 "the original under the oracle)."
             )
+        parts.append(
+            {
+                "nothing": "**Hardening buys nothing here.**",
+                "unjudged": "No attack that adapts to it was measured.",
+                "non-adaptive": "**It holds only against attacks that do not adapt to it.**",
+                "no-pepg": "No PEPG adversary has been retrained against it yet.",
+                "adaptive": "It also scores above the original under the attacks that adapt "
+                "to it; their Δ is what it still loses to them.",
+            }[self.outcome]
+        )
+        return " ".join(parts)
+
+    @property
+    def outcome(self) -> str:
+        """``nothing``, ``non-adaptive`` (it holds only there), ``adaptive`` (better under
+        the adaptive attackers too), or ``unjudged`` / ``no-pepg`` (a judge is missing)."""
         helped = [
             p for p in (*self.trained, *self.fixed) if _significant(p.gain_low, p.gain_high) > 0
         ]
@@ -352,19 +368,14 @@ class Verdict:
             _significant(p.gain_low, p.gain_high) > 0 for p in self.adaptive
         )
         if not helped and not holds:
-            parts.append("**Hardening buys nothing here.**")
-        elif not self.adaptive:
-            parts.append("No attack that adapts to it was measured.")
-        elif not holds:
-            parts.append("**It holds only against attacks that do not adapt to it.**")
-        elif not any(p.attack.startswith("pepg") for p in self.adaptive):
-            parts.append("No PEPG adversary has been retrained against it yet.")
-        else:
-            parts.append(
-                "It also scores above the original under the attacks that adapt to it; "
-                "their Δ is what it still loses to them."
-            )
-        return " ".join(parts)
+            return "nothing"
+        if not self.adaptive:
+            return "unjudged"
+        if not holds:
+            return "non-adaptive"
+        if not any(p.attack.startswith("pepg") for p in self.adaptive):
+            return "no-pepg"
+        return "adaptive"
 
 
 def verdict(points: Sequence[DefensePoint], pair: DefensePair) -> Verdict:
@@ -374,6 +385,49 @@ def verdict(points: Sequence[DefensePoint], pair: DefensePair) -> Verdict:
     trained = [p for p in hard if p.attack in pair.trained_on]
     fixed = [p for p in hard if p.attack not in ("clean", PEPG_ADAPTIVE, ORACLE, *pair.trained_on)]
     return Verdict(cost, trained, fixed, adaptive)
+
+
+SUMMARY_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("clean", "clean"),
+    ("lin/zero/rate=0.1", "lin · zero · 10%"),
+    ("wma/fgsm/rate=0.1", "wma · fgsm · 10%"),
+    ("random/gaussian/rate=0.1", "random · gaussian · 10%"),
+    (PEPG_OWN, "original's PEPG"),
+    (PEPG_ADAPTIVE, "adaptive PEPG"),
+    (ORACLE, "oracle"),
+)
+"""The overview's columns: the clean cost, the two attacks the zoo's hardened victims were
+trained against, a noise they never saw, and the three black- and white-box judges."""
+OUTCOMES = {
+    "nothing": "buys nothing",
+    "non-adaptive": "holds only against non-adaptive attacks",
+    "adaptive": "above the original under adaptive attacks too",
+    "unjudged": "no adaptive attack measured",
+    "no-pepg": "no adaptive PEPG yet",
+}
+
+
+def summary_markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair]) -> str:
+    """One row a hardened victim: its gain over the original (hardened - original, same
+    seeds, 95% interval) clean and under a few attacks, and the verdict."""
+    head = " | ".join(label for _, label in SUMMARY_COLUMNS)
+    lines = [
+        f"| hardened victim | {head} | verdict |",
+        "|---|" + "---|" * (len(SUMMARY_COLUMNS) + 1),
+    ]
+    for pair in pairs:
+        hard = {p.attack: p for p in points if p.pair == pair.label and p.role == "hardened"}
+        if not hard:
+            continue
+        cells = []
+        for attack, _ in SUMMARY_COLUMNS:
+            p = hard.get(attack)
+            cells.append(
+                "—" if p is None or p.gain is None else _interval(p.gain, p.gain_low, p.gain_high)
+            )
+        outcome = OUTCOMES[verdict(points, pair).outcome]
+        lines.append(f"| {pair.label} | " + " | ".join(cells) + f" | {outcome} |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair], job: DefenseJob) -> str:
@@ -517,7 +571,11 @@ def run_defense(
         "Brackets: 95% BCa bootstrap intervals on the paired differences. `lin` / `wma` "
         "jam round(r·T) frames of every episode (`rate=r`), `random` H = round(r·T). "
         f"This run (a resumed one counts only what it did): {summary.wall_seconds:.0f} s.\n\n"
-        "![defense](defense.png)\n" + markdown(points, pairs, job)
+        "Overview: the hardened victim's return minus the original's on the same seeds "
+        "(the adaptive PEPG column: against the original under its own adversary).\n\n"
+        + summary_markdown(points, pairs)
+        + "\n![defense](defense.png)\n"
+        + markdown(points, pairs, job)
     )
     files["defense_md"] = out / "defense.md"
     files["defense_md"].write_text(text)
