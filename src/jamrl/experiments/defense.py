@@ -359,15 +359,15 @@ class Verdict:
 
     @property
     def outcome(self) -> str:
-        """``nothing``, ``non-adaptive`` (it holds only there), ``adaptive`` (better under
-        the adaptive attackers too), or ``unjudged`` / ``no-pepg`` (a judge is missing)."""
-        helped = [
-            p for p in (*self.trained, *self.fixed) if _significant(p.gain_low, p.gain_high) > 0
-        ]
+        """``nothing`` (under no more of the fixed attacks better than the original than
+        worse), ``non-adaptive`` (better there, not under every adaptive attack),
+        ``adaptive`` (better under those too), or ``unjudged`` / ``no-pepg`` (a judge is
+        missing)."""
+        up, down, _ = _counts([*self.trained, *self.fixed])
         holds = bool(self.adaptive) and all(
             _significant(p.gain_low, p.gain_high) > 0 for p in self.adaptive
         )
-        if not helped and not holds:
+        if up <= down and not holds:  # on balance no better than the original
             return "nothing"
         if not self.adaptive:
             return "unjudged"
