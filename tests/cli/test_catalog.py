@@ -36,7 +36,7 @@ def test_the_shipped_zoo_lists_every_entry_as_good(capsys: pytest.CaptureFixture
     from jamrl.manifest import folder_names
 
     shipped = len(list(zoo.ZOO_DIR.glob("*.json"))) + len(folder_names())
-    assert len(entries) == shipped == 24  # 23 entries and zoo:pong-a2c, an rl-zoo3 folder
+    assert len(entries) == shipped == 25  # 24 entries and zoo:pong-a2c, an rl-zoo3 folder
     assert not [name for name, m in entries.items() if "error" in m]
 
 
