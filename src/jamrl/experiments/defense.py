@@ -367,7 +367,7 @@ class Verdict:
         holds = bool(self.adaptive) and all(
             _significant(p.gain_low, p.gain_high) > 0 for p in self.adaptive
         )
-        if up <= down and not holds:  # on balance no better than the original
+        if up <= down:  # on balance no better than the original
             return "nothing"
         if not self.adaptive:
             return "unjudged"
