@@ -25,3 +25,9 @@ def test_progress_bar_logs_plain_lines_off_a_terminal(capsys: pytest.CaptureFixt
     assert err[0].endswith("(starting)")
     assert err[-1].startswith("tiny: 4/4 after") and err[-1].endswith("(done)")
     assert len(err) == 2
+
+
+def test_large_counts_are_written_in_full() -> None:
+    from jamrl.cli.progress import _count
+
+    assert (_count(10_395_000.0), _count(4), _count(2.5)) == ("10,395,000", "4", "2.5")

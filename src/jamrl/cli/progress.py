@@ -50,7 +50,7 @@ def progress_bar(
             if elapsed - logged[0] >= log_every or done >= total:
                 logged[0] = elapsed
                 print(
-                    f"{label}: {done:g}/{total:g} after {elapsed:.0f} s ({status})",
+                    f"{label}: {_count(done)}/{_count(total)} after {elapsed:.0f} s ({status})",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -67,3 +67,8 @@ def progress_bar(
     finally:
         if task:
             bar.stop()
+
+
+def _count(x: float) -> str:
+    """A count as people read it: ``10,395,000``, not ``1.0395e+07``."""
+    return f"{int(x):,}" if float(x).is_integer() else f"{x:,.1f}"
