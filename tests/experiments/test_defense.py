@@ -99,10 +99,11 @@ def test_gains_pair_the_hardened_episode_with_the_originals_of_the_same_seed(
     assert png.stat().st_size > 10_000
 
 
-def _point(attack: str, low: float, high: float) -> d.DefensePoint:
+def _point(attack: str, low: float, high: float, damage: float = -0.5) -> d.DefensePoint:
+    """A hardened row: clean return 2.0, ``damage`` ± 0.4, a gain interval [low, high]."""
     return d.DefensePoint(
         "p", "hardened", attack, attack.split("/")[0], "zero", None, 0.1, 30, 1.0, 0.5,
-        2.0, -1.0, -1.5, -0.5, (low + high) / 2, low, high,
+        2.0, damage, damage - 0.4, damage + 0.4, (low + high) / 2, low, high,
     )  # fmt: skip
 
 
@@ -116,10 +117,16 @@ def _point(attack: str, low: float, high: float) -> d.DefensePoint:
             (0.2, 1.0),
             "It also scores above the original under the attacks that adapt to it",
         ),
+        (
+            (0.5, 2.0),
+            (0.2, 1.0, -1.8),
+            "adapt to it.** pepg/zero/H=40 (adaptive: retrained "
+            "against the hardened) still takes 90% of its clean return.",
+        ),
     ],
 )
 def test_the_verdict_reads_the_intervals(
-    fixed: tuple[float, float], adaptive: tuple[float, float], says: str
+    fixed: tuple[float, float], adaptive: tuple[float, ...], says: str
 ) -> None:
     points = [
         _point("clean", -2.0, -1.0),

@@ -349,7 +349,8 @@ class Verdict:
             {
                 "nothing": "**Hardening buys nothing here.**",
                 "unjudged": "No attack that adapts to it was measured.",
-                "non-adaptive": "**It holds only against attacks that do not adapt to it.**",
+                "non-adaptive": "**It holds only against attacks that do not adapt to it.**"
+                + self._broken_text(),
                 "no-pepg": "No PEPG adversary has been retrained against it yet.",
                 "adaptive": "It also scores above the original under the attacks that adapt "
                 "to it; their Δ is what it still loses to them.",
@@ -357,10 +358,31 @@ class Verdict:
         )
         return " ".join(parts)
 
+    def _broken_text(self) -> str:
+        p = self.broken
+        if p is None:
+            return ""
+        share = 100 * -p.damage / p.clean_return
+        return f" {p.attack} still takes {share:.0f}% of its clean return."
+
+    @property
+    def broken(self) -> DefensePoint | None:
+        """The adaptive attack that still takes half its clean return or more (the interval
+        wholly below 0), the worst one, or None."""
+        hurt = [
+            p
+            for p in self.adaptive
+            if p.clean_return > 0
+            and -p.damage / p.clean_return >= 0.5
+            and _significant(p.damage_low, p.damage_high) < 0
+        ]
+        return min(hurt, key=lambda p: p.damage) if hurt else None
+
     @property
     def outcome(self) -> str:
         """``nothing`` (under no more of the fixed attacks better than the original than
-        worse), ``non-adaptive`` (better there, not under every adaptive attack),
+        worse), ``non-adaptive`` (better there, but not under every adaptive attack, or
+        one of them still takes half its clean return: ``broken``),
         ``adaptive`` (better under those too), or ``unjudged`` / ``no-pepg`` (a judge is
         missing)."""
         up, down, _ = _counts([*self.trained, *self.fixed])
@@ -371,7 +393,7 @@ class Verdict:
             return "nothing"
         if not self.adaptive:
             return "unjudged"
-        if not holds:
+        if not holds or self.broken is not None:
             return "non-adaptive"
         if not any(p.attack.startswith("pepg") for p in self.adaptive):
             return "no-pepg"
