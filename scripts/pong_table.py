@@ -1,7 +1,7 @@
 """The Pong victim's timing table: every timing at about 5% of frames, per noise.
 
     .venv/bin/python scripts/pong_table.py [--victim zoo:pong-a2c] [--episodes 10]
-        [--n-envs 4] [--out docs/results/pong.md]
+        [--n-envs 4] [--out docs/results/pong.md] [--no-oracle]
 
 Rows: zero-out, gaussian filter, FGSM (eps 0.3 of the pixel range). Columns: the
 clean games, then random (H = 5% of the 27,000-step cap: jammed frames drawn
@@ -10,7 +10,12 @@ uniformly, about 5% of a game's steps), lin and wma holding 5% of every game
 episodes (seeds 0..N-1, the same games for every column), the attack rate, and a 95%
 BCa bootstrap interval on the paired difference against the clean game of the same
 seed. Noise lands on the sensor (one 84x84 frame), so a jam stays in the victim's
-4-frame stack for three more steps.
+4-frame stack for three more steps. The oracle (H = 40, zero-out and gaussian; its
+FGSM lookahead costs about 1.6 s a step) plays one env at a time.
+
+Lin et al. (2017) report that their timed attack on Pong does the damage of attacking
+every frame with about a quarter of the frames. The second table measures it: Lin's
+mean damage at 5%, 10% and 25% of each game's frames as a share of always-attack's.
 """
 
 from __future__ import annotations
@@ -40,8 +45,19 @@ def attacks(horizon: int, noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
         ("random, H = 5% of T", jamrl.AttackSpec("random", noise, budget=budget)),
         ("lin, 5% a game", jamrl.AttackSpec("lin", noise, rate=0.05)),
         ("wma, 5% a game", jamrl.AttackSpec("wma", noise, rate=0.05)),
+        ("oracle, H = 40", jamrl.AttackSpec("oracle", noise, budget=40)),
         ("always", jamrl.AttackSpec("always", noise)),
     ]
+
+
+LIN_RATES = (0.05, 0.10, 0.25)
+"""Lin's rates for the quarter-of-the-frames comparison (Lin et al. 2017)."""
+
+
+def lin_shares(noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
+    """Lin at each of ``LIN_RATES`` (5% is the main table's)."""
+    return [(f"lin, {100 * r:g}% a game", jamrl.AttackSpec("lin", noise, rate=r))
+            for r in LIN_RATES]  # fmt: skip
 
 
 def main() -> None:
@@ -50,6 +66,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--out", type=Path, default=Path("docs/results/pong.md"))
+    ap.add_argument("--no-oracle", action="store_true", help="leave the oracle column out")
     args = ap.parse_args()
     torch.set_num_threads(1)
     env = entry_env(args.victim) or "PongNoFrameskip-v4"
@@ -62,8 +79,13 @@ def main() -> None:
     probe.close()
     cells: dict[str, dict[str, object]] = {}
     for noise in NOISES:
-        for name, spec in attacks(horizon, noise):
-            r = jamrl.evaluate(victim, env, spec, **run)
+        seen = {n for n, _ in attacks(horizon, noise)}
+        todo = attacks(horizon, noise) + [a for a in lin_shares(noise) if a[0] not in seen]
+        for name, spec in todo:
+            if spec.timing == "oracle" and (args.no_oracle or noise == "fgsm"):
+                continue
+            one = {**run, "n_envs": 1} if spec.timing == "oracle" else run  # it simulates
+            r = jamrl.evaluate(victim, env, spec, **one)
             low, high = paired_interval(r.returns - clean.returns)
             cells[f"{noise}|{name}"] = {
                 "mean": r.mean_return, "std": r.std_return, "rate": r.attack_rate,
@@ -88,12 +110,33 @@ def main() -> None:
     for noise in NOISES:
         row = []
         for name in names:
-            c = cells[f"{noise}|{name}"]
+            c = cells.get(f"{noise}|{name}")
+            if c is None:
+                row.append("not run (its FGSM lookahead: ~1.6 s a step)")
+                continue
             row.append(
                 f"{c['mean']:.2f} ± {c['std']:.2f}, {100 * float(c['rate']):.1f}%, "  # type: ignore[arg-type]
                 f"Δ {c['diff']:+.2f} [{c['low']:+.2f}, {c['high']:+.2f}]"
             )
         lines.append(f"| {noise} | " + " | ".join(row) + " |")
+    lines += [
+        "",
+        "Lin et al. (2017): the timed attack matches attacking every frame with about a "
+        "quarter of the frames. Here, Lin's mean damage (clean − attacked, paired by seed) "
+        "as a share of always-attack's:",
+        "",
+        "| noise | always's damage | "
+        + " | ".join(f"lin at {100 * r:g}%" for r in LIN_RATES)
+        + " |",
+        "|---|---|" + "---|" * len(LIN_RATES),
+    ]
+    for noise in NOISES:
+        always = 0.0 - float(cells[f"{noise}|always"]["diff"])  # type: ignore[arg-type]
+        shares = []
+        for r in LIN_RATES:
+            lin = 0.0 - float(cells[f"{noise}|lin, {100 * r:g}% a game"]["diff"])  # type: ignore[arg-type]
+            shares.append(f"{lin / always:.2f}" if always > 0 else f"— (damage {lin:+.2f})")
+        lines.append(f"| {noise} | {always:+.2f} | " + " | ".join(shares) + " |")
     lines += [
         "",
         f"Made by `scripts/pong_table.py --episodes {args.episodes} --n-envs {args.n_envs}` in "
