@@ -52,3 +52,13 @@ def test_git_commit_of_a_checkout_clean_and_dirty(tmp_path: Path) -> None:
     assert provenance.git_commit(package) == head
     (package / "a.py").write_text("x = 2\n")
     assert provenance.git_commit(package) == head + "+dirty"
+
+
+def test_the_cpu_is_recorded_but_never_makes_an_episode_stale() -> None:
+    info = "processor\t: 0\nmodel name\t: AMD EPYC\nflags\t\t: fpu sse4_2 avx avx2\n"
+    assert provenance.cpu(info) == "AMD EPYC (avx2)"
+    assert provenance.cpu("model name : Some CPU\n") == "Some CPU"
+    assert build()[provenance.CPU]  # this machine's
+    made = {"numpy": "2.1.0", provenance.CPU: "Intel Xeon (avx512f)"}
+    assert changes(made, {"numpy": "2.1.0", provenance.CPU: "AMD EPYC (avx2)"}) == []
+    assert describe(made).endswith(", on Intel Xeon (avx512f)")

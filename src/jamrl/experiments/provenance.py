@@ -10,7 +10,10 @@ The policy (``jamrl.experiments.engine.plan``): an episode whose package
 versions differ from the running ones is **stale** and is run again, its row
 replaced; an episode stored by a jamrl that recorded no build counts as stale.
 The commit is informational — recorded and reported, never a reason to rerun —
-because it changes with every commit, most of which change no number. A change
+because it changes with every commit, most of which change no number. So is the
+CPU (``cpu``: its model and widest vector extension): float results can differ in
+their last digits from one CPU to another, and in a chaotic scenario (Reacher) such a
+difference can change an episode, but another machine is no reason to rerun. A change
 that does change numbers bumps jamrl's version or, for an environment, its id
 (``-v0`` to ``-v1``, Gymnasium's convention; the id is part of a cell's key).
 """
@@ -29,6 +32,9 @@ NUMBER_PACKAGES = ("jamrl", "gymnasium", "numpy", "torch", "stable-baselines3", 
 
 COMMIT = "jamrl_commit"
 """The build's key for jamrl's git commit (informational: never makes an episode stale)."""
+CPU = "cpu"
+"""The build's key for the CPU it ran on (informational: never makes an episode stale)."""
+INFORMATIONAL = (COMMIT, CPU)
 
 ABSENT = "absent"
 
@@ -45,7 +51,33 @@ def build() -> dict[str, str]:
     commit = git_commit(Path(__file__).resolve().parents[1])
     if commit is not None:
         out[COMMIT] = commit
+    out[CPU] = cpu()
     return out
+
+
+def cpu(cpuinfo: str | None = None) -> str:
+    """The CPU's model and widest vector extension, e.g. ``AMD EPYC (avx2)``.
+
+    Read from ``/proc/cpuinfo`` (``cpuinfo``: its text, for tests); elsewhere the
+    platform's processor name.
+    """
+    import platform
+
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return platform.processor() or platform.machine() or "unknown"
+    model, flags = "", set[str]()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name" and not model:
+            model = value.strip()
+        elif key.strip() in ("flags", "Features") and not flags:
+            flags = set(value.split())
+    widest = next((f for f in ("avx512f", "avx2", "avx", "sse4_2", "asimd") if f in flags), "")
+    model = model or platform.machine() or "unknown"
+    return f"{model} ({widest})" if widest else model
 
 
 def git_commit(package: Path) -> str | None:
@@ -74,7 +106,7 @@ def git_commit(package: Path) -> str | None:
 
 def packages(made: Mapping[str, str] | None) -> dict[str, str]:
     """The part of a build that decides staleness (the versions, not the commit)."""
-    return {k: str(v) for k, v in (made or {}).items() if k != COMMIT}
+    return {k: str(v) for k, v in (made or {}).items() if k not in INFORMATIONAL}
 
 
 def changes(made: Mapping[str, str] | None, now: Mapping[str, str]) -> list[str]:
@@ -111,4 +143,5 @@ def describe(made: Mapping[str, str] | None) -> str:
         if name == "jamrl" and commit:
             version += f" (commit {commit[:12]}{'+dirty' if commit.endswith('+dirty') else ''})"
         parts.append(f"{name} {version}")
-    return ", ".join(parts)
+    on = f", on {made[CPU]}" if made.get(CPU) else ""
+    return ", ".join(parts) + on
