@@ -133,7 +133,7 @@ def reproduce(
         typer.Option(
             "--defense",
             help="Also every hardened zoo victim against its original: clean cost, every "
-            "timing x noise at 5% and 10% and H = 40, transferred and adaptive PEPG, the "
+            "timing x noise at 5%, 10%, 25% and H = 40, transferred and adaptive PEPG, the "
             "oracle, with 95% intervals; defense.csv, defense.png, defense.md.",
         ),
     ] = False,

@@ -7,8 +7,9 @@ For every zoo victim made by ``jamrl harden --from zoo:NAME`` (its manifest's
 * ``random``, ``lin`` and ``wma`` at matched attack rates (``random`` with
   ``H = round(r T)``, ``lin`` / ``wma`` with ``rate=r``: ``round(r T)`` frames
   every episode, nothing calibrated) and ``random`` at H = 40, for each noise;
-* the PEPG adversary trained against the original (``zoo:<original>-pepg``),
-  *transferred* to both; the *adaptive* one retrained against the hardened
+* the PEPG adversary trained against the original (``zoo:<original>-pepg``) on
+  both (its own on the original, *transferred* to the hardened); the *adaptive* one
+  retrained against the hardened
   victim (``zoo:<hardened>-pepg``), on the hardened victim; both zero-out at
   H = 40;
 * the ``oracle`` at H = 40, zero-out, on fewer episodes (its lookahead is costly).
