@@ -579,6 +579,7 @@ def run_defense(
     summary = run_grid(grid, out, backend, workers, address, progress)
     with Store(summary.store_path) as store:
         points = measure(store, clean, cells)
+        worker = sum(e.cpu_seconds for c in grid.cells for e in store.episodes(c))
     files = {
         "defense_csv": write_csv(points, out / "defense.csv"),
         "defense_png": plot(points, out / "defense.png"),
@@ -593,7 +594,8 @@ def run_defense(
         "original's under the same attack and seed (the clean row: what hardening costs). "
         "Brackets: 95% BCa bootstrap intervals on the paired differences. `lin` / `wma` "
         "jam round(r·T) frames of every episode (`rate=r`), `random` H = round(r·T). "
-        f"This run (a resumed one counts only what it did): {summary.wall_seconds:.0f} s.\n\n"
+        f"The episodes took {worker:,.0f} s of worker CPU time in all; this run (a "
+        f"resumed one counts only what it did) {summary.wall_seconds:.0f} s.\n\n"
         "Overview: the hardened victim's return minus the original's on the same seeds "
         "(the adaptive PEPG column: against the original under its own adversary).\n\n"
         + summary_markdown(points, pairs)
