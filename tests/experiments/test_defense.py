@@ -136,3 +136,16 @@ def test_the_verdict_reads_the_intervals(
     p = d.DefensePair("zoo:o", "zoo:p", "CartPole-v1")
     text = d.verdict(points, p).text()
     assert says in text and "Hardening costs clean return: -1.50 [-2.00, -1.00]" in text
+
+
+def test_the_report_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
+    (pair,) = [p for p in d.zoo_pairs() if p.label == "banana-a3c-hard"]
+    job = d.DefenseJob(episodes=1, rates=(0.1,), noises=("zero",), timings=("lin",), oracle=False)
+    files = d.run_defense(tmp_path, job, [pair], backend="serial")
+    text = files["defense_md"].read_text()
+    assert "| banana-a3c-hard |" in text and "## banana-a3c against banana-a3c-hard" in text
+    assert "s of worker CPU time in all" in text and files["defense_png"].stat().st_size > 0
+    rows = list(csv.DictReader(files["defense_csv"].open()))
+    assert {r["attack"] for r in rows} >= {"clean", "lin/zero/rate=0.1", d.PEPG_ADAPTIVE}
+    again = d.run_defense(tmp_path, job, [pair], backend="serial")  # every episode stored
+    assert again["defense_csv"].read_text() == files["defense_csv"].read_text()
