@@ -1,4 +1,4 @@
-"""Ship the A2C Pong victim: an rl-zoo3 folder trained by ``python -m rl_zoo3.train``.
+"""Ship a Pong victim: an rl-zoo3 folder trained by ``python -m rl_zoo3.train``.
 
     .venv/bin/python scripts/ship_pong.py RUN_DIR [--model rl_model_N_steps.zip]
         [--episodes 30] [--seconds S] [--load TEXT] [--resumes PREVIOUS_DIR]
@@ -58,9 +58,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, required=True, help="training wall time")
     ap.add_argument("--load", required=True, help="how loaded the machine was while training")
     ap.add_argument("--resumes", type=Path, default=None, help="the earlier entry's folder")
+    ap.add_argument("--algo", default="a2c", help="the run's algorithm: ships zoo:pong-ALGO")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    from stable_baselines3 import A2C
+    from rl_zoo3.utils import ALGOS
+
+    global OUT
+    OUT = OUT.with_name(f"pong-{args.algo}")
 
     model_path = (
         args.run / args.model
@@ -72,7 +76,7 @@ def main() -> None:
     )
     steps = int(re.findall(r"\d+", model_path.name)[0])
     OUT.mkdir(parents=True, exist_ok=True)
-    model = A2C.load(str(model_path), device="cpu")
+    model = ALGOS[args.algo].load(str(model_path), device="cpu")
     policy = model.policy
     policy.optimizer = policy.optimizer_class(policy.parameters(), lr=7e-4)  # no state
     model.save(str(OUT / f"{ENV_ID}.zip"))
@@ -114,8 +118,8 @@ def main() -> None:
     meta = {
         "kind": "victim",
         "format": "rl-zoo3 folder",
-        "name": "pong-a2c",
-        "algo": "a2c",
+        "name": OUT.name,
+        "algo": args.algo,
         "env": ENV_ID,
         "model": f"{ENV_ID}.zip",
         "sha256": hashlib.sha256((OUT / f"{ENV_ID}.zip").read_bytes()).hexdigest(),
@@ -128,8 +132,8 @@ def main() -> None:
             "thread(s), no GPU",
             "load": args.load if not stages else "; ".join(str(s["load"]) for s in stages),
             **({"stages": stages} if stages else {}),
-            "hyperparameters": "rl_zoo3's a2c.yml 'atari' entry: 16 envs, AtariWrapper, "
-            "frame stack 4, CnnPolicy, RMSpropTFLike, ent_coef 0.01, vf_coef 0.25",
+            "hyperparameters": f"rl_zoo3's {args.algo}.yml 'atari' entry, as saved in the "
+            f"run's {ENV_ID}/config.yml",
             "episodes": len(curve),
             "last_100_mean": float(np.mean([r for _, r, _ in curve[-100:]])) if curve else None,
         },
@@ -191,7 +195,7 @@ def plot(curve: list[tuple[int, float, float]], resumed: list[int]) -> None:
         ax.axvline(at, color="0.5", lw=1, ls="--", label="resumed (rl_zoo3.train -i)")
     ax.set_xlabel("agent steps (4 frames each)")
     ax.set_ylabel("game score")
-    ax.set_title("pong-a2c: A2C on PongNoFrameskip-v4 (rl_zoo3.train)")
+    ax.set_title(f"{OUT.name}: PongNoFrameskip-v4 (rl_zoo3.train)")
     ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(OUT / "curve.png", dpi=110)
