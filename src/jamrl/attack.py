@@ -368,12 +368,19 @@ class Attacker:
         rows: np.ndarray,
         idx: np.ndarray,
         rng: np.random.Generator | None = None,
+        view: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Push readings ``obs`` into ``proc`` with entries ``idx`` jammed where ``attack_at``
-        says: the policy's observations, and the readings the processing kept."""
+        says: the policy's observations, and the readings the processing kept.
+
+        ``view``: the rows' processed view of ``obs`` when the caller has it already
+        (a chain without memory), spared recomputing at observation level.
+        """
         if self.attack_at == "observation":
             k = proc.n_front
-            seen = proc.view(obs, rows, stop=k)
+            seen = (
+                view if view is not None and not proc.has_memory else proc.view(obs, rows, stop=k)
+            )
             jammed = self._jam(
                 seen, rows, idx, lambda i: _SensorVictim(self.victim, proc, rows[i], start=k), rng
             )
@@ -403,7 +410,7 @@ class Attacker:
         if proc is None:
             out = self._jam(obs, rows, idx, lambda _: self.victim)
             return StepDecision(out, attacked, potential, prefs, out)
-        seen, reading = self._deliver_jammed(proc, obs, rows, idx)
+        seen, reading = self._deliver_jammed(proc, obs, rows, idx, view=clean)
         return StepDecision(seen, attacked, potential, prefs, reading)
 
     def _decide(

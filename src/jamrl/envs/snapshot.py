@@ -99,19 +99,21 @@ def restore_rng(env: gym.Env[Any, Any], saved: RngState) -> None:
 Saver = tuple[Callable[[Any], Any], Callable[[Any, Any], None]]
 
 
-def _attrs(*names: str) -> Saver:
+def _attrs(*names: str, copied: bool = False) -> Saver:
     """Save and restore these attributes of a wrapper (those it has: versions differ).
 
-    They are scalars or references to values that are replaced, never mutated.
+    They are scalars or references to values that are replaced, never mutated;
+    ``copied``: shallow copies both ways, for buffers a step overwrites in place.
     """
+    take = copy.copy if copied else (lambda v: v)
 
     def save(layer: Any) -> dict[str, Any]:
         d = vars(layer)
-        return {n: d[n] for n in names if n in d}
+        return {n: take(d[n]) for n in names if n in d}
 
     def load(layer: Any, state: dict[str, Any]) -> None:
         for n, v in state.items():
-            setattr(layer, n, v)
+            setattr(layer, n, take(v))
 
     return save, load
 
@@ -156,32 +158,6 @@ def _cartpole_saver() -> dict[type, Saver]:
     return {CartPoleEnv: (save, load)}
 
 
-def _copied(*names: str) -> Saver:
-    """Save and restore these attributes as copies: buffers a step overwrites in place."""
-
-    def save(layer: Any) -> dict[str, Any]:
-        return {n: copy.copy(vars(layer)[n]) for n in names if n in vars(layer)}
-
-    def load(layer: Any, state: dict[str, Any]) -> None:
-        for n, v in state.items():
-            setattr(layer, n, copy.copy(v))
-
-    return save, load
-
-
-def _joined(*savers: Saver) -> Saver:
-    """One saver doing each of ``savers`` in turn."""
-
-    def save(layer: Any) -> tuple[Any, ...]:
-        return tuple(saver[0](layer) for saver in savers)
-
-    def load(layer: Any, state: tuple[Any, ...]) -> None:
-        for saver, part in zip(savers, state, strict=True):
-            saver[1](layer, part)
-
-    return save, load
-
-
 def _atari_savers() -> dict[type, Saver]:
     """ALE games, SB3's Atari wrappers and ``Monitor``, Gymnasium's ``AtariPreprocessing``."""
     try:
@@ -218,10 +194,10 @@ def _atari_savers() -> dict[type, Saver]:
         aw.ClipRewardEnv: _STATELESS,
         aw.AtariWrapper: _STATELESS,
         # Its max-pool buffer is rewritten each step, except on an episode ending mid-skip.
-        aw.MaxAndSkipEnv: _copied("_obs_buffer"),
+        aw.MaxAndSkipEnv: _attrs("_obs_buffer", copied=True),
         aw.EpisodicLifeEnv: _attrs("lives", "was_real_done"),
         aw.StickyActionEnv: _attrs("_sticky_action"),
-        AtariPreprocessing: _joined(_attrs("game_over", "lives"), _copied("obs_buffer")),
+        AtariPreprocessing: _attrs("game_over", "lives", "obs_buffer", copied=True),
         Monitor: (save_monitor, load_monitor),
     }
 

@@ -45,9 +45,10 @@ ROLES = ("original", "hardened")
 PEPG_OWN = f"pepg/zero/H={H} (the original's adversary)"
 """The row of the PEPG adversary trained against the original: transferred to the hardened."""
 PEPG_ADAPTIVE = f"pepg/zero/H={H} (adaptive: retrained against the hardened)"
-ORACLE = f"oracle/zero/H={H}"
 """The row of the adversary retrained against the hardened victim; its gain is measured
 against the original under its own adversary (``PEPG_OWN``)."""
+ORACLE = f"oracle/zero/H={H}"
+"""The oracle's row (zero-out, H = 40)."""
 
 
 @dataclass(frozen=True)
@@ -102,8 +103,8 @@ QUICK_JOB = DefenseJob(
 
 
 @dataclass(frozen=True)
-class DefenseCell:
-    """One row x victim of the report: a cell of the store and what it stands for."""
+class DefenseRow:
+    """Which row x victim of the report: the pair, the victim's role and the attack."""
 
     pair: str
     role: str
@@ -111,19 +112,19 @@ class DefenseCell:
     timing: str
     noise: str
     target_rate: float | None
+
+
+@dataclass(frozen=True)
+class DefenseCell(DefenseRow):
+    """A row x victim and the cell of the store that measures it."""
+
     cell: Cell
 
 
 @dataclass(frozen=True)
-class DefensePoint:
+class DefensePoint(DefenseRow):
     """One measured cell (one row of ``defense.csv``)."""
 
-    pair: str
-    role: str
-    attack: str
-    timing: str
-    noise: str
-    target_rate: float | None
     achieved_rate: float
     episodes: int
     mean_return: float
@@ -220,15 +221,11 @@ def measure(
 ) -> list[DefensePoint]:
     """Each cell's return, achieved rate, damage and (hardened rows) gain, paired by seed."""
     out: list[DefensePoint] = []
-    episodes = {id(c): _by_seed(store, c.cell) for c in cells}
-    twins = {(c.pair, c.role, c.attack): episodes[id(c)] for c in cells}
-    for key, cell in clean.items():
-        twins[(*key, "clean")] = _by_seed(store, cell)
-    rows: list[tuple[str, str, str, str, str, float | None]] = [
-        (key[0], key[1], "clean", "clean", "none", None) for key in clean
-    ]
-    rows += [(c.pair, c.role, c.attack, c.timing, c.noise, c.target_rate) for c in cells]
-    for pair, role, attack, timing, noise, rate in rows:
+    every = [DefenseCell(p, r, "clean", "clean", "none", None, c) for (p, r), c in clean.items()]
+    every += cells
+    twins = {(c.pair, c.role, c.attack): _by_seed(store, c.cell) for c in every}
+    for c in every:
+        pair, role, attack = c.pair, c.role, c.attack
         mine = twins[(pair, role, attack)]
         base = twins[(pair, role, "clean")]
         seeds = sorted(s for s in mine if s in base)
@@ -248,7 +245,7 @@ def measure(
         steps = sum(mine[s].steps for s in seeds)
         out.append(
             DefensePoint(
-                pair, role, attack, timing, noise, rate,
+                pair, role, attack, c.timing, c.noise, c.target_rate,
                 achieved_rate=sum(mine[s].attacks for s in seeds) / max(steps, 1),
                 episodes=len(seeds), mean_return=float(ret.mean()),
                 std_return=float(ret.std(ddof=1)) if len(ret) > 1 else 0.0,

@@ -7,6 +7,7 @@ matplotlib is imported lazily and runs headless (Agg).
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,8 +37,6 @@ def _plt() -> Any:
 
 def save_with_top_legend(fig: Any, ax: Any, path: Path, ncol: int) -> Path:
     """Put ``ax``'s legend above every panel (``ncol`` wide), leave it room, save, close."""
-    import math
-
     handles, labels = ax.get_legend_handles_labels()
     ncol = min(ncol, max(1, len(labels)))
     fig.legend(handles, labels, loc="upper center", ncol=ncol, fontsize=8)

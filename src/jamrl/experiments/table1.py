@@ -214,7 +214,7 @@ def _reproduce(
     env_kwargs: Mapping[str, Mapping[str, object]] | None,
     curves: bool,
     oracle: bool,
-    defense: bool = False,
+    defense: bool,
 ) -> ReproduceResult:
     from jamrl.experiments import figures, report
 

@@ -26,8 +26,11 @@ frame's noise draw: exact for ``zero``. A frame whose jam leaves the victim's
 action unchanged has loss 0 exactly (both branches are the same trajectory: the
 envs are deterministic given their state, RNG included), so it costs no simulation
 -- unless the victim has its own processing (``jamrl.processing``): a jammed frame
-kept in its frame stack or recurrent memory can change later actions, so every
-frame is simulated, the victim's processing copied per branch.
+kept in its frame stack or recurrent memory can change later actions. Each branch
+then plays on a copy of the victim's processing, and a jammed branch whose actions
+equal the clean branch's until its last jammed reading has left the victim's state
+(``persistence`` steps; never, for a recurrent memory) rejoins the clean branch and
+stops there.
 
 Rules for spending the budget H on the losses (``rule``):
 
@@ -181,19 +184,18 @@ class Oracle(Timing):
         self._seen = np.zeros(n_envs, int)
         self._branches: list[_Branch | None] = [None] * n_envs
         self._commit = np.zeros(n_envs, int)  # frames of a chosen burst still to jam
+        self._jammed = np.zeros(n_envs, bool)  # the row's last real frame was jammed
 
     def bind_envs(self, access: EnvAccess) -> None:
         for env in access.envs:
             check_snapshotable(env)
         self._access = access
-        self._jammed = np.zeros(len(access.envs), bool)  # the row's last real frame was jammed
 
     def reset(self, row: int, seed: int) -> None:
         self._seen[row] = 0
         self._commit[row] = 0
         self._branches[row] = None
-        if self._access is not None:
-            self._jammed[row] = False
+        self._jammed[row] = False
 
     def decide(
         self,
@@ -295,8 +297,6 @@ class Oracle(Timing):
         persistence = player.persistence
         settle = None if persistence is None else jams - 1 + persistence
         same = bool(clean) and np.array_equal(first, clean[0])
-        if same and settle is not None and settle <= 0:
-            return rewards, False, True
         for k in range(self.lookahead):
             obs, reward, terminated, truncated, _ = env.step(action)
             rewards.append(float(reward))
