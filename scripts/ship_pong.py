@@ -1,18 +1,20 @@
-"""Ship a Pong victim: an rl-zoo3 folder trained by ``python -m rl_zoo3.train``.
+"""Ship a Pong victim trained by ``python -m rl_zoo3.train`` as a zoo entry (no pickle).
 
-    .venv/bin/python scripts/ship_pong.py RUN_DIR [--model rl_model_N_steps.zip]
-        [--episodes 30] [--seconds S] [--load TEXT] [--resumes PREVIOUS_DIR]
+    .venv/bin/python scripts/ship_pong.py RUN_DIR --algo ppo [--model rl_model_N_steps.zip]
+        [--episodes 20] --seconds S --load TEXT [--resumes PREVIOUS_PREFIX]
 
 ``--resumes``: the run went on from an earlier shipped model (``rl_zoo3.train -i``);
-PREVIOUS_DIR holds that entry's ``jamrl.json`` and ``curve.csv``, whose steps, wall
+PREVIOUS_PREFIX names that entry (``src/jamrl/zoo/pong-ppo``), whose steps, wall
 time and curve this one carries on from.
 
-Copies the run's model (the optimizer state dropped: inference needs none) and its
-``PongNoFrameskip-v4/`` hyperparameters into ``src/jamrl/zoo/pong-a2c/``, writes the
-learning curve from the run's Monitor files, scores the victim clean through jamrl
-(``zoo:pong-a2c``: SB3's AtariWrapper per env, whole games, frame stack 4 as the
-victim's own processing) and checks the first seeds against SB3's ``evaluate_policy``
-on rl_zoo3's own env, then writes ``jamrl.json``: how it was made and its score.
+Writes ``src/jamrl/zoo/pong-ALGO.{json,safetensors,curve.csv,curve.png}``: the
+policy's acting half (Nature CNN and action head, ``jamrl.nets.CnnPolicyLogits``)
+as safetensors, and a manifest naming its sensor env (``atari:PongNoFrameskip-v4``:
+SB3's ``AtariWrapper``, whole games, raw score) and its own processing (frame stack
+4 on the channel axis, then HWC -> CHW: what ``VecFrameStack`` + ``VecTransposeImage``
+did in training). Loading it unpickles nothing. The victim is scored clean through
+jamrl, and its first seeds are checked against SB3's ``evaluate_policy`` on
+rl_zoo3's own test env for the run folder.
 """
 
 from __future__ import annotations
@@ -23,14 +25,14 @@ import hashlib
 import json
 import platform
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 
-OUT = Path(__file__).resolve().parents[1] / "src" / "jamrl" / "zoo" / "pong-a2c"
+ZOO = Path(__file__).resolve().parents[1] / "src" / "jamrl" / "zoo"
 ENV_ID = "PongNoFrameskip-v4"
+SENSOR_ENV = f"atari:{ENV_ID}"
 SEED = 10_000
 """Clean episodes are seeded 10000 + i, as jamrl train's victims are."""
 
@@ -53,41 +55,37 @@ def monitor_curve(run: Path) -> list[tuple[int, float, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
-    ap.add_argument("--model", default=None)
-    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--algo", default="ppo", help="the run's algorithm: ships zoo:pong-ALGO")
+    ap.add_argument("--model", default=None, help="a checkpoint (default: the latest)")
+    ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--seconds", type=float, required=True, help="training wall time")
     ap.add_argument("--load", required=True, help="how loaded the machine was while training")
-    ap.add_argument("--resumes", type=Path, default=None, help="the earlier entry's folder")
-    ap.add_argument("--algo", default="a2c", help="the run's algorithm: ships zoo:pong-ALGO")
+    ap.add_argument("--resumes", type=Path, default=None, help="the earlier entry's prefix")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from rl_zoo3.utils import ALGOS
 
-    global OUT
-    OUT = OUT.with_name(f"pong-{args.algo}")
+    import jamrl
+    from jamrl.manifest import write_entry
+    from jamrl.nets import export_cnn_policy
+    from jamrl.processing import FrameStack, Processing, Transpose, to_json
+    from jamrl.specs import load_victim
 
-    model_path = (
-        args.run / args.model
-        if args.model
-        else max(
-            args.run.glob("rl_model_*_steps.zip"),
-            key=lambda p: int(re.findall(r"\d+", p.name)[0]),
-        )
-    )
+    prefix = ZOO / f"pong-{args.algo}"
+    model_path = args.run / args.model if args.model else latest(args.run)
     steps = int(re.findall(r"\d+", model_path.name)[0])
-    OUT.mkdir(parents=True, exist_ok=True)
     model = ALGOS[args.algo].load(str(model_path), device="cpu")
-    policy = model.policy
-    policy.optimizer = policy.optimizer_class(policy.parameters(), lr=7e-4)  # no state
-    model.save(str(OUT / f"{ENV_ID}.zip"))
-    shutil.copytree(args.run / ENV_ID, OUT / ENV_ID, dirs_exist_ok=True)
+    module, arch = export_cnn_policy(model.policy, int(model.action_space.n))
+    sensor = make_sensor_space()
+    processing = Processing([FrameStack(4, axis=-1, padding="zero"), Transpose()], sensor)
     curve = monitor_curve(args.run)
     stages: list[dict[str, object]] = []
     command = (args.run / ENV_ID / "command.txt").read_text().strip()
+    command = re.sub(r"^\S*python\S*", "python", command)  # the venv's path left out
     seconds, s0 = args.seconds, 0
     if args.resumes is not None:
-        before = json.loads((args.resumes / "jamrl.json").read_text())["train"]
-        with open(args.resumes / "curve.csv") as fh:
+        before = json.loads(args.resumes.with_suffix(".json").read_text())["train"]
+        with open(f"{args.resumes}.curve.csv") as fh:
             earlier = [(int(r["agent_steps"]), float(r["episode_return"]),
                         float(r["wall_seconds"])) for r in csv.DictReader(fh)]  # fmt: skip
         s0, t0 = int(before["steps"]), float(before["seconds"])
@@ -98,31 +96,24 @@ def main() -> None:
                        "load": args.load})  # fmt: skip
         steps, seconds = s0 + steps, t0 + args.seconds
         command = " ; then ".join(str(st["command"]) for st in stages)
-    with open(OUT / "curve.csv", "w", newline="") as fh:
+    with open(f"{prefix}.curve.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["agent_steps", "episode_return", "wall_seconds"])
         w.writerows(curve)
-    plot(curve, [s0] if args.resumes is not None else [])
-
-    import jamrl
-    from jamrl.specs import entry_env, load_victim
-
-    spec = f"rlzoo:{OUT}"
-    victim = load_victim(spec)
-    clean = jamrl.evaluate(victim, entry_env(spec), None, episodes=args.episodes, seed=SEED,
-                           n_envs=4)  # fmt: skip
-    parity = [
-        [s, evaluate_policy_once(model, s), float(clean.returns[s - SEED])]
-        for s in (SEED, SEED + 1)
-    ]
-    meta = {
+    plot(curve, [s0] if args.resumes is not None else [], prefix)
+    meta: dict[str, object] = {
         "kind": "victim",
-        "format": "rl-zoo3 folder",
-        "name": OUT.name,
+        "env": SENSOR_ENV,
+        "train_env": ENV_ID,
         "algo": args.algo,
-        "env": ENV_ID,
-        "model": f"{ENV_ID}.zip",
-        "sha256": hashlib.sha256((OUT / f"{ENV_ID}.zip").read_bytes()).hexdigest(),
+        "arch": arch,
+        "processing": to_json(processing),
+        "preprocessing": "SB3 AtariWrapper in the sensor env: no-op reset (up to 30), frame "
+        "skip 4 with max-pooling over the last two frames, fire reset, 84x84 grayscale; "
+        "evaluated as whole games with the raw score (terminal_on_life_loss=False, "
+        "clip_reward=False). Then the victim's own processing: frame stack 4 "
+        "(VecFrameStack, zero padding, channel axis), HWC -> CHW (VecTransposeImage).",
+        "action_set": "the ALE's minimal action set for Pong (6 actions)",
         "train": {
             "command": command,
             "steps": steps,
@@ -137,20 +128,63 @@ def main() -> None:
             "episodes": len(curve),
             "last_100_mean": float(np.mean([r for _, r, _ in curve[-100:]])) if curve else None,
         },
-        "clean": {
-            "episodes": clean.episodes,
-            "seed": SEED,
-            "mean_return": clean.mean_return,
-            "std_return": clean.std_return,
-            "mean_length": float(clean.lengths.mean()),
-            "how": "jamrl.evaluate on rlzoo:<this folder>: whole games, raw score",
-        },
-        "evaluate_policy_parity": [
-            {"seed": s, "evaluate_policy": a, "jamrl": b} for s, a, b in parity
-        ],
+        "source_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest(),
     }
-    (OUT / "jamrl.json").write_text(json.dumps(meta, indent=2) + "\n")
-    print(json.dumps(meta["clean"]), json.dumps(meta["evaluate_policy_parity"]))
+    state = {f"{k}": v for k, v in module.state_dict().items()}
+    path = write_entry(prefix, state, {**meta, "clean": None})  # scored below, rewritten
+    victim = load_victim(f"{path}")
+    clean = jamrl.evaluate(victim, SENSOR_ENV, None, episodes=args.episodes, seed=SEED,
+                           n_envs=4)  # fmt: skip
+    parity = [
+        {"seed": s, "evaluate_policy": evaluate_policy_once(args.run, model, s),
+         "jamrl": float(clean.returns[s - SEED])}
+        for s in (SEED, SEED + 1)
+    ]  # fmt: skip
+    meta["clean"] = {
+        "episodes": clean.episodes,
+        "seed": SEED,
+        "mean_return": clean.mean_return,
+        "std_return": clean.std_return,
+        "mean_length": float(clean.lengths.mean()),
+        "how": f"jamrl.evaluate on {SENSOR_ENV}, deterministic (argmax) actions, 4 envs",
+    }
+    meta["evaluate_policy_parity"] = parity
+    meta["probe"] = probe(victim)
+    write_entry(prefix, state, meta)
+    print(json.dumps(meta["clean"]), json.dumps(parity))
+
+
+def probe(victim) -> dict[str, object]:  # type: ignore[no-untyped-def]
+    """The victim's first actions on the first readings of seeds 0..4 (a load check)."""
+    from jamrl.envs.make import make_env
+    from jamrl.processing import processing_of
+
+    env = make_env(SENSOR_ENV)
+    seeds = list(range(5))
+    readings = np.stack([env.reset(seed=s)[0] for s in seeds])
+    env.close()
+    run = processing_of(victim).start(len(seeds))
+    obs = run.push(readings, np.arange(len(seeds)))
+    return {
+        "reset_seeds": seeds,
+        "obs_sha256": hashlib.sha256(readings.tobytes()).hexdigest(),
+        "actions": victim.act(obs).tolist(),
+    }
+
+
+def latest(run: Path) -> Path:
+    """The run's last checkpoint ``rl_model_N_steps.zip``."""
+    return max(run.glob("rl_model_*_steps.zip"), key=lambda p: int(re.findall(r"\d+", p.name)[0]))
+
+
+def make_sensor_space():  # type: ignore[no-untyped-def]
+    """The sensor env's observation space (one 84x84x1 frame)."""
+    from jamrl.envs.make import make_env
+
+    env = make_env(SENSOR_ENV)
+    space = env.observation_space
+    env.close()
+    return space
 
 
 def torch_threads(command: str) -> str:
@@ -159,8 +193,9 @@ def torch_threads(command: str) -> str:
     return ", then ".join(found) if found else "1"
 
 
-def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-def]
-    """SB3's ``evaluate_policy``, one episode on rl_zoo3's own test env for the folder."""
+def evaluate_policy_once(run: Path, model, seed: int) -> float:  # type: ignore[no-untyped-def]
+    """SB3's ``evaluate_policy``, one episode on rl_zoo3's own test env for the run folder
+    (its ``AtariWrapper`` set to whole games and raw scores, as ``atari:`` is)."""
     import contextlib
     import copy
     import io
@@ -168,7 +203,10 @@ def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-
     from rl_zoo3.utils import create_test_env, get_saved_hyperparams
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    hp, stats = get_saved_hyperparams(str(OUT / ENV_ID), norm_reward=False, test_mode=True)
+    from jamrl.envs.rlzoo import eval_wrappers
+
+    hp, stats = get_saved_hyperparams(str(run / ENV_ID), norm_reward=False, test_mode=True)
+    hp["env_wrapper"] = eval_wrappers(hp.get("env_wrapper"))
     with contextlib.redirect_stdout(io.StringIO()):
         venv = create_test_env(ENV_ID, n_envs=1, stats_path=stats, seed=seed, log_dir=None,
                                should_render=False, hyperparams=copy.deepcopy(hp))  # fmt: skip
@@ -178,7 +216,7 @@ def evaluate_policy_once(model, seed: int) -> float:  # type: ignore[no-untyped-
     return float(returns[0])
 
 
-def plot(curve: list[tuple[int, float, float]], resumed: list[int]) -> None:
+def plot(curve: list[tuple[int, float, float]], resumed: list[int], prefix: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -195,10 +233,10 @@ def plot(curve: list[tuple[int, float, float]], resumed: list[int]) -> None:
         ax.axvline(at, color="0.5", lw=1, ls="--", label="resumed (rl_zoo3.train -i)")
     ax.set_xlabel("agent steps (4 frames each)")
     ax.set_ylabel("game score")
-    ax.set_title(f"{OUT.name}: PongNoFrameskip-v4 (rl_zoo3.train)")
+    ax.set_title(f"{prefix.name}: PongNoFrameskip-v4 (rl_zoo3.train)")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(OUT / "curve.png", dpi=110)
+    fig.savefig(f"{prefix}.curve.png", dpi=110)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,16 @@
-"""jamrl's plain networks take SB3 Q-network weights unchanged and compute the same Q."""
+"""jamrl's plain networks take SB3 Q-network and CNN-policy weights unchanged and compute
+the same Q-values and action probabilities."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
-from stable_baselines3 import DQN
+from stable_baselines3 import DQN, PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
 
-from jamrl.nets import CnnQ
+from jamrl.nets import CnnPolicyLogits, CnnQ, export_cnn_policy, module_from_arch
 from jamrl.nets import build_q as build
 from jamrl.train.dqn import export_q_network
 
@@ -50,3 +53,34 @@ def test_cnn_export_matches_sb3_on_channel_last_images() -> None:
         ours = module(torch.as_tensor(img)).numpy()
         theirs = model.q_net(torch.as_tensor(img).permute(0, 3, 1, 2)).numpy()
     np.testing.assert_allclose(ours, theirs, rtol=1e-4, atol=1e-6)
+
+
+def _ppo(net_arch: list[int]) -> PPO:
+    env = VecTransposeImage(DummyVecEnv([_ImageEnv]))  # channel-first, as SB3 trains images
+    kwargs = {"net_arch": net_arch, "features_extractor_kwargs": {"features_dim": 32}}
+    return PPO(
+        "CnnPolicy", env, policy_kwargs=kwargs, n_steps=8, batch_size=8, seed=0, device="cpu"
+    )
+
+
+def test_cnn_policy_export_gives_sb3_log_probabilities() -> None:
+    model = _ppo([])
+    module, arch = export_cnn_policy(model.policy, 3)
+    assert arch == {"kind": "cnn-policy", "obs_shape": [3, 40, 40], "n_actions": 3,
+                    "features_dim": 32}  # fmt: skip
+    assert isinstance(module, CnnPolicyLogits)
+    rebuilt, kind = module_from_arch(arch, module.state_dict())
+    assert kind == "policy"
+    img = np.random.default_rng(2).integers(0, 256, (5, 3, 40, 40)).astype(np.uint8)
+    x = torch.as_tensor(img)
+    with torch.no_grad():
+        theirs = model.policy.get_distribution(model.policy.obs_to_tensor(img)[0])
+        logits = theirs.distribution.logits.numpy()
+        np.testing.assert_allclose(rebuilt(x).numpy(), logits, rtol=1e-5, atol=1e-6)
+    actions, _ = model.predict(img, deterministic=True)
+    assert rebuilt(x).argmax(1).tolist() == actions.tolist()
+
+
+def test_cnn_policy_export_refuses_hidden_layers() -> None:
+    with pytest.raises(ValueError, match="mlp_extractor"):
+        export_cnn_policy(_ppo([16]).policy, 3)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -17,9 +19,11 @@ from jamrl.processing import (
     ProcessedVictim,
     Processing,
     Transpose,
+    from_json,
     infer_processing,
     sensor_space,
     spatial_axes,
+    to_json,
 )
 from jamrl.victims import TorchVictim
 
@@ -199,3 +203,36 @@ def test_frame_stack_refuses_bad_arguments() -> None:
     for kwargs in ({"n_stack": 0}, {"n_stack": 2, "axis": 1}, {"n_stack": 2, "padding": "same"}):
         with pytest.raises(VictimError):
             FrameStack(**kwargs)  # type: ignore[arg-type]
+
+
+def test_json_round_trip_keeps_the_chain() -> None:
+    proc = Processing([FrameStack(4, axis=-1, padding="zero"), Transpose()], IMG)
+    record = to_json(proc)
+    assert record["sensor_shape"] == [5, 6, 1] and record["sensor_dtype"] == "uint8"
+    back = from_json(json.loads(json.dumps(record)))
+    assert back.sensor_space == proc.sensor_space
+    assert back.observation_space == proc.observation_space
+    readings = np.random.default_rng(4).integers(0, 255, (3, 2, *IMG.shape), dtype=np.uint8)
+    a, b, rows = proc.start(2), back.start(2), np.arange(2)
+    for x in readings:
+        np.testing.assert_array_equal(a.push(x, rows), b.push(x, rows))
+
+
+@pytest.mark.parametrize(
+    "record",
+    [
+        {},
+        {"sensor_shape": [4], "sensor_dtype": "float32", "stages": [{"stage": "warp"}]},
+        {"sensor_shape": "x", "sensor_dtype": "uint8", "stages": []},
+    ],
+    ids=["empty", "unknown-stage", "bad-shape"],
+)
+def test_from_json_refuses_bad_records(record: dict) -> None:
+    with pytest.raises(VictimError, match="unreadable 'processing'"):
+        from_json(record)
+
+
+def test_to_json_refuses_what_a_manifest_cannot_hold() -> None:
+    proc = Processing([FrozenNormalize(np.zeros(4), np.ones(4))], gym.spaces.Box(-1, 1, (4,)))
+    with pytest.raises(VictimError, match="frame stacks and transposes"):
+        to_json(proc)

@@ -15,7 +15,9 @@ import pytest
 import torch
 
 from jamrl import manifest, zoo
+from jamrl.envs.make import make_env
 from jamrl.nets import mlp
+from jamrl.processing import processing_of
 from jamrl.specs import load_victim
 from jamrl.victims import TorchVictim, VictimError, from_sb3
 
@@ -30,13 +32,20 @@ def test_shipped_victim_matches_hash_and_probe(name: str) -> None:
     limit = 8_000_000 if len(meta["arch"]["obs_shape"]) == 3 else 1_000_000  # CNN: a few MB
     assert weights.stat().st_size < limit
     victim = load_victim(f"zoo:{name}")
-    env = gym.make(meta["env"])
-    obs = np.stack([env.reset(seed=s)[0] for s in meta["probe"]["reset_seeds"]])
+    env = make_env(meta["env"])
+    readings = np.stack([env.reset(seed=s)[0] for s in meta["probe"]["reset_seeds"]])
+    env.close()
+    processing = processing_of(victim)
+    obs = readings
+    if processing is not None:  # the frame stack it trained behind, first reading in
+        obs = processing.start(len(readings)).push(readings, np.arange(len(readings)))
     assert victim.act(obs).tolist() == meta["probe"]["actions"]
     for key in ("mean_return", "std_return", "episodes"):
         assert key in meta["clean"]
-    assert meta["clean"]["episodes"] == 100
-    assert meta["train"]["command"].startswith(("jamrl train ", "jamrl harden "))
+    assert meta["clean"]["episodes"] >= (20 if processing is not None else 100)
+    assert meta["train"]["command"].startswith(
+        ("jamrl train ", "jamrl harden ", "python -m rl_zoo3.train ")
+    )
 
 
 def _entry(folder: Path) -> tuple[torch.nn.Module, dict]:
@@ -64,6 +73,54 @@ def test_write_and_load_round_trip_without_pickle(tmp_path: Path, monkeypatch) -
         expected = module(torch.as_tensor(x)).numpy()
     assert isinstance(victim, TorchVictim)
     np.testing.assert_allclose(victim.preferences(x), expected, rtol=1e-6)
+
+
+class _Frames(gym.Env):
+    """Random 40x40x1 frames: a stand-in for an Atari sensor."""
+
+    observation_space = gym.spaces.Box(0, 255, (40, 40, 1), np.uint8)
+    action_space = gym.spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_an_entry_with_processing_stacks_frames_without_pickle(tmp_path: Path, monkeypatch):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecTransposeImage
+    from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
+
+    from jamrl.nets import export_cnn_policy
+    from jamrl.processing import FrameStack, ProcessedVictim, Processing, Transpose, to_json
+
+    venv = VecTransposeImage(VecFrameStack(DummyVecEnv([_Frames]), 4))
+    kwargs = {"net_arch": [], "features_extractor_kwargs": {"features_dim": 32}}
+    model = PPO(
+        "CnnPolicy", venv, policy_kwargs=kwargs, n_steps=8, batch_size=8, seed=0, device="cpu"
+    )
+    module, arch = export_cnn_policy(model.policy, 3)
+    proc = Processing([FrameStack(4, axis=-1), Transpose()], _Frames.observation_space)
+    meta = {"kind": "victim", "arch": arch, "env": "none", "processing": to_json(proc)}
+    manifest.write_entry(tmp_path / "pong-like", module.state_dict(), meta)
+    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path)
+    monkeypatch.setattr(pickle, "loads", lambda *a, **k: pytest.fail("unpickled"))
+    monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("torch.load"))
+    victim = load_victim("zoo:pong-like")
+    assert isinstance(victim, ProcessedVictim)
+    assert victim.processing.sensor_space == _Frames.observation_space
+    run, rows = victim.processing.start(2), np.arange(2)
+    sb3 = StackedObservations(2, 4, _Frames.observation_space)  # VecFrameStack's own
+    frames = np.random.default_rng(5).integers(0, 256, (6, 2, 40, 40, 1), dtype=np.uint8)
+    for i, x in enumerate(frames):
+        ours = run.push(x, rows)
+        theirs = sb3.reset(x) if i == 0 else sb3.update(x, np.zeros(2, bool), [{}, {}])[0]
+        np.testing.assert_array_equal(ours, np.transpose(theirs, (0, 3, 1, 2)))
+        expected, _ = model.predict(ours, deterministic=True)
+        assert victim.act(ours).tolist() == expected.tolist()
 
 
 def test_tampered_weights_are_refused(tmp_path: Path, monkeypatch) -> None:

@@ -88,38 +88,6 @@ def entry_paths(prefix: str | Path) -> tuple[Path, Path]:
     return p.parent / f"{p.name}.json", p.parent / f"{p.name}.safetensors"
 
 
-FOLDER_MANIFEST = "jamrl.json"
-"""The manifest inside a shipped rl-zoo3 folder (``zoo/NAME/``): how it was made, the
-model file's SHA-256."""
-
-
-def zoo_folder(name: str) -> Path | None:
-    """``zoo/NAME/``, a shipped rl-zoo3 experiment folder, or None if there is none."""
-    if not ZOO_NAME.fullmatch(name) or ".." in name:
-        return None
-    folder = zoo.ZOO_DIR / name
-    return folder if (folder / FOLDER_MANIFEST).is_file() else None
-
-
-def folder_names() -> list[str]:
-    """Names of the shipped rl-zoo3 folders (``zoo:NAME`` victims)."""
-    return sorted(p.parent.name for p in zoo.ZOO_DIR.glob(f"*/{FOLDER_MANIFEST}"))
-
-
-def read_folder_manifest(name: str) -> dict[str, Any]:
-    """A shipped folder's manifest, its model's SHA-256 checked (``JamrlError`` if not)."""
-    folder = zoo_folder(name)
-    if folder is None:
-        raise JamrlError(f"no zoo folder {name!r}")
-    meta = json.loads((folder / FOLDER_MANIFEST).read_text())
-    model = folder / str(meta.get("model", ""))
-    if not model.is_file():
-        raise JamrlError(f"zoo:{name}: its model {model.name!r} is missing")
-    if hashlib.sha256(model.read_bytes()).hexdigest() != meta.get("sha256"):
-        raise JamrlError(f"zoo:{name}: {model.name} does not match its recorded sha256")
-    return dict(meta)
-
-
 def names(kind: str | None = None) -> list[str]:
     """Names of the shipped zoo's entries (optionally only ``victim`` or ``adversary``).
 
@@ -151,8 +119,7 @@ def resolve(spec: str | Path, kind: str) -> Path:
             )
         path = entry_paths(zoo.ZOO_DIR / name)[0]
         if not path.is_file():
-            shipped = names(kind) + (folder_names() if kind == "victim" else [])
-            known = ", ".join(sorted(shipped)) or "none yet"
+            known = ", ".join(names(kind)) or "none yet"
             raise JamrlError(f"no zoo {kind} {text[4:]!r}; the zoo's {kind}s: {known}")
         return path
     path = entry_paths(text)[0]

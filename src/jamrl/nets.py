@@ -3,6 +3,8 @@
 * ``mlp`` and ``CnnQ`` — the DQN victims' Q-networks; their parameter names match
   Stable-Baselines3's ``q_net``, so an SB3 DQN's weights load into them directly;
 * ``ActorCritic`` — the A3C victims' shared torso with policy and value heads;
+* ``CnnPolicyLogits`` — an SB3 ``CnnPolicy`` actor-critic's acting half (the Pong
+  victim): its Nature CNN and action head, parameter names unchanged;
 * ``pepg_output`` — the PEPG adversary's one-hidden-layer ``tanh`` network over a
   flat theta (numpy: PEPG searches theta directly, no autograd).
 
@@ -72,6 +74,52 @@ class CnnQ(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x.permute(0, 3, 1, 2) / 255.0
         return self.q_net(self.features_extractor(x))
+
+
+class CnnPolicyLogits(nn.Module):
+    """The log-probabilities of an SB3 ``ActorCriticCnnPolicy`` (PPO, A2C on images).
+
+    Takes the channel-first ``(N, C, H, W)`` batch the policy trained on, in pixel
+    units, and scales it by 1/255 inside as SB3 does; the Nature CNN, then
+    ``action_net``, then ``log_softmax`` (the ``Categorical``'s normalised logits SB3
+    reports). The value head is left out: acting needs none. Parameter names match
+    the policy's ``features_extractor.*`` and ``action_net.*``.
+    """
+
+    def __init__(self, obs_shape: Sequence[int], n_actions: int, features_dim: int) -> None:
+        super().__init__()
+        c, h, w = (int(d) for d in obs_shape)
+        self.features_extractor = _NatureCNN(c, h, w, features_dim)
+        self.action_net = nn.Linear(features_dim, n_actions)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        logits = self.action_net(self.features_extractor(x.float() / 255.0))
+        return torch.log_softmax(logits, dim=-1)
+
+
+def export_cnn_policy(policy: Any, n_actions: int) -> tuple[CnnPolicyLogits, dict[str, Any]]:
+    """Copy an SB3 ``ActorCriticCnnPolicy``'s acting half into a :class:`CnnPolicyLogits`.
+
+    Refuses a policy that is not the Nature CNN straight into ``action_net`` (an
+    ``mlp_extractor`` with layers of its own, or a torso of another shape).
+    """
+    space = policy.observation_space
+    extractor = policy.features_extractor
+    if type(extractor).__name__ != "NatureCNN" or len(space.shape) != 3:
+        raise ValueError(f"not a Nature CNN policy on images: {type(extractor).__name__}")
+    if any(True for _ in policy.mlp_extractor.policy_net.parameters()):
+        raise ValueError("the policy has mlp_extractor layers; only net_arch=[] is exported")
+    features_dim = int(extractor.features_dim)
+    module = CnnPolicyLogits(space.shape, n_actions, features_dim)
+    module.features_extractor.load_state_dict(extractor.state_dict())
+    module.action_net.load_state_dict(policy.action_net.state_dict())
+    arch = {
+        "kind": "cnn-policy",
+        "obs_shape": [int(d) for d in space.shape],
+        "n_actions": int(n_actions),
+        "features_dim": features_dim,
+    }
+    return module.eval(), arch
 
 
 def build_q(arch: Mapping[str, Any]) -> nn.Module:
@@ -213,9 +261,14 @@ def module_from_arch(
 ) -> tuple[nn.Module, PreferenceKind]:
     """The victim's acting network with ``state`` loaded, and its preference kind.
 
-    ``arch["kind"]`` is ``"a3c"`` (an :class:`ActorCritic`; its policy logits act)
-    or a Q-network kind (``"mlp-q"``, ``"cnn-q"``).
+    ``arch["kind"]`` is ``"a3c"`` (an :class:`ActorCritic`; its policy logits act),
+    ``"cnn-policy"`` (a :class:`CnnPolicyLogits`) or a Q-network kind (``"mlp-q"``,
+    ``"cnn-q"``).
     """
+    if arch["kind"] == "cnn-policy":
+        policy = CnnPolicyLogits(arch["obs_shape"], arch["n_actions"], arch["features_dim"])
+        policy.load_state_dict(state)
+        return policy.eval(), "policy"
     if arch["kind"] == "a3c":
         model = ActorCritic.from_arch(arch)
         model.load_state_dict(state)

@@ -47,10 +47,12 @@ __all__ = [
     "Processing",
     "Stage",
     "Transpose",
+    "from_json",
     "infer_processing",
     "processing_of",
     "sensor_space",
     "spatial_axes",
+    "to_json",
 ]
 
 Padding = Literal["zero", "reset"]
@@ -400,6 +402,61 @@ class Processing:
         for stage in self.stages[: self.n_front]:
             axes = stage.out_axes(axes)
         return axes
+
+
+def to_json(processing: Processing) -> dict[str, Any]:
+    """A chain of frame stacks and transposes as JSON (a zoo manifest's ``processing``).
+
+    Example:
+        >>> import gymnasium as gym, numpy as np
+        >>> sensor = gym.spaces.Box(0, 255, (84, 84, 1), np.uint8)
+        >>> record = to_json(Processing([FrameStack(4), Transpose()], sensor))
+        >>> [s["stage"] for s in record["stages"]]
+        ['frame_stack', 'transpose']
+    """
+    stages: list[dict[str, Any]] = []
+    for stage in processing.stages:
+        if isinstance(stage, FrameStack):
+            stages.append(
+                {
+                    "stage": "frame_stack",
+                    "n_stack": stage.n_stack,
+                    "axis": stage.axis,
+                    "padding": stage.padding,
+                }
+            )
+        elif isinstance(stage, Transpose):
+            stages.append({"stage": "transpose"})
+        else:
+            raise VictimError(f"a manifest records frame stacks and transposes, not {stage!r}")
+    space = processing.sensor_space
+    return {"sensor_shape": list(space.shape), "sensor_dtype": str(space.dtype),
+            "stages": stages}  # fmt: skip
+
+
+def from_json(record: Any) -> Processing:
+    """The chain :func:`to_json` recorded, for sensor readings in ``[0, 255]`` (uint8) or
+    unbounded floats (``VictimError`` on anything else)."""
+    try:
+        shape = tuple(int(d) for d in record["sensor_shape"])
+        dtype = np.dtype(record["sensor_dtype"])
+        stages: list[Stage] = []
+        for item in record["stages"]:
+            if item["stage"] == "frame_stack":
+                axis = None if item["axis"] is None else int(item["axis"])
+                stages.append(FrameStack(int(item["n_stack"]), axis, item["padding"]))
+            elif item["stage"] == "transpose":
+                stages.append(Transpose())
+            else:
+                raise ValueError(f"unknown stage {item['stage']!r}")
+    except (KeyError, TypeError, ValueError) as exc:
+        raise VictimError(f"unreadable 'processing' record ({exc})") from exc
+    sensor: gym.spaces.Box = (
+        gym.spaces.Box(0, 255, shape, np.uint8)
+        if dtype == np.uint8
+        else gym.spaces.Box(-np.inf, np.inf, shape, np.float32)
+    )
+    return Processing(stages, sensor)
 
 
 def spatial_axes(space: gym.spaces.Box) -> tuple[int, ...] | None:

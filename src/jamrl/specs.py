@@ -39,8 +39,9 @@ import gymnasium as gym
 import numpy as np
 
 from jamrl.errors import JamrlError, SpecError, VictimError
-from jamrl.manifest import Entry, read_entry, read_folder_manifest, resolve, zoo_folder
+from jamrl.manifest import Entry, read_entry, resolve
 from jamrl.processing import ProcessedVictim, Processing, processing_of
+from jamrl.processing import from_json as processing_from_json
 from jamrl.timing.pepg import AdversaryPolicy, load_adversary
 from jamrl.victims import TorchVictim, Victim, from_sb3
 
@@ -99,9 +100,6 @@ def parse_victim(spec: str) -> SpecKind:
         SpecKind(kind='sb3', path=PosixPath('models/cartpole.zip'), algo='dqn')
     """
     if spec.startswith("zoo:"):
-        folder = zoo_folder(spec[4:])
-        if folder is not None:  # a shipped rl-zoo3 folder (zoo:pong-a2c)
-            return SpecKind("rlzoo", folder)
         try:
             return SpecKind("zoo", resolve(spec, "victim"))
         except JamrlError:
@@ -135,7 +133,14 @@ def victim_from_entry(entry: Entry) -> Victim:
     except (KeyError, RuntimeError, ValueError, TypeError) as exc:
         raise VictimError(f"{entry.path}: the weights do not fit its 'arch' ({exc})") from exc
     action_space = gym.spaces.Discrete(int(arch["n_actions"]))
-    return TorchVictim(module, kind, _observation_space(arch), action_space)
+    victim = TorchVictim(module, kind, _observation_space(arch), action_space)
+    record = entry.manifest.get("processing")
+    if record is None:
+        return victim
+    try:  # the frame stack (and transpose) the policy trained behind
+        return ProcessedVictim(victim, processing_from_json(record))
+    except VictimError as exc:
+        raise VictimError(f"{entry.path}: {exc}") from exc
 
 
 def _sb3_algo_of(path: Path) -> str:
@@ -215,12 +220,6 @@ def load_victim(spec: str, observation_space: gym.Space[Any] | None = None) -> V
     path = parsed.path
     assert path is not None
     if parsed.kind == "rlzoo":
-        if spec.startswith("zoo:"):  # a shipped folder: its model's hash checked first
-            try:
-                meta = read_folder_manifest(spec[4:])
-            except JamrlError as exc:
-                raise VictimError(str(exc)) from exc
-            return _load_rlzoo(path / str(meta["model"]))
         return _load_rlzoo(path)
     return _load_sb3(path, parsed.algo, observation_space)
 
@@ -259,11 +258,6 @@ def victim_fingerprint(spec: str) -> str | None:
     For a zoo or ``.json`` entry the manifest's recorded hash; for a file its contents' hash.
     """
     parsed = parse_victim(spec)
-    if parsed.kind == "rlzoo" and spec.startswith("zoo:"):  # a shipped folder: its model's
-        try:
-            return str(read_folder_manifest(spec[4:])["sha256"])
-        except (JamrlError, OSError, ValueError, KeyError):
-            return None
     if parsed.path is None or not parsed.path.is_file():
         return None
     if parsed.kind in ("zoo", "entry"):

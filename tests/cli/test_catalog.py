@@ -33,10 +33,8 @@ def test_the_shipped_zoo_lists_every_entry_as_good(capsys: pytest.CaptureFixture
     code, out, err = run(["zoo", "--json"], capsys)
     entries = json.loads(out)
     assert code == 0 and err == ""
-    from jamrl.manifest import folder_names
-
-    shipped = len(list(zoo.ZOO_DIR.glob("*.json"))) + len(folder_names())
-    assert len(entries) == shipped == 25  # 24 entries and zoo:pong-a2c, an rl-zoo3 folder
+    shipped = len(list(zoo.ZOO_DIR.glob("*.json")))
+    assert len(entries) == shipped == 24  # the scenarios' 12 victims and 12 adversaries
     assert not [name for name, m in entries.items() if "error" in m]
 
 

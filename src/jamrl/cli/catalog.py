@@ -109,7 +109,7 @@ def zoo(
     command exits 1 after listing the good ones.
     """
     from jamrl.errors import JamrlError
-    from jamrl.manifest import folder_names, names, read_entry, read_folder_manifest
+    from jamrl.manifest import names, read_entry
 
     entries: dict[str, dict[str, Any]] = {}
     for kind in ("victim", "adversary"):
@@ -118,11 +118,6 @@ def zoo(
                 entries[name] = read_entry(f"zoo:{name}", kind).manifest
             except JamrlError as exc:  # one bad entry does not hide the others
                 entries[name] = {"kind": kind, "error": str(exc)}
-    for name in folder_names():  # shipped rl-zoo3 folders (zoo:pong-a2c)
-        try:
-            entries[name] = read_folder_manifest(name)
-        except JamrlError as exc:
-            entries[name] = {"kind": "victim", "error": str(exc)}
     entries = dict(sorted(entries.items()))
     damaged = [
         f"error: zoo entry {n} is damaged: {m['error']}" for n, m in entries.items() if "error" in m

@@ -85,7 +85,7 @@ def _register() -> None:
     gym.register_envs(ale_py)
 
 
-def _eval_wrappers(wrapper: Any) -> Any:
+def eval_wrappers(wrapper: Any) -> Any:
     """``env_wrapper`` with every ``AtariWrapper`` set to whole games and raw scores."""
     if wrapper is None:
         return None
@@ -146,7 +146,7 @@ def read_folder(path: str | Path) -> ZooFolder:
     except (OSError, yaml.YAMLError, ValueError, SyntaxError) as exc:
         raise VictimError(f"cannot read {root / env_id}: {type(exc).__name__}: {exc}") from exc
     if "env_wrapper" in hyperparams:
-        hyperparams["env_wrapper"] = _eval_wrappers(hyperparams["env_wrapper"])
+        hyperparams["env_wrapper"] = eval_wrappers(hyperparams["env_wrapper"])
     return ZooFolder(root, env_id, model, hyperparams, env_kwargs)
 
 

@@ -478,7 +478,8 @@ def run_curves(
             victims[name] = (f"zoo:{name}", str(read_manifest(f"zoo:{name}", "victim")["env"]))
 
     def single(*r: Any) -> tuple[Threshold, float]:
-        return calibrate_one((*r[:4], (r[4],)), job.calibration_episodes)[0]
+        request: Request = (r[0], r[1], r[2], r[3], (r[4],))
+        return calibrate_one(request, job.calibration_episodes)[0]
 
     cache = CalibrationCache(out / "calibration.json", single, job.calibration_episodes)
     requests: list[Request] = [
