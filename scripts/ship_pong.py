@@ -123,8 +123,7 @@ def main() -> None:
             "thread(s), no GPU",
             "load": args.load if not stages else "; ".join(str(s["load"]) for s in stages),
             **({"stages": stages} if stages else {}),
-            "hyperparameters": f"rl_zoo3's {args.algo}.yml 'atari' entry, as saved in the "
-            f"run's {ENV_ID}/config.yml",
+            "hyperparameters": hyperparameters(args.run, command),
             "episodes": len(curve),
             "last_100_mean": float(np.mean([r for _, r, _ in curve[-100:]])) if curve else None,
         },
@@ -170,6 +169,24 @@ def probe(victim) -> dict[str, object]:  # type: ignore[no-untyped-def]
         "obs_sha256": hashlib.sha256(readings.tobytes()).hexdigest(),
         "actions": victim.act(obs).tolist(),
     }
+
+
+def hyperparameters(run: Path, command: str) -> dict[str, object]:
+    """rl_zoo3's hyperparameters for the run (its ``config.yml``), ``-n`` applied."""
+    import yaml
+
+    with open(run / ENV_ID / "config.yml") as fh:  # rl_zoo3 writes an OrderedDict
+        config = dict(yaml.load(fh, Loader=yaml.UnsafeLoader))
+    out: dict[str, object] = {k: v if isinstance(v, (int, float, str)) else str(v)
+                              for k, v in config.items()}  # fmt: skip
+    found = re.findall(r"(?:-n|--n-timesteps) (\d+)", command)
+    if found:
+        out["n_timesteps"] = int(found[-1])
+        zoo_steps = f"{float(config['n_timesteps']):.0f}"
+        out["n_timesteps_note"] = (f"-n {found[-1]} replaces rl_zoo3's {zoo_steps}; the "
+                                   "linear schedules decay over it")  # fmt: skip
+    out["source"] = f"rl_zoo3's hyperparams/{run.parent.name}.yml 'atari' entry, via config.yml"
+    return out
 
 
 def latest(run: Path) -> Path:
