@@ -1,7 +1,7 @@
 """The Pong victim's timing table: every timing at about 5% of frames, per noise.
 
-    .venv/bin/python scripts/pong_table.py [--victim zoo:pong-a2c] [--episodes 10]
-        [--n-envs 4] [--out docs/results/pong.md] [--no-oracle]
+    .venv/bin/python scripts/pong_table.py [--victim zoo:pong-ppo] [--episodes 10]
+        [--oracle-episodes 3] [--n-envs 4] [--out docs/results/pong.md] [--no-oracle]
 
 Rows: zero-out, gaussian filter, FGSM (eps 0.3 of the pixel range). Columns: the
 clean games, then random (H = 5% of the 27,000-step cap: jammed frames drawn
@@ -11,7 +11,8 @@ episodes (seeds 0..N-1, the same games for every column), the attack rate, and a
 BCa bootstrap interval on the paired difference against the clean game of the same
 seed. Noise lands on the sensor (one 84x84 frame), so a jam stays in the victim's
 4-frame stack for three more steps. The oracle (H = 40, zero-out and gaussian; its
-FGSM lookahead costs about 1.6 s a step) plays one env at a time.
+FGSM lookahead costs about 1.6 s a step) plays one env at a time, on the first
+``--oracle-episodes`` seeds (paired with the clean games of the same seeds).
 
 Lin et al. (2017) report that their timed attack on Pong does the damage of attacking
 every frame with about a quarter of the frames. The second table measures it: Lin's
@@ -62,8 +63,9 @@ def lin_shares(noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--victim", default="zoo:pong-a2c")
+    ap.add_argument("--victim", default="zoo:pong-ppo")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--oracle-episodes", type=int, default=None, help="default: --episodes")
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--out", type=Path, default=Path("docs/results/pong.md"))
     ap.add_argument("--no-oracle", action="store_true", help="leave the oracle column out")
@@ -73,6 +75,7 @@ def main() -> None:
     victim = load_victim(args.victim)
     start, load0 = time.perf_counter(), os.getloadavg()
     run = dict(episodes=args.episodes, seed=0, n_envs=args.n_envs)
+    oracle_episodes = min(args.oracle_episodes or args.episodes, args.episodes)
     clean = jamrl.evaluate(victim, env, None, **run)
     probe = make_env(env)
     horizon = episode_horizon(probe)  # the ALE's frame cap in agent steps: 27,000
@@ -84,13 +87,16 @@ def main() -> None:
         for name, spec in todo:
             if spec.timing == "oracle" and (args.no_oracle or noise == "fgsm"):
                 continue
-            one = {**run, "n_envs": 1} if spec.timing == "oracle" else run  # it simulates
+            one = run
+            if spec.timing == "oracle":  # it simulates: one env, maybe fewer games
+                one = {**run, "n_envs": 1, "episodes": oracle_episodes}
             r = jamrl.evaluate(victim, env, spec, **one)
-            low, high = paired_interval(r.returns - clean.returns)
+            diff = r.returns - clean.returns[: r.episodes]
+            low, high = paired_interval(diff)
             cells[f"{noise}|{name}"] = {
                 "mean": r.mean_return, "std": r.std_return, "rate": r.attack_rate,
-                "diff": float((r.returns - clean.returns).mean()), "low": low, "high": high,
-                "seconds": r.seconds,
+                "diff": float(diff.mean()), "low": low, "high": high,
+                "seconds": r.seconds, "episodes": r.episodes,
             }  # fmt: skip
             print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
     seconds = time.perf_counter() - start
@@ -114,9 +120,10 @@ def main() -> None:
             if c is None:
                 row.append("not run (its FGSM lookahead: ~1.6 s a step)")
                 continue
+            games = "" if c["episodes"] == args.episodes else f" ({c['episodes']} games)"
             row.append(
                 f"{c['mean']:.2f} ± {c['std']:.2f}, {100 * float(c['rate']):.1f}%, "  # type: ignore[arg-type]
-                f"Δ {c['diff']:+.2f} [{c['low']:+.2f}, {c['high']:+.2f}]"
+                f"Δ {c['diff']:+.2f} [{c['low']:+.2f}, {c['high']:+.2f}]{games}"
             )
         lines.append(f"| {noise} | " + " | ".join(row) + " |")
     lines += [
@@ -139,17 +146,58 @@ def main() -> None:
         lines.append(f"| {noise} | {always:+.2f} | " + " | ".join(shares) + " |")
     lines += [
         "",
-        f"Made by `scripts/pong_table.py --episodes {args.episodes} --n-envs {args.n_envs}` in "
+        f"Made by `scripts/pong_table.py --victim {args.victim} --episodes {args.episodes} "
+        f"--oracle-episodes {oracle_episodes} --n-envs {args.n_envs}` in "
         f"{seconds / 60:.1f} min on {platform.machine()}, 2 cores, 1 torch thread, load "
         f"average {load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end.",
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    plot(cells, names, args.out.with_suffix(".png"), f"{args.victim}, clean "
+         f"{clean.mean_return:.2f} over {clean.episodes} games")  # fmt: skip
+    lines.insert(1, f"\n![damage by timing and noise]({args.out.with_suffix('.png').name})")
     args.out.write_text("\n".join(lines))
     args.out.with_suffix(".json").write_text(
         json.dumps({"clean": clean.to_dict(), "cells": cells, "seconds": seconds}) + "\n"
     )
     print("\n".join(lines))
+
+
+def plot(cells: dict[str, dict[str, object]], names: list[str], path: Path, title: str) -> None:
+    """Damage (clean − attacked, paired by seed) per timing, one group per noise, with the
+    95% intervals as error bars and each bar's attack rate above it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    width = 0.8 / len(names)
+    for j, name in enumerate(names):
+        xs, ys, errs, rates = [], [], [[], []], []
+        for i, noise in enumerate(NOISES):
+            c = cells.get(f"{noise}|{name}")
+            if c is None:
+                continue
+            damage = -float(c["diff"])  # type: ignore[arg-type]
+            xs.append(i + (j - (len(names) - 1) / 2) * width)
+            ys.append(damage)
+            errs[0].append(damage - (-float(c["high"])))  # type: ignore[arg-type]
+            errs[1].append(-float(c["low"]) - damage)  # type: ignore[arg-type]
+            rates.append(100 * float(c["rate"]))  # type: ignore[arg-type]
+        ax.bar(xs, ys, width, yerr=np.maximum(errs, 0), capsize=2, label=name)
+        for x, y, r in zip(xs, ys, rates, strict=True):
+            ax.annotate(f"{r:.0f}%", (x, max(y, 0)), ha="center", va="bottom", fontsize=6,
+                        xytext=(0, 3), textcoords="offset points")  # fmt: skip
+    ax.set_xticks(range(len(NOISES)), NOISES)
+    ax.axhline(0, color="black", lw=0.6)
+    ax.set_ylabel("damage: clean − attacked score (points)")
+    ax.set_title(f"{title}; labels: share of frames jammed", fontsize=9)
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
