@@ -67,17 +67,18 @@ class FixedLengthEnv(gym.Env[np.ndarray, np.int64]):
 
 
 class ImageEnv(gym.Env[np.ndarray, np.int64]):
-    """A channel-last uint8 camera (36x36x3, the smallest NatureCNN takes), 3 actions."""
+    """A channel-last uint8 camera (36x36xC, the smallest NatureCNN takes; C = 3 unless
+    given), 3 actions."""
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
 
-    def __init__(self, length: int = 20) -> None:
-        self.observation_space = gym.spaces.Box(0, 255, (36, 36, 3), np.uint8)
+    def __init__(self, length: int = 20, channels: int = 3) -> None:
+        self.observation_space = gym.spaces.Box(0, 255, (36, 36, channels), np.uint8)
         self.action_space = gym.spaces.Discrete(3)
         self.length, self._t = length, 0
 
     def _obs(self) -> np.ndarray:
-        return self.np_random.integers(0, 256, (36, 36, 3), dtype=np.uint8)
+        return self.np_random.integers(0, 256, self.observation_space.shape, dtype=np.uint8)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):  # type: ignore[override]
         super().reset(seed=seed)

@@ -3,13 +3,13 @@ pickle, and acts as recorded."""
 
 from __future__ import annotations
 
+import functools
 import json
 import pickle
 import sys
 import zipfile
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -75,21 +75,9 @@ def test_write_and_load_round_trip_without_pickle(tmp_path: Path, monkeypatch) -
     np.testing.assert_allclose(victim.preferences(x), expected, rtol=1e-6)
 
 
-class _Frames(gym.Env):
-    """Random 40x40x1 frames: a stand-in for an Atari sensor."""
-
-    observation_space = gym.spaces.Box(0, 255, (40, 40, 1), np.uint8)
-    action_space = gym.spaces.Discrete(3)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, False, False, {}
-
-
-def test_an_entry_with_processing_stacks_frames_without_pickle(tmp_path: Path, monkeypatch):
+def test_an_entry_with_processing_stacks_frames_without_pickle(
+    tmp_path: Path, monkeypatch, image_env
+):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecTransposeImage
     from stable_baselines3.common.vec_env.stacked_observations import StackedObservations
@@ -97,13 +85,15 @@ def test_an_entry_with_processing_stacks_frames_without_pickle(tmp_path: Path, m
     from jamrl.nets import export_cnn_policy
     from jamrl.processing import FrameStack, ProcessedVictim, Processing, Transpose, to_json
 
-    venv = VecTransposeImage(VecFrameStack(DummyVecEnv([_Frames]), 4))
+    frames_env = functools.partial(image_env, channels=1)  # one 36x36 grey frame a step
+    sensor = frames_env().observation_space
+    venv = VecTransposeImage(VecFrameStack(DummyVecEnv([frames_env]), 4))
     kwargs = {"net_arch": [], "features_extractor_kwargs": {"features_dim": 32}}
     model = PPO(
         "CnnPolicy", venv, policy_kwargs=kwargs, n_steps=8, batch_size=8, seed=0, device="cpu"
     )
     module, arch = export_cnn_policy(model.policy, 3)
-    proc = Processing([FrameStack(4, axis=-1), Transpose()], _Frames.observation_space)
+    proc = Processing([FrameStack(4, axis=-1), Transpose()], sensor)
     meta = {"kind": "victim", "arch": arch, "env": "none", "processing": to_json(proc)}
     manifest.write_entry(tmp_path / "pong-like", module.state_dict(), meta)
     monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path)
@@ -111,10 +101,10 @@ def test_an_entry_with_processing_stacks_frames_without_pickle(tmp_path: Path, m
     monkeypatch.setattr(torch, "load", lambda *a, **k: pytest.fail("torch.load"))
     victim = load_victim("zoo:pong-like")
     assert isinstance(victim, ProcessedVictim)
-    assert victim.processing.sensor_space == _Frames.observation_space
+    assert victim.processing.sensor_space == sensor
     run, rows = victim.processing.start(2), np.arange(2)
-    sb3 = StackedObservations(2, 4, _Frames.observation_space)  # VecFrameStack's own
-    frames = np.random.default_rng(5).integers(0, 256, (6, 2, 40, 40, 1), dtype=np.uint8)
+    sb3 = StackedObservations(2, 4, sensor)  # VecFrameStack's own
+    frames = np.random.default_rng(5).integers(0, 256, (6, 2, 36, 36, 1), dtype=np.uint8)
     for i, x in enumerate(frames):
         ours = run.push(x, rows)
         theirs = sb3.reset(x) if i == 0 else sb3.update(x, np.zeros(2, bool), [{}, {}])[0]
