@@ -118,7 +118,8 @@ def main() -> None:
         for name in names:
             c = cells.get(f"{noise}|{name}")
             if c is None:
-                row.append("not run (its FGSM lookahead: ~1.6 s a step)")
+                why = "--no-oracle" if args.no_oracle else "its FGSM lookahead: ~1.6 s a step"
+                row.append(f"not run ({why})")
                 continue
             games = "" if c["episodes"] == args.episodes else f" ({c['episodes']} games)"
             row.append(
