@@ -10,8 +10,9 @@ uniformly, about 5% of a game's steps), lin and wma holding 5% of every game
 episodes (seeds 0..N-1, the same games for every column), the attack rate, and a 95%
 BCa bootstrap interval on the paired difference against the clean game of the same
 seed. Noise lands on the sensor (one 84x84 frame), so a jam stays in the victim's
-4-frame stack for three more steps. The oracle (H = 40, zero-out and gaussian; its
-FGSM lookahead costs about 1.6 s a step) plays one env at a time, on the first
+4-frame stack for three more steps. The oracle (H = 5% of the clean games' mean length,
+zero-out and gaussian; its FGSM lookahead costs about 1.6 s a step) plays one env at a
+time, on the first
 ``--oracle-episodes`` seeds (paired with the clean games of the same seeds).
 
 Lin et al. (2017) report that their timed attack on Pong does the damage of attacking
@@ -39,14 +40,15 @@ from jamrl.specs import entry_env, load_victim
 NOISES = ("zero", "gaussian", "fgsm")
 
 
-def attacks(horizon: int, noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
-    """The table's columns under ``noise``: every timing at about 5% of frames, and always."""
+def attacks(horizon: int, game: float, noise: str) -> list[tuple[str, jamrl.AttackSpec]]:
+    """The table's columns under ``noise``: every timing at about 5% of frames, and always.
+    ``horizon``: the step cap T; ``game``: the clean games' mean length in agent steps."""
     budget = round(0.05 * horizon)
     return [
         ("random, H = 5% of T", jamrl.AttackSpec("random", noise, budget=budget)),
         ("lin, 5% a game", jamrl.AttackSpec("lin", noise, rate=0.05)),
         ("wma, 5% a game", jamrl.AttackSpec("wma", noise, rate=0.05)),
-        ("oracle, H = 40", jamrl.AttackSpec("oracle", noise, budget=40)),
+        ("oracle, H = 5% of a game", jamrl.AttackSpec("oracle", noise, budget=round(0.05 * game))),
         ("always", jamrl.AttackSpec("always", noise)),
     ]
 
@@ -82,8 +84,9 @@ def main() -> None:
     probe.close()
     cells: dict[str, dict[str, object]] = {}
     for noise in NOISES:
-        seen = {n for n, _ in attacks(horizon, noise)}
-        todo = attacks(horizon, noise) + [a for a in lin_shares(noise) if a[0] not in seen]
+        game = float(clean.lengths.mean())
+        seen = {n for n, _ in attacks(horizon, game, noise)}
+        todo = attacks(horizon, game, noise) + [a for a in lin_shares(noise) if a[0] not in seen]
         for name, spec in todo:
             if spec.timing == "oracle" and (args.no_oracle or noise == "fgsm"):
                 continue
@@ -100,7 +103,7 @@ def main() -> None:
             }  # fmt: skip
             print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
     seconds = time.perf_counter() - start
-    names = [n for n, _ in attacks(horizon, "zero")]
+    names = [n for n, _ in attacks(horizon, float(clean.lengths.mean()), "zero")]
     lines = [
         f"## {args.victim}: Pong timing table ({args.episodes} games a cell)",
         "",

@@ -78,7 +78,7 @@ def main() -> None:
     module, arch = export_cnn_policy(model.policy, int(model.action_space.n))
     sensor = make_sensor_space()
     processing = Processing([FrameStack(4, axis=-1, padding="zero"), Transpose()], sensor)
-    curve = monitor_curve(args.run)
+    curve = [c for c in monitor_curve(args.run) if c[0] <= steps]  # up to the checkpoint
     stages: list[dict[str, object]] = []
     command = (args.run / ENV_ID / "command.txt").read_text().strip()
     command = re.sub(r"^\S*python\S*", "python", command)  # the venv's path left out
@@ -118,6 +118,7 @@ def main() -> None:
             "command": command,
             "steps": steps,
             "checkpoint": model_path.name,
+            **stopped_early(command, steps),
             "seconds": seconds,
             "machine": f"{platform.machine()}, 2 cores, {torch_threads(command)} torch "
             "thread(s), no GPU",
@@ -187,6 +188,19 @@ def hyperparameters(run: Path, command: str) -> dict[str, object]:
                                    "linear schedules decay over it")  # fmt: skip
     out["source"] = f"rl_zoo3's hyperparams/{run.parent.name}.yml 'atari' entry, via config.yml"
     return out
+
+
+def stopped_early(command: str, steps: int) -> dict[str, str]:
+    """A note when the shipped checkpoint comes before the run's ``-n`` (the run was
+    stopped there, its linear schedules not yet decayed to the end)."""
+    found = re.findall(r"(?:-n|--n-timesteps) (\d+)", command)
+    if not found or steps >= int(found[-1]):
+        return {}
+    return {
+        "stopped_early": f"shipped checkpoint at {steps} of -n {found[-1]} agent steps: "
+        "the run was stopped there (2 hours of this machine); its learning rate and "
+        f"clip range had decayed {steps / int(found[-1]):.0%} of the way to zero"
+    }
 
 
 def latest(run: Path) -> Path:
