@@ -2,6 +2,11 @@
 
     .venv/bin/python scripts/pong_table.py [--victim zoo:pong-ppo] [--episodes 10]
         [--oracle-episodes 3] [--n-envs 4] [--out docs/results/pong.md] [--no-oracle]
+        [--part all|oracle|rest] [--cache runs/pong_table]
+
+Each finished cell is kept under ``--cache`` and reused, so a killed run resumes, and
+``--part oracle`` and ``--part rest`` can run side by side on two cores; a last plain
+run (all cells cached) writes the whole table.
 
 Rows: zero-out, gaussian filter, FGSM (eps 0.3 of the pixel range). Columns: the
 clean games, then random (H = 5% of the 27,000-step cap: jammed frames drawn
@@ -23,19 +28,22 @@ mean damage at 5%, 10% and 25% of each game's frames as a share of always-attack
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import platform
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 import jamrl
 from jamrl.attack import episode_horizon
 from jamrl.envs.make import make_env
+from jamrl.evaluation import EvalResult
 from jamrl.experiments.damage_curves import paired_interval
-from jamrl.specs import entry_env, load_victim
+from jamrl.specs import entry_env, load_victim, victim_fingerprint
 
 NOISES = ("zero", "gaussian", "fgsm")
 
@@ -71,6 +79,15 @@ def main() -> None:
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--out", type=Path, default=Path("docs/results/pong.md"))
     ap.add_argument("--no-oracle", action="store_true", help="leave the oracle column out")
+    ap.add_argument("--part", choices=("all", "oracle", "rest"), default="all",
+                    help="run only the oracle's cells, or all but them (two processes side "
+                    "by side, sharing --cache); the table holds every cached cell")  # fmt: skip
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("runs/pong_table"),
+        help="each finished cell is kept here and reused (a killed run resumes)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     env = entry_env(args.victim) or "PongNoFrameskip-v4"
@@ -78,7 +95,8 @@ def main() -> None:
     start, load0 = time.perf_counter(), os.getloadavg()
     run = dict(episodes=args.episodes, seed=0, n_envs=args.n_envs)
     oracle_episodes = min(args.oracle_episodes or args.episodes, args.episodes)
-    clean = jamrl.evaluate(victim, env, None, **run)
+    cache = CellCache(args.cache, args.victim)
+    clean = cache.evaluate(victim, env, None, **run)
     probe = make_env(env)
     horizon = episode_horizon(probe)  # the ALE's frame cap in agent steps: 27,000
     probe.close()
@@ -88,12 +106,18 @@ def main() -> None:
         seen = {n for n, _ in attacks(horizon, game, noise)}
         todo = attacks(horizon, game, noise) + [a for a in lin_shares(noise) if a[0] not in seen]
         for name, spec in todo:
-            if spec.timing == "oracle" and (args.no_oracle or noise == "fgsm"):
+            is_oracle = spec.timing == "oracle"
+            if is_oracle and (args.no_oracle or noise == "fgsm"):
                 continue
             one = run
-            if spec.timing == "oracle":  # it simulates: one env, maybe fewer games
+            if is_oracle:  # it simulates: one env, maybe fewer games
                 one = {**run, "n_envs": 1, "episodes": oracle_episodes}
-            r = jamrl.evaluate(victim, env, spec, **one)
+            if args.part != "all" and is_oracle != (args.part == "oracle"):
+                r = cache.get(spec, **one)  # the other process's cell, if done
+                if r is None:
+                    continue
+            else:
+                r = cache.evaluate(victim, env, spec, **one)
             diff = r.returns - clean.returns[: r.episodes]
             low, high = paired_interval(diff)
             cells[f"{noise}|{name}"] = {
@@ -103,6 +127,7 @@ def main() -> None:
             }  # fmt: skip
             print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
     seconds = time.perf_counter() - start
+    rollouts = clean.seconds + sum(float(c["seconds"]) for c in cells.values())  # type: ignore[arg-type]
     names = [n for n, _ in attacks(horizon, float(clean.lengths.mean()), "zero")]
     lines = [
         f"## {args.victim}: Pong timing table ({args.episodes} games a cell)",
@@ -121,10 +146,12 @@ def main() -> None:
         for name in names:
             c = cells.get(f"{noise}|{name}")
             if c is None:
-                why = "--no-oracle" if args.no_oracle else "its FGSM lookahead: ~1.6 s a step"
+                why = ("--no-oracle" if args.no_oracle else "its FGSM lookahead: ~1.6 s a step"
+                       if noise == "fgsm" else "not finished yet")  # fmt: skip
                 row.append(f"not run ({why})")
                 continue
-            games = "" if c["episodes"] == args.episodes else f" ({c['episodes']} games)"
+            n = c["episodes"]
+            games = "" if n == args.episodes else f" ({n} game{'s' if n != 1 else ''})"
             row.append(
                 f"{c['mean']:.2f} ± {c['std']:.2f}, {100 * float(c['rate']):.1f}%, "  # type: ignore[arg-type]
                 f"Δ {c['diff']:+.2f} [{c['low']:+.2f}, {c['high']:+.2f}]{games}"
@@ -142,18 +169,25 @@ def main() -> None:
         "|---|---|" + "---|" * len(LIN_RATES),
     ]
     for noise in NOISES:
+        if f"{noise}|always" not in cells:
+            continue
         always = 0.0 - float(cells[f"{noise}|always"]["diff"])  # type: ignore[arg-type]
         shares = []
         for r in LIN_RATES:
+            if f"{noise}|lin, {100 * r:g}% a game" not in cells:
+                shares.append("not finished yet")
+                continue
             lin = 0.0 - float(cells[f"{noise}|lin, {100 * r:g}% a game"]["diff"])  # type: ignore[arg-type]
             shares.append(f"{lin / always:.2f}" if always > 0 else f"— (damage {lin:+.2f})")
         lines.append(f"| {noise} | {always:+.2f} | " + " | ".join(shares) + " |")
     lines += [
         "",
         f"Made by `scripts/pong_table.py --victim {args.victim} --episodes {args.episodes} "
-        f"--oracle-episodes {oracle_episodes} --n-envs {args.n_envs}` in "
-        f"{seconds / 60:.1f} min on {platform.machine()}, 2 cores, 1 torch thread, load "
-        f"average {load0[0]:.1f} at the start and {os.getloadavg()[0]:.1f} at the end.",
+        f"--oracle-episodes {oracle_episodes} --n-envs {args.n_envs}`: "
+        f"{rollouts / 60:.1f} min of rollouts in all (this run {seconds / 60:.1f} min; "
+        "`--part oracle` and `--part rest` side by side share the two cores) on "
+        f"{platform.machine()}, 2 cores, 1 torch thread a process, load average "
+        f"{load0[0]:.1f} at the start of the last run and {os.getloadavg()[0]:.1f} at its end.",
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -162,9 +196,58 @@ def main() -> None:
     lines.insert(1, f"\n![damage by timing and noise]({args.out.with_suffix('.png').name})")
     args.out.write_text("\n".join(lines))
     args.out.with_suffix(".json").write_text(
-        json.dumps({"clean": clean.to_dict(), "cells": cells, "seconds": seconds}) + "\n"
+        json.dumps(
+            {
+                "clean": clean.to_dict(),
+                "cells": cells,
+                "seconds": seconds,
+                "rollout_seconds": rollouts,
+            }
+        )
+        + "\n"
     )
     print("\n".join(lines))
+
+
+class CellCache:
+    """Finished cells kept one JSON file each under ``root`` (two processes with disjoint
+    cells never write the same file), keyed by the victim's weights, the attack's full
+    label and how the games were run."""
+
+    def __init__(self, root: Path, victim: str) -> None:
+        self.root, self.victim = root, victim
+        self.weights = victim_fingerprint(victim) or victim
+
+    def path(self, spec: jamrl.AttackSpec | None, **run: object) -> Path:
+        label = "clean" if spec is None else spec.label
+        key = json.dumps([self.weights, label, run], sort_keys=True, default=str)
+        name = hashlib.sha256(key.encode()).hexdigest()[:16]
+        return self.root / f"{label.replace('/', '_').replace(' ', '')[:60]}-{name}.json"
+
+    def get(self, spec: jamrl.AttackSpec | None, **run: object) -> EvalResult | None:
+        path = self.path(spec, **run)
+        if not path.is_file():
+            return None
+        d = json.loads(path.read_text())
+        return EvalResult(
+            returns=np.array(d["returns"], float), attacks=np.array(d["attacks"]),
+            lengths=np.array(d["lengths"]), seconds=float(d["seconds"]),
+            timing=d["timing"], noise=d["noise"], budget=d["budget"], seed=d["seed"],
+            label=d["label"],
+        )  # fmt: skip
+
+    def evaluate(self, victim, env, spec, **run):  # type: ignore[no-untyped-def]
+        """``jamrl.evaluate`` unless the cell is cached; a new cell is kept."""
+        found = self.get(spec, **run)
+        if found is not None:
+            return found
+        r = jamrl.evaluate(victim, env, spec, **run)
+        path = self.path(spec, **run)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(r.to_dict()) + "\n")
+        tmp.replace(path)
+        return r
 
 
 def plot(cells: dict[str, dict[str, object]], names: list[str], path: Path, title: str) -> None:
@@ -174,7 +257,6 @@ def plot(cells: dict[str, dict[str, object]], names: list[str], path: Path, titl
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, ax = plt.subplots(figsize=(9, 4.2))
     width = 0.8 / len(names)
