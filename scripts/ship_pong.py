@@ -198,7 +198,8 @@ def stopped_early(command: str, steps: int) -> dict[str, str]:
         return {}
     return {
         "stopped_early": f"shipped checkpoint at {steps} of -n {found[-1]} agent steps: "
-        "the run was stopped there (2 hours of this machine); its learning rate and "
+        "the run was stopped there (to fit the session's time on this machine); its "
+        "learning rate and "
         f"clip range had decayed {steps / int(found[-1]):.0%} of the way to zero"
     }
 

@@ -34,7 +34,7 @@ def test_the_shipped_zoo_lists_every_entry_as_good(capsys: pytest.CaptureFixture
     entries = json.loads(out)
     assert code == 0 and err == ""
     shipped = len(list(zoo.ZOO_DIR.glob("*.json")))
-    assert len(entries) == shipped == 24  # the scenarios' 12 victims and 12 adversaries
+    assert len(entries) == shipped == 25  # the scenarios' 12 victims, 12 adversaries and pong-ppo
     assert not [name for name, m in entries.items() if "error" in m]
 
 
