@@ -272,7 +272,9 @@ def plot(cells: dict[str, dict[str, object]], names: list[str], path: Path, titl
             errs[0].append(damage - (-float(c["high"])))  # type: ignore[arg-type]
             errs[1].append(-float(c["low"]) - damage)  # type: ignore[arg-type]
             rates.append(100 * float(c["rate"]))  # type: ignore[arg-type]
-        ax.bar(xs, ys, width, yerr=np.maximum(errs, 0), capsize=2, label=name)
+        ax.bar(
+            xs, ys, width, yerr=np.maximum(errs, 0), capsize=2, label=name, color=f"C{j}"
+        )  # fixed per column, even when a column has no bars
         for x, y, r in zip(xs, ys, rates, strict=True):
             ax.annotate(f"{r:.0f}%", (x, max(y, 0)), ha="center", va="bottom", fontsize=6,
                         xytext=(0, 3), textcoords="offset points")  # fmt: skip
