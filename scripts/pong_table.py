@@ -101,8 +101,8 @@ def main() -> None:
     horizon = episode_horizon(probe)  # the ALE's frame cap in agent steps: 27,000
     probe.close()
     cells: dict[str, dict[str, object]] = {}
+    game = float(clean.lengths.mean())  # the oracle's budget is 5% of it
     for noise in NOISES:
-        game = float(clean.lengths.mean())
         seen = {n for n, _ in attacks(horizon, game, noise)}
         todo = attacks(horizon, game, noise) + [a for a in lin_shares(noise) if a[0] not in seen]
         for name, spec in todo:
@@ -128,7 +128,7 @@ def main() -> None:
             print(noise, name, r, f"[{low:+.2f}, {high:+.2f}]", flush=True)
     seconds = time.perf_counter() - start
     rollouts = clean.seconds + sum(float(c["seconds"]) for c in cells.values())  # type: ignore[arg-type]
-    names = [n for n, _ in attacks(horizon, float(clean.lengths.mean()), "zero")]
+    names = [n for n, _ in attacks(horizon, game, "zero")]
     lines = [
         f"## {args.victim}: Pong timing table ({args.episodes} games a cell)",
         "",
@@ -215,7 +215,7 @@ class CellCache:
     label and how the games were run."""
 
     def __init__(self, root: Path, victim: str) -> None:
-        self.root, self.victim = root, victim
+        self.root = root
         self.weights = victim_fingerprint(victim) or victim
 
     def path(self, spec: jamrl.AttackSpec | None, **run: object) -> Path:
@@ -244,7 +244,7 @@ class CellCache:
         r = jamrl.evaluate(victim, env, spec, **run)
         path = self.path(spec, **run)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")  # two processes may race on clean
         tmp.write_text(json.dumps(r.to_dict()) + "\n")
         tmp.replace(path)
         return r

@@ -180,11 +180,11 @@ def hyperparameters(run: Path, command: str) -> dict[str, object]:
         config = dict(yaml.load(fh, Loader=yaml.UnsafeLoader))
     out: dict[str, object] = {k: v if isinstance(v, (int, float, str)) else str(v)
                               for k, v in config.items()}  # fmt: skip
-    found = re.findall(r"(?:-n|--n-timesteps) (\d+)", command)
-    if found:
-        out["n_timesteps"] = int(found[-1])
+    n = n_timesteps(command)
+    if n is not None:
+        out["n_timesteps"] = n
         zoo_steps = f"{float(config['n_timesteps']):.0f}"
-        out["n_timesteps_note"] = (f"-n {found[-1]} replaces rl_zoo3's {zoo_steps}; the "
+        out["n_timesteps_note"] = (f"-n {n} replaces rl_zoo3's {zoo_steps}; the "
                                    "linear schedules decay over it")  # fmt: skip
     out["source"] = f"rl_zoo3's hyperparams/{run.parent.name}.yml 'atari' entry, via config.yml"
     return out
@@ -193,15 +193,20 @@ def hyperparameters(run: Path, command: str) -> dict[str, object]:
 def stopped_early(command: str, steps: int) -> dict[str, str]:
     """A note when the shipped checkpoint comes before the run's ``-n`` (the run was
     stopped there, its linear schedules not yet decayed to the end)."""
-    found = re.findall(r"(?:-n|--n-timesteps) (\d+)", command)
-    if not found or steps >= int(found[-1]):
+    n = n_timesteps(command)
+    if n is None or steps >= n:
         return {}
     return {
-        "stopped_early": f"shipped checkpoint at {steps} of -n {found[-1]} agent steps: "
-        "the run was stopped there (to fit the session's time on this machine); its "
-        "learning rate and "
-        f"clip range had decayed {steps / int(found[-1]):.0%} of the way to zero"
+        "stopped_early": f"shipped checkpoint at {steps} of -n {n} agent steps: the run "
+        "was stopped there (to fit the session's time on this machine); its learning rate "
+        f"and clip range had decayed {steps / n:.0%} of the way to zero"
     }
+
+
+def n_timesteps(command: str) -> int | None:
+    """The run's ``-n`` / ``--n-timesteps`` (the last one given), if the command has one."""
+    found = re.findall(r"(?:-n|--n-timesteps) (\d+)", command)
+    return int(found[-1]) if found else None
 
 
 def latest(run: Path) -> Path:
