@@ -215,18 +215,36 @@ def test_killed_between_commits(grid_path: Path, reference: Path, tmp_path: Path
     rerun_and_check(grid_path, out, log, reference, stored)
 
 
+PAUSE = 4.0
+"""Seconds ``Store.add`` waits inside its transaction: long enough to land inside on a
+loaded machine."""
+
+
+def young_marker(marker: Path) -> str | None:
+    """The pause marker's text, if it was written less than half a pause ago (else None)."""
+    try:
+        age = time.time() - marker.stat().st_mtime
+        text = marker.read_text()
+    except OSError:  # not there, or unlinked between the two calls
+        return None
+    return text if text and age < PAUSE / 2 else None
+
+
 def test_killed_inside_a_store_transaction(
     grid_path: Path, reference: Path, tmp_path: Path
 ) -> None:
     out, log = tmp_path / "out", tmp_path / "log.txt"
     marker = out / (STORE_NAME + ".paused")
-    proc = start(grid_path, out, log, pause=4.0)  # long enough to land inside on a loaded machine
+    proc = start(grid_path, out, log, pause=PAUSE)
     seen: list[int] = []
 
     def paused_after_a_commit() -> bool:
-        # the marker is there while Store.add waits with its rows written, uncommitted
-        n = committed(out) if marker.is_file() else None
-        if n is not None and n >= EPISODES:
+        # the marker is there while Store.add waits with its rows written, uncommitted;
+        # the count is read inside one pause only if the same marker, young enough that
+        # the kill lands well before the pause ends, is there both before and after it
+        before = young_marker(marker)
+        n = committed(out) if before is not None else None
+        if n is not None and n >= EPISODES and young_marker(marker) == before:
             seen.append(n)
             return True
         return False
@@ -257,7 +275,8 @@ def descendants(pid: int) -> set[int]:
             fields = stat.read_text().rsplit(")", 1)[1].split()
             if fields[0] != "Z":
                 parents[int(stat.parent.name)] = int(fields[1])
-    found, frontier = set(), {pid}
+    found: set[int] = set()
+    frontier = {pid}
     while frontier:
         frontier = {p for p, parent in parents.items() if parent in frontier} - found
         found |= frontier
