@@ -217,11 +217,11 @@ def test_a_rerun_says_it_re_ran_stale_episodes(
 
 
 def test_the_progress_line_names_what_it_counts() -> None:
-    from jamrl.cli.experiments import _grid
+    from jamrl.cli.experiments import grid_progress
     from jamrl.experiments.engine import GridProgress
 
     seen: list[tuple[float, float, str]] = []
-    show = _grid(lambda done, total, status: seen.append((done, total, status)))
+    show = grid_progress(lambda done, total, status: seen.append((done, total, status)))
     show(GridProgress(3, 12, 0, 0, 3.0, 12.0, 5.0, "calibrations"))
     show(GridProgress(2, 8, 10, 40, 25.0, 100.0, 5.0))
     assert seen == [(3.0, 12.0, "3/12 calibrations"), (25.0, 100.0, "2/8 cells, 2.0 ep/s")]

@@ -268,3 +268,14 @@ def test_provenance_is_checked_before_any_work(tmp_path: Path) -> None:
     with pytest.raises(GridError, match="allow-env-mismatch"):
         sweep(path, tmp_path / "out", backend="serial")
     assert not (tmp_path / "out").exists()
+
+
+def test_cells_on_a_prefixed_env_are_checked_through_jamrl_make_env() -> None:
+    pytest.importorskip("ale_py")
+    pong = make_cell(
+        "atari:PongNoFrameskip-v4", "zoo:pong-ppo", "lin", "fgsm", None, {"rate": 0.05}
+    )
+    assert pong.missing is None
+    assert check_cells([pong]) == {}  # gym.make("atari:...") alone fails: no module 'atari'
+    off = make_cell("atari:BreakoutNoFrameskip-v4", "zoo:pong-ppo", "always", "zero")
+    assert "PongNoFrameskip-v4" in check_cells([off])[off.key]

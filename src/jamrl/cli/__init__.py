@@ -18,7 +18,7 @@ from typing import Annotated, Any
 import typer
 
 import jamrl
-from jamrl.cli import attack, catalog, common, demo, experiments, harden, train
+from jamrl.cli import attack, catalog, common, demo, experiments, harden, timings, train
 from jamrl.cli.common import UsageError, console
 from jamrl.errors import JamrlError, JamrlWarning
 
@@ -61,6 +61,7 @@ app.command("harden")(harden.harden)
 app.command("demo")(demo.demo)
 app.command("reproduce")(experiments.reproduce)
 app.command("sweep")(experiments.sweep)
+app.command("timings")(timings.timings)
 
 
 def main(argv: list[str] | None = None) -> None:

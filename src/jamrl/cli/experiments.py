@@ -21,7 +21,7 @@ WORKERS_HELP = "Worker processes (default: one per core; for ray, the local Ray'
 ADDRESS_HELP = "Ray cluster address to connect to, e.g. ray://head:10001 (with --backend ray)."
 
 
-def _check(backend: str, workers: int | None, address: str | None) -> None:
+def check_options(backend: str, workers: int | None, address: str | None) -> None:
     from jamrl.experiments.runners import check_backend
 
     try:
@@ -30,7 +30,7 @@ def _check(backend: str, workers: int | None, address: str | None) -> None:
         raise UsageError(str(exc)) from exc
 
 
-def _grid(update: Any) -> Any:
+def grid_progress(update: Any) -> Any:
     """Show a grid run's progress (``GridProgress``) on the one progress bar."""
 
     def show(p: Any) -> None:
@@ -141,13 +141,13 @@ def reproduce(
     """Reproduce the paper's Table 1, Fig. 1 and Fig. 3 from the zoo's victims."""
     from jamrl.experiments.table1 import reproduce as run
 
-    _check(backend, workers, address)
+    check_options(backend, workers, address)
     check_out_folder(out, REPRODUCE_FILES)
     try:
         with progress_bar("table1" + (" (quick)" if quick else "")) as update:
             result = run(
-                out, quick, backend, workers, address, progress=_grid(update), curves=curves,
-                oracle=oracle, defense=defense,
+                out, quick, backend, workers, address, progress=grid_progress(update),
+                curves=curves, oracle=oracle, defense=defense,
             )  # fmt: skip
     except (RuntimeError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
@@ -169,7 +169,7 @@ def sweep(
     from jamrl.errors import GridError
     from jamrl.experiments.engine import sweep as run
 
-    _check(backend, workers, address)
+    check_options(backend, workers, address)
     if not grid.is_file():
         raise UsageError(f"grid file {str(grid)!r} not found")
     folder = out if out is not None else Path(f"{grid.stem}-results")
@@ -177,7 +177,7 @@ def sweep(
     result: Any
     try:
         with progress_bar(grid.stem) as update:
-            result = run(grid, folder, backend, workers, address, progress=_grid(update))
+            result = run(grid, folder, backend, workers, address, progress=grid_progress(update))
     except GridError as exc:
         raise UsageError(f"{grid}: {exc}") from exc
     except (RuntimeError, ValueError) as exc:

@@ -110,6 +110,7 @@ def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> dict[str
     """
     import gymnasium as gym
 
+    from jamrl.envs.make import make_env
     from jamrl.specs import check_provenance, load_victim
     from jamrl.victims import check_compatible
 
@@ -127,7 +128,7 @@ def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> dict[str
                     victims[cell.victim] = load_victim(cell.victim)
                 env_key = (cell.env, cell.env_kwargs)
                 if env_key not in envs:
-                    envs[env_key] = gym.make(cell.env, **dict(cell.env_kwargs))
+                    envs[env_key] = make_env(cell.env, **dict(cell.env_kwargs))  # atari:, rlzoo:
                 victim, env = victims[cell.victim], envs[env_key]
                 check_compatible(victim, env.observation_space, env.action_space)
                 spec = cell.attack_spec()

@@ -1,0 +1,116 @@
+"""``jamrl timings``: every timing at one attack rate, side by side, for one victim."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from jamrl.cli.common import UsageError, check_out_folder
+from jamrl.cli.experiments import BACKEND_HELP, WORKERS_HELP, check_options, grid_progress
+from jamrl.cli.progress import progress_bar
+
+DEFAULT_NOISES = ("zero", "gaussian", "fgsm")
+TABLE_SUFFIXES = (".md", ".png", ".json")
+
+
+def timings(
+    victim: Annotated[str, typer.Option(help="The victim: zoo:NAME, PATH.zip, rlzoo:DIR...")],
+    env: Annotated[
+        str | None,
+        typer.Option(
+            help="Gymnasium id (atari:ID too); default: the env the victim's manifest names."
+        ),
+    ] = None,
+    rate: Annotated[
+        float, typer.Option(help="The share of frames every timing jams (0 < R < 1).")
+    ] = 0.05,
+    noise: Annotated[
+        list[str] | None,
+        typer.Option(help="A noise row (repeat for more; default zero, gaussian, fgsm)."),
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes a cell (seeds 0..N-1).")] = 10,
+    oracle_episodes: Annotated[
+        int,
+        typer.Option(
+            "--oracle-episodes",
+            help="Episodes of the oracle column, the first of the seeds (it simulates ahead "
+            "of every step); 0 leaves it out.",
+        ),
+    ] = 2,
+    oracle_fgsm: Annotated[
+        bool,
+        typer.Option(
+            "--oracle-fgsm", help="Run the oracle under FGSM too (a gradient per lookahead)."
+        ),
+    ] = False,
+    n_envs: Annotated[int, typer.Option("--n-envs", help="Environments stepped together.")] = 4,
+    out: Annotated[
+        Path, typer.Option(help="Experiment folder for the results store; a rerun resumes.")
+    ] = Path("timings"),
+    table: Annotated[
+        Path | None,
+        typer.Option(
+            help="Where the table goes (.md; .png and .json beside it). Default: OUT/timings.md."
+        ),
+    ] = None,
+    backend: Annotated[str, typer.Option(help=BACKEND_HELP)] = "local",
+    workers: Annotated[int | None, typer.Option(help=WORKERS_HELP)] = None,
+) -> None:
+    """Every timing at one attack rate, side by side per noise, for one victim.
+
+    Random (H = R x T), lin and wma (R of every episode), the oracle (H = R x the clean
+    mean length) and always-attack, each paired by seed with the clean episodes (95%
+    intervals); and Lin's damage at 5%, 10%, 25% as a share of always's (Lin et al. 2017).
+    """
+    from jamrl.evaluation import check_run
+    from jamrl.experiments.timing_table import TableJob, run_table
+    from jamrl.noise import NOISES
+    from jamrl.specs import entry_env, load_victim, parse_victim
+
+    check_options(backend, workers, None)
+    noises = tuple(noise) if noise else DEFAULT_NOISES
+    for name in noises:
+        if name not in NOISES:
+            raise UsageError(f"unknown noise {name!r}; choose one of: {', '.join(NOISES)}")
+    if not 0.0 < rate < 1.0:
+        raise UsageError(f"--rate must be in (0, 1) (a share of frames), got {rate}")
+    check_run(episodes, 0, n_envs, what="--")
+    if not 0 <= oracle_episodes <= episodes:
+        raise UsageError(
+            f"--oracle-episodes must be in [0, --episodes = {episodes}], got {oracle_episodes}"
+        )
+    if env is None and parse_victim(victim).kind != "sb3":
+        load_victim(victim)  # a missing or broken manifest says so here
+    env = env or entry_env(victim)
+    if env is None:
+        raise UsageError(
+            f"give --env ENV_ID: victim {victim} has no manifest that names its env "
+            "(only zoo:NAME, .json and rlzoo:DIR victims do)"
+        )
+    md = table if table is not None else out / "timings.md"
+    if md.suffix != ".md":
+        raise UsageError(f"--table {md}: give a .md path (the .png and .json go beside it)")
+    check_out_folder(out, ["results.sqlite"])
+    check_out_folder(md.parent, [md.with_suffix(s).name for s in TABLE_SUFFIXES], f"--table {md}")
+    oracle_noises = noises if oracle_fgsm else tuple(n for n in noises if n != "fgsm")
+    job = TableJob(victim, env, episodes, oracle_episodes, rate, noises=noises,
+                   oracle_noises=oracle_noises, n_envs=n_envs)  # fmt: skip
+    command = f"jamrl timings --victim {victim} --env {env} --rate {rate:g} " + (
+        f"--episodes {episodes} --oracle-episodes {oracle_episodes} --n-envs {n_envs} "
+        f"--out {out} --table {md}"
+    )
+    with progress_bar(f"timings {victim}") as update:
+        result = run_table(job, out, md, workers, backend, grid_progress(update), command)
+    from rich.console import Console
+
+    console = Console(markup=False, emoji=False)
+    for name, path in result.files.items():
+        console.print(f"{name}: {path}")
+    if result.failures:
+        err = Console(stderr=True, markup=False, emoji=False, highlight=False)
+        err.print(f"error: {len(result.failures)} task(s) failed:")
+        for line in list(dict.fromkeys(result.failures))[:10]:
+            err.print(f"  {line}")
+        raise typer.Exit(1)

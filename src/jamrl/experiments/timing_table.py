@@ -1,0 +1,389 @@
+"""One victim's timing table: every timing at one attack rate, side by side, per noise.
+
+Columns, for each noise (rows), all on the same seeds ``seed .. seed + episodes - 1``:
+
+* ``random`` with H = round(rate x T), T the episode step cap (jammed frames drawn
+  uniformly, about ``rate`` of an episode that runs to the cap);
+* ``lin`` and ``wma`` holding ``rate`` of every episode (their ``rate`` parameter);
+* the ``oracle`` with H = round(rate x the clean episodes' mean length), on the first
+  ``oracle_episodes`` seeds (it simulates ahead of every step, so it is costly; FGSM's
+  lookahead is left out by default);
+* ``always``: every frame.
+
+A second table tests Lin et al. (2017)'s claim that their strategically-timed attack
+does the damage of attacking every frame with about a quarter of the frames: Lin's
+mean damage at each of ``lin_rates`` as a share of always-attack's.
+
+Each cell gives the mean return ± std (ddof = 1), the share of frames jammed and the
+paired difference against the clean episode of the same seed with its 95% BCa
+bootstrap interval (``damage_curves.paired_interval``). Every cell runs through the
+grid engine into one ``results.sqlite`` (``engine.run_grid``): a killed run resumes,
+episodes carry their build's provenance, and two workers run two cells at once. The
+clean cells run first, since the oracle's budget depends on their length.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jamrl.errors import GridError, JamrlError
+from jamrl.experiments.damage_curves import paired_interval
+from jamrl.experiments.grid import Cell, Grid, make_cell
+from jamrl.experiments.store import CellStats, Store, StoredEpisode
+
+NOISES = ("zero", "gaussian", "fgsm")
+LIN_RATES = (0.05, 0.10, 0.25)
+"""Lin's rates for the quarter-of-the-frames comparison (Lin et al. 2017)."""
+ORACLE_SKIPPED = "its FGSM lookahead: ~1.6 s a step on Pong"
+"""Why a noise outside ``TableJob.oracle_noises`` has no oracle cell."""
+
+
+@dataclass(frozen=True)
+class TableJob:
+    """What the table runs: one victim on one env, ``episodes`` seeds a cell."""
+
+    victim: str
+    env: str
+    episodes: int = 10
+    oracle_episodes: int = 2
+    rate: float = 0.05
+    lin_rates: tuple[float, ...] = LIN_RATES
+    noises: tuple[str, ...] = NOISES
+    oracle_noises: tuple[str, ...] = ("zero", "gaussian")
+    n_envs: int = 4
+    seed: int = 0
+
+    @property
+    def pct(self) -> str:
+        return f"{100 * self.rate:g}%"
+
+    def columns(self) -> list[str]:
+        """The main table's column names, left to right (after clean)."""
+        p = self.pct
+        return [f"random, H = {p} of T", f"lin, {p} a game", f"wma, {p} a game",
+                f"oracle, H = {p} of a game", "always"]  # fmt: skip
+
+    def clean_cell(self) -> Cell:
+        return make_cell(self.env, self.victim, seed=self.seed, episodes=self.episodes)
+
+
+@dataclass(frozen=True)
+class TableCell:
+    """A cell of the table: its row (noise), its column and what it runs."""
+
+    noise: str
+    column: str
+    cell: Cell
+
+
+def lin_column(rate: float) -> str:
+    return f"lin, {100 * rate:g}% a game"
+
+
+def columns_of(
+    job: TableJob, horizon: int, game: float
+) -> list[tuple[str, str, int | None, dict[str, Any]]]:
+    """``(column, timing, budget, params)`` under any noise. ``horizon``: the step cap T;
+    ``game``: the clean episodes' mean length (the oracle's budget is ``rate`` of it)."""
+    random_c, lin_c, wma_c, oracle_c, always_c = job.columns()
+    out: list[tuple[str, str, int | None, dict[str, Any]]] = [
+        (random_c, "random", round(job.rate * horizon), {}),
+        (lin_c, "lin", None, {"rate": job.rate}),
+        (wma_c, "wma", None, {"rate": job.rate}),
+        (oracle_c, "oracle", max(1, round(job.rate * game)), {}),
+        (always_c, "always", None, {}),
+    ]
+    extra = [r for r in job.lin_rates if not math.isclose(r, job.rate)]
+    return out + [(lin_column(r), "lin", None, {"rate": r}) for r in extra]
+
+
+def plan(job: TableJob, horizon: int, game: float) -> list[TableCell]:
+    """The attacked cells: every column under every noise (the oracle under
+    ``oracle_noises``, on its first ``oracle_episodes`` seeds)."""
+    out: list[TableCell] = []
+    for noise in job.noises:
+        for column, timing, budget, params in columns_of(job, horizon, game):
+            episodes = job.episodes
+            if timing == "oracle":
+                if noise not in job.oracle_noises or job.oracle_episodes == 0:
+                    continue
+                episodes = min(job.oracle_episodes, job.episodes)
+            cell = make_cell(job.env, job.victim, timing, noise, budget, params, job.seed, episodes)
+            out.append(TableCell(noise, column, cell))
+    return out
+
+
+@dataclass(frozen=True)
+class TablePoint:
+    """One measured cell. ``diff``: attacked − clean, paired by seed (negative: damage)."""
+
+    noise: str
+    column: str
+    episodes: int
+    mean: float
+    std: float
+    rate: float
+    diff: float
+    low: float
+    high: float
+    seconds: float
+    returns: list[float] = field(default_factory=list)
+
+
+def _by_seed(store: Store, cell: Cell) -> dict[int, StoredEpisode]:
+    return {e.seed: e for e in store.episodes(cell)}
+
+
+def measure(store: Store, clean: Cell, cells: Sequence[TableCell]) -> list[TablePoint]:
+    """Each stored cell's score, attack rate and damage against the clean episodes."""
+    base = _by_seed(store, clean)
+    out = []
+    for c in cells:
+        mine = _by_seed(store, c.cell)
+        seeds = sorted(s for s in mine if s in base)
+        if not seeds:
+            continue
+        stats = CellStats.of(mine[s] for s in seeds)
+        diff = np.array([mine[s].ret - base[s].ret for s in seeds])
+        low, high = paired_interval(diff)
+        out.append(
+            TablePoint(
+                c.noise,
+                c.column,
+                stats.n,
+                stats.mean,
+                stats.std,
+                stats.attack_rate,
+                float(diff.mean()),
+                low,
+                high,
+                stats.seconds,
+                [mine[s].ret for s in seeds],
+            )
+        )
+    return out
+
+
+def lin_shares(
+    points: Sequence[TablePoint], job: TableJob
+) -> dict[str, tuple[float, list[float | None]]]:
+    """Per noise with an ``always`` cell: always's damage and Lin's damage at each of
+    ``job.lin_rates`` (None: not measured). Damage = clean − attacked."""
+    by = {(p.noise, p.column): p for p in points}
+    out = {}
+    for noise in job.noises:
+        always = by.get((noise, "always"))
+        if always is None:
+            continue
+        lins = [by.get((noise, lin_column(r))) for r in job.lin_rates]
+        # 0.0 - x rather than -x: a zero damage never prints as "-0.00"
+        out[noise] = (0.0 - always.diff, [None if p is None else 0.0 - p.diff for p in lins])
+    return out
+
+
+def _cell_text(p: TablePoint, job: TableJob) -> str:
+    n = p.episodes
+    games = "" if n == job.episodes else f" ({n} game{'s' if n != 1 else ''})"
+    return (f"{p.mean:.2f} ± {p.std:.2f}, {100 * p.rate:.1f}%, "
+            f"Δ {p.diff:+.2f} [{p.low:+.2f}, {p.high:+.2f}]{games}")  # fmt: skip
+
+
+def markdown(
+    points: Sequence[TablePoint], job: TableJob, clean: CellStats, image: str, footer: str
+) -> str:
+    """The two tables, the figure's link and ``footer`` (how the run was made)."""
+    by = {(p.noise, p.column): p for p in points}
+    names = job.columns()
+    last = job.seed + clean.n - 1
+    lines = [
+        f"## {job.victim}: timing table on {job.env} ({job.episodes} games a cell)",
+        "",
+        f"![damage by timing and noise]({image})",
+        "",
+        f"Clean: {clean.mean:.2f} ± {clean.std:.2f} over {clean.n} games (seeds "
+        f"{job.seed}–{last}), {clean.steps / max(clean.n, 1):.0f} agent steps a game. Each "
+        "cell: score mean ± std, attack rate, and the paired difference against the clean "
+        "game of the same seed with its 95% BCa bootstrap interval.",
+        "",
+        "| noise | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for noise in job.noises:
+        row = []
+        for name in names:
+            p = by.get((noise, name))
+            if p is not None:
+                row.append(_cell_text(p, job))
+            elif name.startswith("oracle") and (noise not in job.oracle_noises
+                                                or job.oracle_episodes == 0):  # fmt: skip
+                row.append(f"not run ({ORACLE_SKIPPED if job.oracle_episodes else 'no oracle'})")
+            else:
+                row.append("not finished yet")
+        lines.append(f"| {noise} | " + " | ".join(row) + " |")
+    lines += [
+        "",
+        "Lin et al. (2017): the timed attack matches attacking every frame with about a "
+        "quarter of the frames. Here, Lin's mean damage (clean − attacked, paired by seed) "
+        "as a share of always-attack's:",
+        "",
+        "| noise | always's damage | "
+        + " | ".join(f"lin at {100 * r:g}%" for r in job.lin_rates)
+        + " |",
+        "|---|---|" + "---|" * len(job.lin_rates),
+    ]
+    for noise, (always, lins) in lin_shares(points, job).items():
+        shares = []
+        for lin in lins:
+            if lin is None:
+                shares.append("not finished yet")
+            else:
+                shares.append(f"{lin / always:.2f}" if always > 0 else f"— (damage {lin:+.2f})")
+        lines.append(f"| {noise} | {always:+.2f} | " + " | ".join(shares) + " |")
+    return "\n".join([*lines, "", footer, ""])
+
+
+def plot(points: Sequence[TablePoint], job: TableJob, path: Path, title: str) -> Path:
+    """Damage (clean − attacked, paired by seed) per timing, one group per noise, with the
+    95% intervals as error bars and each bar's attack rate above it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by = {(p.noise, p.column): p for p in points}
+    names = job.columns()
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    width = 0.8 / len(names)
+    for j, name in enumerate(names):
+        xs, ys, errs, rates = [], [], [[], []], []  # type: ignore[var-annotated]
+        for i, noise in enumerate(job.noises):
+            p = by.get((noise, name))
+            if p is None:
+                continue
+            damage = -p.diff
+            xs.append(i + (j - (len(names) - 1) / 2) * width)
+            ys.append(damage)
+            errs[0].append(damage + p.high)
+            errs[1].append(-p.low - damage)
+            rates.append(100 * p.rate)
+        ax.bar(
+            xs, ys, width, yerr=np.maximum(errs, 0), capsize=2, label=name, color=f"C{j}"
+        )  # fixed per column, even when a column has no bars
+        for x, y, r in zip(xs, ys, rates, strict=True):
+            ax.annotate(f"{r:.0f}%", (x, max(y, 0)), ha="center", va="bottom", fontsize=6,
+                        xytext=(0, 3), textcoords="offset points")  # fmt: skip
+    ax.set_xticks(range(len(job.noises)), job.noises)
+    ax.axhline(0, color="black", lw=0.6)
+    ax.set_ylabel("damage: clean − attacked return")
+    ax.set_title(f"{title}; labels: share of frames jammed", fontsize=9)
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def episode_cap(env: str) -> int:
+    """T: the env's step cap in agent steps (the ALE's frame cap, for Atari)."""
+    from jamrl.attack import episode_horizon
+    from jamrl.envs.make import make_env
+
+    probe = make_env(env)
+    try:
+        return int(episode_horizon(probe))
+    except JamrlError as exc:
+        raise GridError(
+            f"{env} has no step limit (max_episode_steps): the table needs T for random's H "
+            "and the timings' pace; register it with one, or wrap it in a TimeLimit"
+        ) from exc
+    finally:
+        probe.close()
+
+
+@dataclass
+class TableResult:
+    """What ``run_table`` measured and wrote."""
+
+    clean: CellStats
+    points: list[TablePoint]
+    files: dict[str, Path]
+    rollout_seconds: float
+    failures: list[str] = field(default_factory=list)
+
+
+def run_table(
+    job: TableJob,
+    out_dir: str | Path,
+    table: str | Path,
+    workers: int | None = None,
+    backend: str = "local",
+    progress: Any = None,
+    command: str = "",
+) -> TableResult:
+    """Run the table's missing episodes into ``out_dir`` and write ``table`` (markdown),
+    with the figure (``.png``) and the numbers (``.json``) beside it.
+
+    ``command``: how the caller was started, for the footer.
+    """
+    import time
+
+    from jamrl.experiments.engine import check_cells, run_grid
+
+    out, md = Path(out_dir), Path(table)
+    start, load0 = time.perf_counter(), os.getloadavg()
+    clean = job.clean_cell()
+    if clean.missing is not None:
+        raise GridError(f"{job.victim}: {clean.missing}")
+    problems = check_cells([clean])
+    if problems:
+        raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
+    horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
+    summary = run_grid(Grid([clean], name="table-clean", n_envs=job.n_envs), out, backend,
+                       workers, progress=progress)  # fmt: skip
+    with Store(summary.store_path) as store:
+        clean_stats = store.stats(clean)
+    cells = plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1))
+    grid = Grid([c.cell for c in cells], name="table", n_envs=job.n_envs)
+    rest = run_grid(grid, out, backend, workers, progress=progress)
+    with Store(summary.store_path) as store:
+        points = measure(store, clean, cells)
+    seconds = time.perf_counter() - start
+    rollouts = clean_stats.seconds + sum(p.seconds for p in points)
+    footer = (
+        f"Made by `{command or 'jamrl.experiments.timing_table.run_table'}` through the grid "
+        f"engine (store: `{summary.store_path}`): {rollouts / 60:.1f} min of rollouts in "
+        f"all (this run {seconds / 60:.1f} min, {workers or 'default'} workers) on "
+        f"{platform.machine()}, {os.cpu_count()} cores, 1 torch thread a worker, load "
+        f"average {load0[0]:.1f} at the start of this run and {os.getloadavg()[0]:.1f} at "
+        "its end."
+    )
+    png = md.with_suffix(".png")
+    plot(points, job, png, f"{job.victim}, clean {clean_stats.mean:.2f} over {clean_stats.n} games")
+    md.write_text(markdown(points, job, clean_stats, png.name, footer))
+    json_path = md.with_suffix(".json")
+    json_path.write_text(json.dumps(to_json(job, clean_stats, points, seconds, rollouts)) + "\n")
+    files = {"store": summary.store_path, "table": md, "figure": png, "json": json_path}
+    return TableResult(clean_stats, points, files, rollouts, summary.failures + rest.failures)
+
+
+def to_json(
+    job: TableJob, clean: CellStats, points: Sequence[TablePoint], seconds: float, rollouts: float
+) -> dict[str, Any]:
+    cells: Mapping[str, Any] = {f"{p.noise}|{p.column}": asdict(p) for p in points}
+    return {
+        "job": asdict(job),
+        "clean": asdict(clean),
+        "cells": cells,
+        "seconds": seconds,
+        "rollout_seconds": rollouts,
+    }
