@@ -61,7 +61,7 @@ def test_a_small_table_end_to_end(capsys: pytest.CaptureFixture[str], tmp_path: 
     assert code == 0, err
     assert f"table: {table}" in stdout and (out / "results.sqlite").is_file()
     text = table.read_text()
-    assert "| noise | random, H = 10% of T | lin, 10% a game |" in text
+    assert "| noise | random, H = 10% of T | lin, 10% an episode |" in text
     assert "not run (no oracle)" in text and "jamrl timings --victim zoo:banana-dqn" in text
     cells = json.loads(table.with_suffix(".json").read_text())["cells"]
     assert {c["rate"] for k, c in cells.items() if k.startswith("zero|lin, 10%")} <= {0.1}

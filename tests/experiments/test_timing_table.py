@@ -70,7 +70,7 @@ def test_lin_shares_divide_lin_damage_by_always_damage() -> None:
     text = markdown(points, job, CellStats(4, 3.0, 1.0, 0, 1200, 5.0), "t.png", "footer")
     assert "| zero | +8.00 | 0.25 | 0.75 |" in text
     assert "| gaussian | -1.50 | — (damage +0.00) | not finished yet |" in text
-    assert "Clean: 3.00 ± 1.00 over 4 games (seeds 0–3), 300 agent steps a game" in text
+    assert "Clean: 3.00 ± 1.00 over 4 episodes (seeds 0–3), 300 agent steps an episode" in text
     assert text.rstrip().endswith("footer")
 
 
@@ -82,7 +82,7 @@ def test_markdown_marks_missing_and_skipped_cells() -> None:
     zero = next(line for line in text.splitlines() if line.startswith("| zero |"))
     fgsm = next(line for line in text.splitlines() if line.startswith("| fgsm |"))
     assert "1.00 ± 0.50, 5.0%, Δ -1.00 [-2.00, +0.00] |" in zero
-    assert "Δ -3.00 [-4.00, -2.00] (2 games)" in zero and "not finished yet" in zero
+    assert "Δ -3.00 [-4.00, -2.00] (2 episodes)" in zero and "not finished yet" in zero
     assert f"not run ({ORACLE_SKIPPED})" in fgsm
 
 
@@ -107,7 +107,7 @@ def test_a_table_runs_through_the_engine_and_writes_its_files(
         and md.with_suffix(".png").stat().st_size > 10_000
     )
     zero = next(line for line in text.splitlines() if line.startswith("| zero |"))
-    assert zero.count("Δ") == 5 and "(1 game)" in zero  # every column, the oracle on one game
+    assert zero.count("Δ") == 5 and "(1 episode)" in zero  # every column, the oracle on one
     data = json.loads(md.with_suffix(".json").read_text())
     assert data["job"]["victim"] == "zoo:banana-dqn" and data["clean"]["n"] == 2
     assert set(data["cells"]) == {f"zero|{c}" for c in [*job.columns(), lin_column(0.25)]}
@@ -137,6 +137,7 @@ def test_a_rerun_reuses_the_store(
         assert [r["episodes"] for r in store.runs()[-2:]] == [0, 0]  # clean, then the rest
     again = json.loads((tmp_path / "again.json").read_text())["cells"]
     assert again == json.loads(md.with_suffix(".json").read_text())["cells"]
+    assert "stored by 2 run(s)" in (tmp_path / "again.md").read_text()  # not the empty reruns
     assert not result.failures
 
 

@@ -41,9 +41,11 @@ from jamrl.experiments.grid import Cell, Grid, make_cell
 from jamrl.experiments.store import CellStats, Store, StoredEpisode
 
 NOISES = ("zero", "gaussian", "fgsm")
+GRID_NAMES = ("timings-clean", "timings")
+"""The names of the two grid runs (clean first), as the store's ``runs`` table records them."""
 LIN_RATES = (0.05, 0.10, 0.25)
 """Lin's rates for the quarter-of-the-frames comparison (Lin et al. 2017)."""
-ORACLE_SKIPPED = "its FGSM lookahead: ~1.6 s a step on Pong"
+ORACLE_SKIPPED = "a gradient each lookahead step: --oracle-fgsm; ~1.6 s a step on Pong"
 """Why a noise outside ``TableJob.oracle_noises`` has no oracle cell."""
 
 
@@ -69,8 +71,8 @@ class TableJob:
     def columns(self) -> list[str]:
         """The main table's column names, left to right (after clean)."""
         p = self.pct
-        return [f"random, H = {p} of T", f"lin, {p} a game", f"wma, {p} a game",
-                f"oracle, H = {p} of a game", "always"]  # fmt: skip
+        return [f"random, H = {p} of T", f"lin, {p} an episode", f"wma, {p} an episode",
+                f"oracle, H = {p} of an episode", "always"]  # fmt: skip
 
     def clean_cell(self) -> Cell:
         return make_cell(self.env, self.victim, seed=self.seed, episodes=self.episodes)
@@ -86,7 +88,7 @@ class TableCell:
 
 
 def lin_column(rate: float) -> str:
-    return f"lin, {100 * rate:g}% a game"
+    return f"lin, {100 * rate:g}% an episode"
 
 
 def columns_of(
@@ -192,7 +194,7 @@ def lin_shares(
 
 def _cell_text(p: TablePoint, job: TableJob) -> str:
     n = p.episodes
-    games = "" if n == job.episodes else f" ({n} game{'s' if n != 1 else ''})"
+    games = "" if n == job.episodes else f" ({n} episode{'s' if n != 1 else ''})"
     return (f"{p.mean:.2f} ± {p.std:.2f}, {100 * p.rate:.1f}%, "
             f"Δ {p.diff:+.2f} [{p.low:+.2f}, {p.high:+.2f}]{games}")  # fmt: skip
 
@@ -205,14 +207,14 @@ def markdown(
     names = job.columns()
     last = job.seed + clean.n - 1
     lines = [
-        f"## {job.victim}: timing table on {job.env} ({job.episodes} games a cell)",
+        f"## {job.victim}: timing table on {job.env} ({job.episodes} episodes a cell)",
         "",
         f"![damage by timing and noise]({image})",
         "",
-        f"Clean: {clean.mean:.2f} ± {clean.std:.2f} over {clean.n} games (seeds "
-        f"{job.seed}–{last}), {clean.steps / max(clean.n, 1):.0f} agent steps a game. Each "
+        f"Clean: {clean.mean:.2f} ± {clean.std:.2f} over {clean.n} episodes (seeds "
+        f"{job.seed}–{last}), {clean.steps / max(clean.n, 1):.0f} agent steps an episode. Each "
         "cell: score mean ± std, attack rate, and the paired difference against the clean "
-        "game of the same seed with its 95% BCa bootstrap interval.",
+        "episode of the same seed with its 95% BCa bootstrap interval.",
         "",
         "| noise | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
@@ -261,7 +263,7 @@ def plot(points: Sequence[TablePoint], job: TableJob, path: Path, title: str) ->
 
     by = {(p.noise, p.column): p for p in points}
     names = job.columns()
-    fig, ax = plt.subplots(figsize=(9, 4.2))
+    fig, ax = plt.subplots(figsize=(9, 4.6))
     width = 0.8 / len(names)
     for j, name in enumerate(names):
         xs, ys, errs, rates = [], [], [[], []], []  # type: ignore[var-annotated]
@@ -285,10 +287,10 @@ def plot(points: Sequence[TablePoint], job: TableJob, path: Path, title: str) ->
     ax.axhline(0, color="black", lw=0.6)
     ax.set_ylabel("damage: clean − attacked return")
     ax.set_title(f"{title}; labels: share of frames jammed", fontsize=9)
-    ax.legend(fontsize=7, ncol=3)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.09))  # below
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend sits below the axes
     plt.close(fig)
     return path
 
@@ -348,27 +350,34 @@ def run_table(
     if problems:
         raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
     horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
-    summary = run_grid(Grid([clean], name="table-clean", n_envs=job.n_envs), out, backend,
+    summary = run_grid(Grid([clean], name=GRID_NAMES[0], n_envs=job.n_envs), out, backend,
                        workers, progress=progress)  # fmt: skip
     with Store(summary.store_path) as store:
         clean_stats = store.stats(clean)
     cells = plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1))
-    grid = Grid([c.cell for c in cells], name="table", n_envs=job.n_envs)
+    grid = Grid([c.cell for c in cells], name=GRID_NAMES[1], n_envs=job.n_envs)
     rest = run_grid(grid, out, backend, workers, progress=progress)
     with Store(summary.store_path) as store:
         points = measure(store, clean, cells)
+        filled = [r for r in store.runs() if r.get("grid") in GRID_NAMES and r.get("episodes")]
     seconds = time.perf_counter() - start
     rollouts = clean_stats.seconds + sum(p.seconds for p in points)
+    wall = sum(float(r.get("wall_seconds") or 0.0) for r in filled)
     footer = (
         f"Made by `{command or 'jamrl.experiments.timing_table.run_table'}` through the grid "
         f"engine (store: `{summary.store_path}`): {rollouts / 60:.1f} min of rollouts in "
-        f"all (this run {seconds / 60:.1f} min, {workers or 'default'} workers) on "
-        f"{platform.machine()}, {os.cpu_count()} cores, 1 torch thread a worker, load "
-        f"average {load0[0]:.1f} at the start of this run and {os.getloadavg()[0]:.1f} at "
-        "its end."
+        f"all, stored by {len(filled)} run(s) of {wall / 60:.1f} min wall time (this call "
+        f"{seconds / 60:.1f} min, {workers or 'default'} workers) on {platform.machine()}, "
+        f"{os.cpu_count()} cores, 1 torch thread a worker, load average {load0[0]:.1f} at "
+        f"the start of this call and {os.getloadavg()[0]:.1f} at its end."
     )
     png = md.with_suffix(".png")
-    plot(points, job, png, f"{job.victim}, clean {clean_stats.mean:.2f} over {clean_stats.n} games")
+    plot(
+        points,
+        job,
+        png,
+        f"{job.victim}, clean {clean_stats.mean:.2f} over {clean_stats.n} episodes",
+    )
     md.write_text(markdown(points, job, clean_stats, png.name, footer))
     json_path = md.with_suffix(".json")
     json_path.write_text(json.dumps(to_json(job, clean_stats, points, seconds, rollouts)) + "\n")
