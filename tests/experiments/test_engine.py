@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 
 from jamrl.experiments import provenance
-from jamrl.experiments.engine import GridProgress, check_cells, plan, run_grid, sweep
+from jamrl.experiments.engine import GridProgress, check_cells, cost, plan, run_grid, sweep
 from jamrl.experiments.grid import NO_ATTACK, NO_NOISE, Grid, GridError, load_grid, make_cell
 from jamrl.experiments.report import CSV_COLUMNS
 from jamrl.experiments.runners import Task
@@ -279,3 +279,13 @@ def test_cells_on_a_prefixed_env_are_checked_through_jamrl_make_env() -> None:
     assert check_cells([pong]) == {}  # gym.make("atari:...") alone fails: no module 'atari'
     off = make_cell("atari:BreakoutNoFrameskip-v4", "zoo:pong-ppo", "always", "zero")
     assert "PongNoFrameskip-v4" in check_cells([off])[off.key]
+
+
+def test_an_oracle_task_is_planned_before_longer_plain_ones(tmp_path: Path) -> None:
+    env, victim = "jamrl/Banana-v0", "zoo:banana-dqn"
+    plain = [make_cell(env, victim, t, "gaussian", 40, episodes=10) for t in ("random", "always")]
+    oracle = make_cell(env, victim, "oracle", "zero", 40, episodes=2)  # 5x fewer episodes
+    with Store(tmp_path / STORE_NAME) as store:
+        tasks = plan([*plain, oracle], store, n_envs=4)
+    assert tasks[0].cell == oracle  # it simulates ahead of every step: the longest task
+    assert cost(tasks[0]) > cost(tasks[1]) >= cost(tasks[2])

@@ -192,8 +192,14 @@ def _runs(seeds: list[int]) -> list[tuple[int, int]]:
     return runs
 
 
+ORACLE_WEIGHT = 100.0
+"""How much more an oracle step costs than a plain attacked step: it simulates ahead of
+every step. On zoo:pong-ppo (4 envs a cell, 1 torch thread) the oracle took 200 ms
+(zero-out) and 471 ms (gaussian) a step, the other timings 2.4-17 ms."""
+
+
 def cost(task: Task) -> float:
-    """Estimated work: episodes x step limit, images and gradients weighing more."""
+    """Estimated work: episodes x step limit, images, gradients and lookahead weighing more."""
     import gymnasium as gym
 
     try:
@@ -204,6 +210,8 @@ def cost(task: Task) -> float:
     weight = 4.0 if "Donkey" in task.cell.env else 1.0
     if task.cell.noise == "fgsm":
         weight *= 1.5
+    if task.cell.timing == "oracle":
+        weight *= ORACLE_WEIGHT
     return float(task.episodes * horizon * weight)
 
 
