@@ -161,3 +161,20 @@ def test_an_env_with_no_step_limit_is_refused_before_any_work(
     with pytest.raises(GridError, match="has no step limit"):
         run_table(job, tmp_path / "s", tmp_path / "t.md", backend="serial")
     assert not (tmp_path / "s").exists()
+
+
+def test_failed_clean_episodes_stop_the_table(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import jamrl.evaluation
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("the env crashed")
+
+    monkeypatch.setattr(jamrl.evaluation, "evaluate", broken)  # the serial backend runs here
+    job = TableJob(*BANANA, episodes=1, noises=("zero",))
+    with pytest.raises(RuntimeError, match=r"the clean episodes failed: .*the env crashed"):
+        run_table(job, tmp_path / "s", tmp_path / "t.md", backend="serial")
+    assert not (tmp_path / "t.md").exists()
+    with Store(tmp_path / "s" / STORE_NAME) as store:
+        assert [r["grid"] for r in store.runs()] == ["timings-clean"]  # the rest never ran

@@ -18,8 +18,9 @@ Each cell gives the mean return ± std (ddof = 1), the share of frames jammed an
 paired difference against the clean episode of the same seed with its 95% BCa
 bootstrap interval (``damage_curves.paired_interval``). Every cell runs through the
 grid engine into one ``results.sqlite`` (``engine.run_grid``): a killed run resumes,
-episodes carry their build's provenance, and two workers run two cells at once. The
-clean cells run first, since the oracle's budget depends on their length.
+episodes carry their build's provenance, and the workers run cells side by side (the
+oracle's first: ``engine.cost``). The clean cell runs first, since the oracle's budget
+depends on its episodes' length.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ GRID_NAMES = ("timings-clean", "timings")
 """The names of the two grid runs (clean first), as the store's ``runs`` table records them."""
 LIN_RATES = (0.05, 0.10, 0.25)
 """Lin's rates for the quarter-of-the-frames comparison (Lin et al. 2017)."""
-ORACLE_SKIPPED = "a gradient each lookahead step: --oracle-fgsm; ~1.6 s a step on Pong"
+ORACLE_SKIPPED = "FGSM's oracle takes a gradient at every lookahead step; --oracle-fgsm runs it"
 """Why a noise outside ``TableJob.oracle_noises`` has no oracle cell."""
 
 
@@ -352,6 +353,8 @@ def run_table(
     horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
     summary = run_grid(Grid([clean], name=GRID_NAMES[0], n_envs=job.n_envs), out, backend,
                        workers, progress=progress)  # fmt: skip
+    if summary.failures:  # no baseline to pair with: nothing else is worth running
+        raise RuntimeError(f"the clean episodes failed: {summary.failures[0]}")
     with Store(summary.store_path) as store:
         clean_stats = store.stats(clean)
     cells = plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1))
