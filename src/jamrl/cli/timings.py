@@ -70,7 +70,7 @@ def timings(
     from jamrl.specs import entry_env, load_victim, parse_victim
 
     check_options(backend, workers, None)
-    noises = tuple(noise) if noise else DEFAULT_NOISES
+    noises = tuple(dict.fromkeys(noise)) if noise else DEFAULT_NOISES  # each row once
     for name in noises:
         if name not in NOISES:
             raise UsageError(f"unknown noise {name!r}; choose one of: {', '.join(NOISES)}")

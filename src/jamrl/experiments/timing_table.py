@@ -215,7 +215,8 @@ def markdown(
         f"Clean: {clean.mean:.2f} ± {clean.std:.2f} over {clean.n} episodes (seeds "
         f"{job.seed}–{last}), {clean.steps / max(clean.n, 1):.0f} agent steps an episode. Each "
         "cell: score mean ± std, attack rate, and the paired difference against the clean "
-        "episode of the same seed with its 95% BCa bootstrap interval.",
+        "episode of the same seed with its 95% BCa bootstrap interval. Noise lands on the "
+        "sensor reading: a victim with its own frame stack keeps a jammed frame in it.",
         "",
         "| noise | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
