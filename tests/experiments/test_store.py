@@ -78,6 +78,7 @@ def test_episodes_outside_a_cells_seeds_are_not_its_own(tmp_path: Path) -> None:
     with Store(tmp_path / "s.sqlite") as store:
         store.add(CELL, [0, 10, 13], [1.0, 2.0, 3.0], [0, 0, 0], [1, 1, 1], 0.0, "w")
         assert [e.seed for e in store.episodes(CELL)] == [10]
+        assert {s: e.ret for s, e in store.by_seed(CELL).items()} == {10: 2.0}
 
 
 def test_failures_are_recorded_and_cleared_by_success(tmp_path: Path) -> None:

@@ -212,10 +212,6 @@ def plan(
     return clean, cells
 
 
-def _by_seed(store: Store, cell: Cell) -> dict[int, Any]:
-    return {e.seed: e for e in store.episodes(cell)}
-
-
 def measure(
     store: Store, clean: Mapping[tuple[str, str], Cell], cells: Sequence[DefenseCell]
 ) -> list[DefensePoint]:
@@ -223,7 +219,7 @@ def measure(
     out: list[DefensePoint] = []
     every = [DefenseCell(p, r, "clean", "clean", "none", None, c) for (p, r), c in clean.items()]
     every += cells
-    twins = {(c.pair, c.role, c.attack): _by_seed(store, c.cell) for c in every}
+    twins = {(c.pair, c.role, c.attack): store.by_seed(c.cell) for c in every}
     for c in every:
         pair, role, attack = c.pair, c.role, c.attack
         mine = twins[(pair, role, attack)]

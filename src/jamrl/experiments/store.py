@@ -331,6 +331,10 @@ class Store:
         )
         return [StoredEpisode(*r) for r in rows]
 
+    def by_seed(self, cell: Cell) -> dict[int, StoredEpisode]:
+        """The cell's stored episodes keyed by seed (for pairing two cells seed by seed)."""
+        return {e.seed: e for e in self.episodes(cell)}
+
     def stats(self, *cells: Cell) -> CellStats:
         """Pooled statistics over the episodes of ``cells``."""
         return CellStats.of(e for c in cells for e in self.episodes(c))

@@ -39,7 +39,7 @@ import numpy as np
 from jamrl.errors import GridError, JamrlError
 from jamrl.experiments.damage_curves import paired_interval
 from jamrl.experiments.grid import Cell, Grid, make_cell
-from jamrl.experiments.store import CellStats, Store, StoredEpisode
+from jamrl.experiments.store import CellStats, Store
 
 NOISES = ("zero", "gaussian", "fgsm")
 GRID_NAMES = ("timings-clean", "timings")
@@ -142,16 +142,12 @@ class TablePoint:
     returns: list[float] = field(default_factory=list)
 
 
-def _by_seed(store: Store, cell: Cell) -> dict[int, StoredEpisode]:
-    return {e.seed: e for e in store.episodes(cell)}
-
-
 def measure(store: Store, clean: Cell, cells: Sequence[TableCell]) -> list[TablePoint]:
     """Each stored cell's score, attack rate and damage against the clean episodes."""
-    base = _by_seed(store, clean)
+    base = store.by_seed(clean)
     out = []
     for c in cells:
-        mine = _by_seed(store, c.cell)
+        mine = store.by_seed(c.cell)
         seeds = sorted(s for s in mine if s in base)
         if not seeds:
             continue
