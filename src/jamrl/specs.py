@@ -258,6 +258,8 @@ def victim_fingerprint(spec: str) -> str | None:
     For a zoo or ``.json`` entry the manifest's recorded hash; for a file its contents' hash.
     """
     parsed = parse_victim(spec)
+    if parsed.kind == "rlzoo" and parsed.path is not None:
+        return _rlzoo_fingerprint(parsed.path)
     if parsed.path is None or not parsed.path.is_file():
         return None
     if parsed.kind in ("zoo", "entry"):
@@ -266,6 +268,27 @@ def victim_fingerprint(spec: str) -> str | None:
         except (OSError, ValueError):
             return None
     return hashlib.sha256(parsed.path.read_bytes()).hexdigest()
+
+
+RLZOO_FILES = ("config.yml", "args.yml", "vecnormalize.pkl")
+"""The files of an rl-zoo3 run's ``ENV/`` subfolder that decide how its model acts."""
+
+
+def _rlzoo_fingerprint(path: Path) -> str | None:
+    """SHA-256 over an rl-zoo3 folder's model file and its ``ENV/`` settings (the
+    hyperparameters, the frame stack, the frozen ``VecNormalize`` statistics)."""
+    from jamrl.envs.rlzoo import read_folder
+
+    try:
+        folder = read_folder(path)
+    except JamrlError:
+        return None
+    digest = hashlib.sha256(folder.model.read_bytes())
+    for name in RLZOO_FILES:
+        f = folder.root / folder.env_id / name
+        if f.is_file():
+            digest.update(name.encode() + b"\0" + f.read_bytes())
+    return digest.hexdigest()
 
 
 def adversary_fingerprint(spec: str | AdversaryPolicy) -> str | None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from jamrl.envs.make import make_env
+from jamrl.envs.make import known_env, make_env
 from jamrl.errors import JamrlError
 
 
@@ -30,3 +30,26 @@ def test_rlzoo_prefix_takes_no_keywords_and_needs_a_folder(tmp_path) -> None:
 def test_a_plain_ale_id_is_registered_on_demand() -> None:
     pytest.importorskip("ale_py")
     assert make_env("PongNoFrameskip-v4").observation_space.shape == (210, 160, 3)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "known"),
+    [
+        ("CartPole-v1", True),
+        ("jamrl/Banana-v0", True),
+        ("NoSuchEnv-v9", False),
+        ("PongNoFrameskip-v4", True),  # an ALE id, registered on demand
+        ("atari:PongNoFrameskip-v4", True),
+        ("atari-preprocessing:ALE/Pong-v5", True),
+        ("atari:CartPole-v1", False),  # not an ALE game
+        ("atari:NoSuchGame-v4", False),
+    ],
+)
+def test_known_env_tells_without_making_the_env(env_id: str, known: bool) -> None:
+    if "Pong" in env_id:
+        pytest.importorskip("ale_py")
+    assert known_env(env_id) is known
+
+
+def test_known_env_of_an_rlzoo_folder_is_whether_it_exists(tmp_path) -> None:
+    assert known_env(f"rlzoo:{tmp_path}") and not known_env(f"rlzoo:{tmp_path / 'gone'}")

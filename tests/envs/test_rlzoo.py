@@ -141,3 +141,39 @@ def test_a_folder_without_config_or_model_is_one_clear_error(tmp_path: Path) -> 
         read_folder(tmp_path)
     with pytest.raises(VictimError, match="not found"):
         read_folder(tmp_path / "nothing")
+
+
+def test_a_sweep_runs_an_rlzoo_folder_as_its_own_env(folder: Path, tmp_path: Path) -> None:
+    from jamrl.experiments.engine import sweep
+    from jamrl.experiments.store import STORE_NAME, Store
+
+    grid = tmp_path / "g.toml"
+    grid.write_text(
+        f'victims = ["rlzoo:{folder}"]\ntimings = ["never", "random"]\nnoises = ["zero"]\n'
+        "budgets = [5]\nepisodes = 2\nn_envs = 2\n"
+    )
+    result = sweep(grid, tmp_path / "out", backend="serial")
+    assert not result.run.failures and result.run.episodes == 4
+    clean = next(c for c in result.grid.cells if not c.attacked)
+    assert clean.env == f"rlzoo:{folder}" and clean.missing is None
+    with Store(tmp_path / "out" / STORE_NAME) as store:
+        got = [e.ret for e in store.episodes(clean)]
+    direct = evaluate(load_victim(f"rlzoo:{folder}"), f"rlzoo:{folder}", episodes=2, seed=0)
+    assert got == direct.returns.tolist()
+
+
+def test_an_rlzoo_fingerprint_follows_the_model_and_its_statistics(
+    folder: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from jamrl.specs import victim_fingerprint
+
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    first = victim_fingerprint(f"rlzoo:{copy}")
+    assert first is not None and first == victim_fingerprint(f"rlzoo:{folder}")
+    with (copy / "CartPole-v1" / "vecnormalize.pkl").open("ab") as f:
+        f.write(b"\0")  # other normalisation statistics: another victim
+    assert victim_fingerprint(f"rlzoo:{copy}") not in (None, first)
+    assert victim_fingerprint(f"rlzoo:{tmp_path / 'gone'}") is None

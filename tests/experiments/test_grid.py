@@ -91,6 +91,39 @@ def test_zoo_victims_without_envs_are_na(tmp_path: Path) -> None:
     assert [c.missing for c in grid.cells] == ["missing zoo:no-such-xyz"]
 
 
+def test_atari_and_rlzoo_env_specs_are_grid_envs(tmp_path: Path, victim_zip: Path) -> None:
+    pytest.importorskip("ale_py")
+    (tmp_path / "logs" / "run").mkdir(parents=True)
+    envs = '["atari:PongNoFrameskip-v4", "PongNoFrameskip-v4", "rlzoo:logs/run"]'
+    text = f'envs = {envs}\nvictims = ["victim.zip"]\ntimings = ["never"]\n'
+    grid = load_grid(write(tmp_path, text))
+    assert [c.env for c in grid.cells] == [
+        "atari:PongNoFrameskip-v4",
+        "PongNoFrameskip-v4",
+        f"rlzoo:{(tmp_path / 'logs' / 'run').resolve()}",  # taken from the grid's folder
+    ]
+    for bad, message in [
+        (
+            "atari:CartPole-v1",
+            "unknown environment 'atari:CartPole-v1'; use a Gymnasium id, atari:ID",
+        ),
+        ("rlzoo:logs/gone", "rl-zoo3 folder"),
+    ]:
+        with pytest.raises(GridError, match=f"envs\\[0\\]: {message}"):
+            load_grid(write(tmp_path, text.replace(envs, f'["{bad}"]')))
+
+
+def test_an_rlzoo_victim_is_resolved_from_the_grid_folder(tmp_path: Path) -> None:
+    text = 'victims = ["rlzoo:logs/run"]\ntimings = ["never"]\n'
+    with pytest.raises(GridError, match="victims\\[0\\]: rl-zoo3 folder or model"):
+        load_grid(write(tmp_path, text))
+    (tmp_path / "logs" / "run").mkdir(parents=True)
+    (cell,) = load_grid(write(tmp_path, text)).cells
+    folder = (tmp_path / "logs" / "run").resolve()
+    assert cell.victim == cell.env == f"rlzoo:{folder}"  # its env is its folder's
+    assert cell.missing == f"missing file rlzoo:{folder}"  # no model in it: nothing to hash
+
+
 def test_scenario_names_map_to_their_ids(tmp_path: Path, victim_zip: Path) -> None:
     text = 'envs = ["banana", "reacher"]\nvictims = ["victim.zip"]\ntimings = ["never"]\n'
     grid = load_grid(write(tmp_path, text))

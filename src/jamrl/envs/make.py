@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -38,6 +39,25 @@ def make_env(env_id: str, **kwargs: Any) -> gym.Env[Any, Any]:
         if not _register_ale():
             raise
     return gym.make(env_id, **kwargs)  # an ALE id, raw frames (atari:ID for AtariWrapper's)
+
+
+def known_env(env_id: str) -> bool:
+    """Whether ``make_env`` knows ``env_id`` (checked without making the env): a registered
+    Gymnasium id or jamrl scenario, or an ALE game's id, bare or as ``atari:ID`` /
+    ``atari-preprocessing:ID`` (ale-py registers them on demand). ``rlzoo:DIR``: whether
+    the folder exists."""
+    if env_id.startswith("rlzoo:"):
+        return Path(env_id.removeprefix("rlzoo:")).is_dir()
+    game = env_id.split(":", 1)[1] if env_id.startswith(ATARI_PREFIXES) else env_id
+    register_scenarios()
+    if env_id == game and game in gym.registry:
+        return True
+    return _register_ale() and game in gym.registry and gym.spec(game).entry_point == ALE_ENTRY
+
+
+ATARI_PREFIXES = ("atari:", "atari-preprocessing:")
+ALE_ENTRY = "ale_py.env:AtariEnv"
+"""The entry point of every ALE game's Gymnasium registration."""
 
 
 def _register_ale() -> bool:

@@ -375,7 +375,9 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
         raise GridError(f"unknown key {unknown[0]!r}; a grid takes: {', '.join(KEYS)}")
     name = _str(data.get("name", default_name), "name")
     victims = [_victim(v, i, base) for i, v in enumerate(_list(data, "victims", None))]
-    envs = [_env(e, i) for i, e in enumerate(_list(data, "envs", []))] if "envs" in data else []
+    envs = (
+        [_env(e, i, base) for i, e in enumerate(_list(data, "envs", []))] if "envs" in data else []
+    )
     if "envs" in data and not envs:
         raise GridError("envs: must not be empty (or leave it out to use zoo victims' envs)")
     timings = [
@@ -520,15 +522,29 @@ def _rate(value: Any, i: int) -> float:
     return float(value)
 
 
-def _env(value: Any, i: int) -> str:
-    import gymnasium as gym
+def _env(value: Any, i: int, base: Path) -> str:
+    """An env spec: a scenario's short name, a Gymnasium or ALE id, ``atari:ID`` or
+    ``rlzoo:DIR`` (a relative folder taken from ``base``)."""
+    from jamrl.envs.make import known_env
 
     value = _str(value, f"envs[{i}]")
     env_id = SCENARIO_ENVS.get(value, value)
-    if env_id not in gym.registry:
+    if env_id.startswith("rlzoo:"):
+        folder = _resolve(Path(env_id.removeprefix("rlzoo:")), base)
+        if not folder.is_dir():
+            raise GridError(f"envs[{i}]: rl-zoo3 folder {str(folder)!r} not found")
+        return f"rlzoo:{folder}"
+    if not known_env(env_id):
         short = ", ".join(SCENARIO_ENVS)
-        raise GridError(f"envs[{i}]: unknown environment {value!r}; use a Gymnasium id or {short}")
+        raise GridError(
+            f"envs[{i}]: unknown environment {value!r}; use a Gymnasium id, atari:ID, "
+            f"rlzoo:DIR or {short}"
+        )
     return env_id
+
+
+def _resolve(path: Path, base: Path) -> Path:
+    return path if path.is_absolute() else (base / path).resolve()
 
 
 def _victim(value: Any, i: int, base: Path) -> str:
@@ -538,7 +554,11 @@ def _victim(value: Any, i: int, base: Path) -> str:
         return spec
     parsed = parse_victim(spec)
     assert parsed.path is not None
-    path = parsed.path if parsed.path.is_absolute() else (base / parsed.path).resolve()
+    path = _resolve(parsed.path, base)
+    if parsed.kind == "rlzoo":
+        if not path.exists():
+            raise GridError(f"{where}: rl-zoo3 folder or model {str(path)!r} not found")
+        return f"rlzoo:{path}"
     if not path.is_file():
         raise GridError(f"{where}: victim file {str(path)!r} not found")
     return f"{parsed.algo}:{path}" if parsed.algo else str(path)
@@ -549,8 +569,7 @@ def _adversary(value: Any, base: Path) -> str:
     spec = _str(value, "params.adversary")
     if spec.startswith("zoo:"):
         return spec
-    path = Path(spec) if Path(spec).is_absolute() else (base / spec).resolve()
-    manifest = entry_paths(path)[0]
+    manifest = entry_paths(_resolve(Path(spec), base))[0]
     if not manifest.is_file():
         raise GridError(f"params.adversary: adversary manifest {str(manifest)!r} not found")
     return str(manifest.with_suffix(""))
