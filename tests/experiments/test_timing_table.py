@@ -132,7 +132,10 @@ def test_a_rerun_reuses_the_store(
     banana_table: tuple[TableJob, Path, Path], tmp_path: Path
 ) -> None:
     job, store_dir, md = banana_table
-    result = run_table(job, store_dir, tmp_path / "again.md", backend="serial")
+    units: list[str] = []
+    result = run_table(job, store_dir, tmp_path / "again.md", backend="serial",
+                       progress=lambda p: units.append(p.unit))  # fmt: skip
+    assert units[0] == "clean cells" and units[-1] == "attacked cells"  # each phase named
     with Store(store_dir / STORE_NAME) as store:
         assert [r["episodes"] for r in store.runs()[-2:]] == [0, 0]  # clean, then the rest
     again = json.loads((tmp_path / "again.json").read_text())["cells"]

@@ -35,7 +35,7 @@ def grid_progress(update: Any) -> Any:
 
     def show(p: Any) -> None:
         status = f"{p.cells_done}/{p.cells_total} {p.unit}"
-        if p.unit == "cells":
+        if p.unit.endswith("cells"):
             status += f", {p.episodes_per_second:.1f} ep/s"
         update(p.work_done, p.work_total, status)
 

@@ -30,7 +30,7 @@ import math
 import os
 import platform
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -349,14 +349,14 @@ def run_table(
         raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
     horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
     summary = run_grid(Grid([clean], name=GRID_NAMES[0], n_envs=job.n_envs), out, backend,
-                       workers, progress=progress)  # fmt: skip
+                       workers, progress=_phase(progress, "clean cells"))  # fmt: skip
     if summary.failures:  # no baseline to pair with: nothing else is worth running
         raise RuntimeError(f"the clean episodes failed: {summary.failures[0]}")
     with Store(summary.store_path) as store:
         clean_stats = store.stats(clean)
     cells = plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1))
     grid = Grid([c.cell for c in cells], name=GRID_NAMES[1], n_envs=job.n_envs)
-    rest = run_grid(grid, out, backend, workers, progress=progress)
+    rest = run_grid(grid, out, backend, workers, progress=_phase(progress, "attacked cells"))
     with Store(summary.store_path) as store:
         points = measure(store, clean, cells)
         filled = [r for r in store.runs() if r.get("grid") in GRID_NAMES and r.get("episodes")]
@@ -383,6 +383,13 @@ def run_table(
     json_path.write_text(json.dumps(to_json(job, clean_stats, points, seconds, rollouts)) + "\n")
     files = {"store": summary.store_path, "table": md, "figure": png, "json": json_path}
     return TableResult(clean_stats, points, files, rollouts, summary.failures + rest.failures)
+
+
+def _phase(progress: Any, unit: str) -> Any:
+    """The progress callback with ``unit`` naming the run's phase (clean, then attacked)."""
+    if progress is None:
+        return None
+    return lambda p: progress(replace(p, unit=unit))
 
 
 def to_json(
