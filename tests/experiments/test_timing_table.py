@@ -15,6 +15,7 @@ from jamrl.experiments.timing_table import (
     ORACLE_SKIPPED,
     TableJob,
     TablePoint,
+    left_out,
     lin_column,
     lin_shares,
     markdown,
@@ -78,7 +79,7 @@ def test_markdown_marks_missing_and_skipped_cells() -> None:
     job = TableJob(*BANANA, episodes=4, noises=("zero", "fgsm"))
     random_c, oracle_c = job.columns()[0], job.columns()[3]
     points = [point("zero", random_c, -1.0), point("zero", oracle_c, -3.0, episodes=2)]
-    text = markdown(points, job, CellStats(4, 3.0, 1.0, 0, 1200, 5.0), "t.png", "")
+    text = markdown(points, job, CellStats(4, 3.0, 1.0, 0, 1200, 5.0), "t.png", "", left_out(job))
     zero = next(line for line in text.splitlines() if line.startswith("| zero |"))
     fgsm = next(line for line in text.splitlines() if line.startswith("| fgsm |"))
     assert "1.00 ± 0.50, 5.0%, Δ -1.00 [-2.00, +0.00] |" in zero
@@ -181,3 +182,20 @@ def test_failed_clean_episodes_stop_the_table(
     assert not (tmp_path / "t.md").exists()
     with Store(tmp_path / "s" / STORE_NAME) as store:
         assert [r["grid"] for r in store.runs()] == ["timings-clean"]  # the rest never ran
+
+
+def test_cells_a_continuous_victim_cannot_take_are_not_run_and_say_why(
+    tmp_path: Path, ppo_pendulum: tuple[object, Path]
+) -> None:
+    job = TableJob(str(ppo_pendulum[1]), "Pendulum-v1", episodes=2, oracle_episodes=0,
+                   noises=("zero", "fgsm"), lin_rates=(0.05,), n_envs=2)  # fmt: skip
+    result = run_table(job, tmp_path / "s", tmp_path / "t.md", backend="serial")
+    assert not result.failures  # nothing was tried that could not run
+    ran = {(p.noise, p.column) for p in result.points}
+    random_c, lin_c, _, _, always_c = job.columns()
+    assert ran == {("zero", random_c), ("zero", always_c)}
+    assert "reads per-action preferences" in result.not_run[f"zero|{lin_c}"]
+    assert "fgsm needs a victim with discrete actions" in result.not_run[f"fgsm|{always_c}"]
+    text = (tmp_path / "t.md").read_text()
+    assert "not run (n/a: timing 'wma' reads per-action preferences" in text
+    assert "| zero | " in text and "not finished yet" not in text

@@ -72,6 +72,22 @@ REPRODUCE_FILES = (
 SHOWN_FAILURES = 10
 
 
+def exit_if_failed(failures: list[str], where: str = "") -> None:
+    """Exit 1 after naming the failed tasks (the first ``SHOWN_FAILURES`` distinct ones)."""
+    if not failures:
+        return
+    from rich.console import Console
+
+    err = Console(stderr=True, soft_wrap=True, highlight=False, markup=False, emoji=False)
+    distinct = list(dict.fromkeys(failures))
+    err.print(f"error: {len(failures)} task(s) failed{where}:")
+    for line in distinct[:SHOWN_FAILURES]:
+        err.print(f"  {line}")
+    if len(distinct) > SHOWN_FAILURES:
+        err.print(f"  ... and {len(distinct) - SHOWN_FAILURES} more")
+    raise typer.Exit(1)
+
+
 def _print_files(files: dict[str, Path], run: Any, missing: list[str]) -> None:
     """Where the files went; then exit 1 if a task failed or nothing could run."""
     from rich.console import Console
@@ -81,14 +97,7 @@ def _print_files(files: dict[str, Path], run: Any, missing: list[str]) -> None:
         console.print(f"{name}: {path}")
     console.print(f"done in {run.wall_seconds:.1f} s")
     err = Console(stderr=True, soft_wrap=True, highlight=False, markup=False, emoji=False)
-    failures = list(dict.fromkeys(run.failures))
-    if failures:
-        err.print(f"error: {len(run.failures)} task(s) failed (listed in report.md):")
-        for line in failures[:SHOWN_FAILURES]:
-            err.print(f"  {line}")
-        if len(failures) > SHOWN_FAILURES:
-            err.print(f"  ... and {len(failures) - SHOWN_FAILURES} more")
-        raise typer.Exit(1)
+    exit_if_failed(run.failures, " (listed in report.md)")
     cells, n_missing = run.info.get("cells", 0), run.info.get("missing_cells", 0)
     if cells == n_missing:  # nothing could run: every cell n/a
         reasons = "; ".join(list(dict.fromkeys(missing))[:SHOWN_FAILURES]) or "no cells"

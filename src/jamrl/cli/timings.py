@@ -8,7 +8,13 @@ from typing import Annotated
 import typer
 
 from jamrl.cli.common import UsageError, check_out_folder
-from jamrl.cli.experiments import BACKEND_HELP, WORKERS_HELP, check_options, grid_progress
+from jamrl.cli.experiments import (
+    BACKEND_HELP,
+    WORKERS_HELP,
+    check_options,
+    exit_if_failed,
+    grid_progress,
+)
 from jamrl.cli.progress import progress_bar
 
 DEFAULT_NOISES = ("zero", "gaussian", "fgsm")
@@ -108,9 +114,4 @@ def timings(
     console = Console(markup=False, emoji=False)
     for name, path in result.files.items():
         console.print(f"{name}: {path}")
-    if result.failures:
-        err = Console(stderr=True, markup=False, emoji=False, highlight=False)
-        err.print(f"error: {len(result.failures)} task(s) failed:")
-        for line in list(dict.fromkeys(result.failures))[:10]:
-            err.print(f"  {line}")
-        raise typer.Exit(1)
+    exit_if_failed(result.failures)

@@ -109,18 +109,26 @@ def columns_of(
     return out + [(lin_column(r), "lin", None, {"rate": r}) for r in extra]
 
 
+def left_out(job: TableJob) -> dict[tuple[str, str], str]:
+    """The ``(noise, column)`` cells the job does not run, and why: the oracle outside
+    ``oracle_noises``, or everywhere with ``oracle_episodes = 0``."""
+    why = "no oracle" if job.oracle_episodes == 0 else ORACLE_SKIPPED
+    oracle = job.columns()[3]
+    return {(noise, oracle): why for noise in job.noises
+            if job.oracle_episodes == 0 or noise not in job.oracle_noises}  # fmt: skip
+
+
 def plan(job: TableJob, horizon: int, game: float) -> list[TableCell]:
-    """The attacked cells: every column under every noise (the oracle under
-    ``oracle_noises``, on its first ``oracle_episodes`` seeds)."""
+    """The attacked cells: every column under every noise but those ``left_out``; the
+    oracle on the first ``oracle_episodes`` seeds."""
+    skipped = left_out(job)
     out: list[TableCell] = []
     for noise in job.noises:
         for column, timing, budget, params in columns_of(job, horizon, game):
-            episodes = job.episodes
-            if timing == "oracle":
-                if noise not in job.oracle_noises or job.oracle_episodes == 0:
-                    continue
-                episodes = min(job.oracle_episodes, job.episodes)
-            cell = make_cell(job.env, job.victim, timing, noise, budget, params, job.seed, episodes)
+            if (noise, column) in skipped:
+                continue
+            n = min(job.oracle_episodes, job.episodes) if timing == "oracle" else job.episodes
+            cell = make_cell(job.env, job.victim, timing, noise, budget, params, job.seed, n)
             out.append(TableCell(noise, column, cell))
     return out
 
@@ -197,9 +205,17 @@ def _cell_text(p: TablePoint, job: TableJob) -> str:
 
 
 def markdown(
-    points: Sequence[TablePoint], job: TableJob, clean: CellStats, image: str, footer: str
+    points: Sequence[TablePoint],
+    job: TableJob,
+    clean: CellStats,
+    image: str,
+    footer: str,
+    not_run: Mapping[tuple[str, str], str] | None = None,
 ) -> str:
-    """The two tables, the figure's link and ``footer`` (how the run was made)."""
+    """The two tables, the figure's link and ``footer`` (how the run was made);
+    ``not_run``: why a ``(noise, column)`` cell was not run (any other missing cell is
+    "not finished yet")."""
+    not_run = not_run or {}
     by = {(p.noise, p.column): p for p in points}
     names = job.columns()
     last = job.seed + clean.n - 1
@@ -223,11 +239,9 @@ def markdown(
             p = by.get((noise, name))
             if p is not None:
                 row.append(_cell_text(p, job))
-            elif name.startswith("oracle") and (noise not in job.oracle_noises
-                                                or job.oracle_episodes == 0):  # fmt: skip
-                row.append(f"not run ({ORACLE_SKIPPED if job.oracle_episodes else 'no oracle'})")
             else:
-                row.append("not finished yet")
+                why = not_run.get((noise, name))
+                row.append("not finished yet" if why is None else f"not run ({why})")
         lines.append(f"| {noise} | " + " | ".join(row) + " |")
     lines += [
         "",
@@ -242,9 +256,11 @@ def markdown(
     ]
     for noise, (always, lins) in lin_shares(points, job).items():
         shares = []
-        for lin in lins:
+        for r, lin in zip(job.lin_rates, lins, strict=True):
             if lin is None:
-                shares.append("not finished yet")
+                shares.append(
+                    "not run" if (noise, lin_column(r)) in not_run else "not finished yet"
+                )
             else:
                 shares.append(f"{lin / always:.2f}" if always > 0 else f"— (damage {lin:+.2f})")
         lines.append(f"| {noise} | {always:+.2f} | " + " | ".join(shares) + " |")
@@ -319,6 +335,8 @@ class TableResult:
     files: dict[str, Path]
     rollout_seconds: float
     failures: list[str] = field(default_factory=list)
+    not_run: dict[str, str] = field(default_factory=dict)
+    """``"noise|column"``: why that cell was not run (left out, or n/a for this victim)."""
 
 
 def run_table(
@@ -344,17 +362,26 @@ def run_table(
     clean = job.clean_cell()
     if clean.missing is not None:
         raise GridError(f"{job.victim}: {clean.missing}")
-    problems = check_cells([clean])
-    if problems:
-        raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
     horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
+    # every cell is checked before any work; the oracle's budget is provisional here (its
+    # building does not depend on it). A cell the victim cannot take is left out, with why.
+    problems = check_cells([clean, *(c.cell for c in plan(job, horizon, horizon))])
+    if clean.key in problems:
+        raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
+    not_run = left_out(job)
     summary = run_grid(Grid([clean], name=GRID_NAMES[0], n_envs=job.n_envs), out, backend,
                        workers, progress=_phase(progress, "clean cells"))  # fmt: skip
     if summary.failures:  # no baseline to pair with: nothing else is worth running
         raise RuntimeError(f"the clean episodes failed: {summary.failures[0]}")
     with Store(summary.store_path) as store:
         clean_stats = store.stats(clean)
-    cells = plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1))
+    cells = []
+    for c in plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1)):
+        why = problems.get(c.cell.key)
+        if why is None:
+            cells.append(c)
+        else:
+            not_run[(c.noise, c.column)] = f"n/a: {why}"
     grid = Grid([c.cell for c in cells], name=GRID_NAMES[1], n_envs=job.n_envs)
     rest = run_grid(grid, out, backend, workers, progress=_phase(progress, "attacked cells"))
     with Store(summary.store_path) as store:
@@ -378,11 +405,13 @@ def run_table(
         png,
         f"{job.victim}, clean {clean_stats.mean:.2f} over {clean_stats.n} episodes",
     )
-    md.write_text(markdown(points, job, clean_stats, png.name, footer))
+    md.write_text(markdown(points, job, clean_stats, png.name, footer, not_run))
     json_path = md.with_suffix(".json")
-    json_path.write_text(json.dumps(to_json(job, clean_stats, points, seconds, rollouts)) + "\n")
+    data = to_json(job, clean_stats, points, seconds, rollouts)
+    data["not_run"] = {f"{noise}|{column}": why for (noise, column), why in not_run.items()}
+    json_path.write_text(json.dumps(data) + "\n")
     files = {"store": summary.store_path, "table": md, "figure": png, "json": json_path}
-    return TableResult(clean_stats, points, files, rollouts, summary.failures + rest.failures)
+    return TableResult(clean_stats, points, files, rollouts, rest.failures, data["not_run"])
 
 
 def _phase(progress: Any, unit: str) -> Any:
