@@ -19,6 +19,7 @@ from jamrl.noise import (
     ShuffleNoise,
     UniformNoise,
     make_noise,
+    to_space,
 )
 from jamrl.victims.adapt import as_victim
 from jamrl.victims.torch_modules import TorchVictim
@@ -689,3 +690,28 @@ def test_sizes_within_the_range_pass() -> None:
     check_noise_fits(UniformNoise(eps=1.0), {}, IMAGE)
     check_noise_fits("uniform", {"eps": 1e300}, gym.spaces.Discrete(3))  # not a Box
     check_noise_fits("uniform", {"eps": 5.0}, gym.spaces.Box(1, 1, (2,)))  # nothing moves
+
+
+_BOXES = [
+    gym.spaces.Box(0, 255, (5, 4, 3), np.uint8),
+    gym.spaces.Box(-1, 1, (7,), np.float32),
+    gym.spaces.Box(np.array([-0.1, 0, -np.inf]), np.array([0.3, np.inf, 2.0]), dtype=np.float64),
+    gym.spaces.Box(np.array([-0.1, 0, -5], np.float32), np.array([0.3, 1, 2], np.float32)),
+    gym.spaces.Box(0, 10, (3,), np.int64),
+]
+
+
+@pytest.mark.parametrize("space", _BOXES, ids=lambda s: f"{s.dtype}{s.shape}")
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int64])
+def test_to_space_is_np_clip_against_the_bounds_then_rint_then_cast(space, dtype):
+    # to_space clips against float64 scalars where a bound is uniform (faster);
+    # the result is what clipping against the box's own bound arrays gives.
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = rng.normal(0, 300 if space.dtype == np.uint8 else 2, (4, *space.shape)).astype(dtype)
+        want = np.clip(x, space.low, space.high)
+        if np.issubdtype(space.dtype, np.integer):
+            want = np.rint(want)
+        want = want.astype(space.dtype)
+        got = to_space(x.copy(), space)
+        assert got.dtype == want.dtype and np.array_equal(got, want)

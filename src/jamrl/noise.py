@@ -106,10 +106,39 @@ def check_noise_fits(noise: str | Noise, params: Mapping[str, Any], space: gym.S
 
 def to_space(x: np.ndarray, space: gym.spaces.Box) -> np.ndarray:
     """Clip a float batch into the space's bounds and cast to its dtype."""
-    x = np.clip(x, space.low, space.high)
+    low, high = _per_space("bounds", space, _float_bounds)
+    x = np.clip(x, low, high)
     if np.issubdtype(space.dtype, np.integer):
-        x = np.rint(x)
+        x = np.rint(x, out=x) if x.dtype.kind == "f" else np.rint(x)
     return x.astype(space.dtype, copy=False)
+
+
+_SPACE_CACHE: dict[tuple[str, int], tuple[gym.spaces.Box, Any]] = {}
+
+
+def _per_space(kind: str, space: gym.spaces.Box, compute: Callable[[gym.spaces.Box], Any]) -> Any:
+    """``compute(space)``, computed once per space object (the latest 128 are kept)."""
+    key = (kind, id(space))
+    hit = _SPACE_CACHE.get(key)
+    if hit is None or hit[0] is not space:
+        hit = _SPACE_CACHE[key] = (space, compute(space))
+        if len(_SPACE_CACHE) > 128:
+            _SPACE_CACHE.pop(next(iter(_SPACE_CACHE)))
+    return hit[1]
+
+
+def _float_bounds(space: gym.spaces.Box) -> tuple[np.ndarray | np.float64, ...]:
+    """The box's bounds as float64, a scalar where a bound is the same everywhere.
+
+    Clipping against the scalar gives what clipping against the uint8 / float32
+    arrays gives (every bound is exact in float64), several times faster.
+    """
+
+    def one(bound: np.ndarray) -> np.ndarray | np.float64:
+        b = np.asarray(bound, dtype=np.float64)
+        return np.float64(b.flat[0]) if b.size and bool((b == b.flat[0]).all()) else b
+
+    return one(space.low), one(space.high)
 
 
 @functools.lru_cache(maxsize=64)
@@ -124,18 +153,9 @@ def blur_matrix(n: int, sigma: float) -> np.ndarray:
     return k
 
 
-_ZERO_FRAMES: dict[int, tuple[gym.spaces.Box, np.ndarray]] = {}
-
-
 def _zero_frame(space: gym.spaces.Box) -> np.ndarray:
     """One observation of zeros, clipped into ``space`` and cast to its dtype (cached)."""
-    hit = _ZERO_FRAMES.get(id(space))
-    if hit is None or hit[0] is not space:
-        frame = to_space(np.zeros(space.shape, dtype=np.float64), space)
-        hit = _ZERO_FRAMES[id(space)] = (space, frame)
-        if len(_ZERO_FRAMES) > 64:
-            _ZERO_FRAMES.pop(next(iter(_ZERO_FRAMES)))
-    return hit[1]
+    return _per_space("zero", space, lambda sp: to_space(np.zeros(sp.shape, dtype=np.float64), sp))
 
 
 def _to_back(x: np.ndarray, axes: tuple[int, int]) -> np.ndarray:
@@ -249,7 +269,7 @@ class GaussianNoise(Noise):
         axes = spatial_axes(space) if axes is None else tuple(axes)
         if axes is not None:  # (n, ..., H, W): K_h @ X @ K_w^T per image and channel
             h, w = space.shape[axes[0]], space.shape[axes[1]]
-            back = _to_back(x, axes)
+            back = np.ascontiguousarray(_to_back(x, axes))  # one copy, not one per matmul
             out = _from_back(blur_matrix(h, self.sigma) @ back @ blur_matrix(w, self.sigma).T, axes)
         else:
             flat = x.reshape(len(x), -1)

@@ -252,3 +252,37 @@ def test_the_env_alone_snapshots_and_restores() -> None:
     env.restore(state)
     assert env.track is track
     assert all(np.array_equal(o, env.step(reference_action(env))[0]) for o in obs)
+
+
+def _plain_frame(env: DonkeyEnv) -> np.ndarray:
+    """The camera frame computed the straightforward way (np.clip, a strided copy)."""
+    cam, m = env._camera, env._map
+    lk = env._lookups[cam.size]
+    c, s = np.cos(env.heading), np.sin(env.heading)
+    wx = (env.x - m.origin[0]) + c * cam.fwd - s * cam.left
+    wy = (env.y - m.origin[1]) + s * cam.fwd + c * cam.left
+    ix = np.clip((wx * lk.inv_cell).astype(np.intp), 0, lk.xmax)
+    iy = np.clip((wy * lk.inv_cell).astype(np.intp), 0, lk.ymax)
+    image = cam.sky.copy()
+    image[cam.ground_pixels] = m.colours[lk.offset + iy * lk.width + ix]
+    return np.ascontiguousarray(image.view(np.uint8).reshape(cam.size, cam.size, 4)[..., :3])
+
+
+def test_fast_paths_give_the_plain_frames_and_steps() -> None:
+    # The step's clips and the renderer's byte gather are written for speed; over
+    # 300 random steps (resets included) they give what the plain numpy calls give.
+    env = DonkeyEnv()
+    obs, _ = env.reset(seed=7)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        assert np.array_equal(obs, _plain_frame(env))
+        action = rng.uniform(-1.5, 1.5, size=1).astype(np.float32)  # out of range too
+        before = (env.x, env.y, env.heading, env.speed)
+        obs, _, terminated, truncated, info = env.step(action)
+        steer = float(np.clip(action[0], -1.0, 1.0))
+        heading = before[2] + before[3] / env.wheelbase * np.tan(steer * env.max_steer) * env.dt
+        assert env.heading == (heading + np.pi) % (2.0 * np.pi) - np.pi
+        cte, _, _ = env.track.project(env.x, env.y)
+        assert info["cte"] == pytest.approx(cte, abs=1e-12)
+        if terminated or truncated:
+            obs, _ = env.reset()

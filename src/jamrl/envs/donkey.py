@@ -173,6 +173,7 @@ class _Camera:
     left: FloatArray  # ground point, metres to the left
     level: NDArray[np.intp]  # mip level matching the pixel's ground footprint
     sky: NDArray[np.uint32]  # (size*size,) background, RGBA packed: the sky gradient
+    rgb_bytes: NDArray[np.intp]  # byte indices of R, G, B in the packed image (alpha dropped)
 
 
 def _make_camera(
@@ -212,6 +213,7 @@ def _make_camera(
         left=left.ravel()[flat],
         level=level.ravel()[flat].astype(np.intp),
         sky=sky,
+        rgb_bytes=np.arange(4 * size * size).reshape(-1, 4)[:, :3].ravel(),
     )
 
 
@@ -505,10 +507,10 @@ class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         if self.track is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64).reshape(-1)
-        steer = float(np.clip(a[0], -1.0, 1.0))
+        steer = min(max(float(a[0]), -1.0), 1.0)  # np.clip's result, without its overhead
         dt = self.dt
         if self.throttle:
-            throttle = float(np.clip(a[1], 0.0, 1.0))
+            throttle = min(max(float(a[1]), 0.0), 1.0)
             self.speed += (throttle * self.max_speed - self.speed) / self.speed_time_constant * dt
         delta = steer * self.max_steer
         self.heading += self.speed / self.wheelbase * np.tan(delta) * dt
@@ -592,7 +594,8 @@ class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         seg = b - a
         dx = x - a[:, 0]
         dy = y - a[:, 1]
-        t = np.clip((dx * seg[:, 0] + dy * seg[:, 1]) / (seg[:, 0] ** 2 + seg[:, 1] ** 2), 0, 1)
+        t = (dx * seg[:, 0] + dy * seg[:, 1]) / (seg[:, 0] ** 2 + seg[:, 1] ** 2)
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)  # clip to [0, 1]
         ex = dx - t * seg[:, 0]
         ey = dy - t * seg[:, 1]
         d2 = ex * ex + ey * ey
@@ -643,12 +646,11 @@ class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         wy = (self.y - m.origin[1]) + s * cam.fwd + c * cam.left
         ix = (wx * lk.inv_cell).astype(np.intp)
         iy = (wy * lk.inv_cell).astype(np.intp)
-        np.clip(ix, 0, lk.xmax, out=ix)
-        np.clip(iy, 0, lk.ymax, out=iy)
+        np.minimum(np.maximum(ix, 0, out=ix), lk.xmax, out=ix)  # clip into the map
+        np.minimum(np.maximum(iy, 0, out=iy), lk.ymax, out=iy)
         image = cam.sky.copy()
         image[cam.ground_pixels] = m.colours[lk.offset + iy * lk.width + ix]
-        rgba = image.view(np.uint8).reshape(cam.size, cam.size, 4)
-        return np.ascontiguousarray(rgba[..., :3])
+        return image.view(np.uint8).take(cam.rgb_bytes).reshape(cam.size, cam.size, 3)
 
 
 def reference_action(env: DonkeyEnv) -> NDArray[np.float32]:
