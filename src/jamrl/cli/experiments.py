@@ -210,7 +210,7 @@ def reproduce(
     check_options(backend, workers, address)
     check_out_folder(out, REPRODUCE_FILES)
     try:
-        with resumable(out), progress_bar("table1" + (" (quick)" if quick else "")) as update:
+        with resumable(out), progress_bar("reproduce" + (" (quick)" if quick else "")) as update:
             result = run(
                 out, quick, backend, workers, address, progress=grid_progress(update),
                 curves=curves, oracle=oracle, defense=defense,
