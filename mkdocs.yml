@@ -21,6 +21,7 @@ nav:
   - Using jamrl:
       - Victims: victims.md
       - "Victims from other frameworks": frameworks.md
+      - "Environments you already have": envs.md
       - Scenarios: scenarios.md
       - The zoo: zoo.md
       - How the timings are read: timings.md

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.wrappers import RecordEpisodeStatistics
+from stable_baselines3.common.env_util import make_vec_env
 
 from jamrl.attack import AttackSpec, TimedAttack
+from jamrl.envs import register_scenarios
 from jamrl.errors import VictimError
 from jamrl.timing import lin_potential
 from jamrl.victims.adapt import as_victim
@@ -160,3 +165,92 @@ def test_the_wrapper_hands_over_the_victims_action() -> None:
         obs, _, term, trunc, info = wrapped.step(info["victim_action"])
         if term or trunc:
             break
+
+
+# --- the env as the caller has it (jamrl.envs.source) ---------------------------------------
+
+
+def _factory(env_id: str) -> Callable[[], gym.Env]:
+    return lambda: gym.make(env_id)
+
+
+FORMS: dict[str, Callable[[str], object]] = {
+    "id": lambda env_id: env_id,
+    "factory": _factory,
+    "wrapped env": lambda env_id: RecordEpisodeStatistics(gym.make(env_id)),
+    "SyncVectorEnv": lambda env_id: gym.vector.SyncVectorEnv([_factory(env_id)]),
+    "make_vec": lambda env_id: gym.make_vec(env_id, 1, vectorization_mode="sync"),
+    "make_vec_env": lambda env_id: make_vec_env(env_id, 1),
+}
+"""Every form of an env id that ``TimedAttack`` takes besides ``gym.make(id)``, made from it."""
+
+
+def _episodes(env: gym.Env, seeds: tuple[int, ...] = (4, 5)) -> list[tuple]:
+    """What the agent gets over one episode per seed, the victim's action taken each step."""
+    out = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            out.append((obs.tobytes(), info["attacked"], info["attacks"]))
+            obs, reward, term, trunc, info = env.step(info["victim_action"])
+            out.append((float(reward), term, trunc))
+            done = term or trunc
+    return out
+
+
+@pytest.mark.parametrize("form", list(FORMS))
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "jamrl/Banana-v0"])
+def test_every_form_of_the_env_plays_as_the_env_does(env_id, form, linear_victim) -> None:
+    register_scenarios()  # for gym.make
+    space = gym.make(env_id).observation_space
+    v = linear_victim(space, n_actions=2 if env_id == "CartPole-v1" else 4, seed=1)
+    kw = {"timing": "lin", "noise": "uniform", "budget": 30, "eps": 0.5, "beta": 0.03}
+    expected = _episodes(TimedAttack(gym.make(env_id), v, **kw))
+    assert 0 < sum(step[1] for step in expected[::2]) < len(expected) // 2  # some jammed
+    wrapped = TimedAttack(FORMS[form](env_id), v, **kw)
+    assert wrapped.observation_space == space
+    assert _episodes(wrapped) == expected
+
+
+def test_a_vector_env_of_more_than_one_env_is_refused(cartpole_linear_victim) -> None:
+    from jamrl.errors import JamrlError
+
+    with pytest.raises(JamrlError, match=r"TimedAttack wraps one env, and the vector env passed"):
+        TimedAttack(make_vec_env("CartPole-v1", 2), cartpole_linear_victim, "always", "zero")
+    with pytest.raises(JamrlError, match=r"steps its envs as one array"):
+        TimedAttack(gym.make_vec("CartPole-v1", 1), cartpole_linear_victim, "always", "zero")
+
+
+def test_an_sb3_vec_frame_stack_is_the_victims_processing() -> None:
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from jamrl.victims import FrameStack, ProcessedVictim, Processing
+
+    venv = VecFrameStack(make_vec_env("CartPole-v1", 1), 3)
+    inner = TorchVictim(torch.nn.Linear(12, 2), "q", venv.observation_space, venv.action_space)
+    wrapped = TimedAttack(venv, inner, "random", "uniform", budget=5, eps=0.5)
+    assert wrapped.observation_space.shape == (12,)  # what the victim reads: the stack
+    proc = Processing([FrameStack(3, axis=-1)], gym.make("CartPole-v1").observation_space)
+    by_hand = TimedAttack(
+        gym.make("CartPole-v1"), ProcessedVictim(inner, proc), "random", "uniform", budget=5,
+        eps=0.5,
+    )  # fmt: skip
+    assert _episodes(wrapped) == _episodes(by_hand)
+
+
+def test_an_env_made_from_an_id_or_factory_is_closed_when_the_victim_does_not_fit(
+    cartpole_linear_victim,
+) -> None:
+    closed = []
+
+    def make() -> gym.Env:
+        env = gym.make("MountainCar-v0")
+        env.close = lambda: closed.append(1)  # type: ignore[method-assign]
+        return env
+
+    with pytest.raises(VictimError):
+        TimedAttack(make, cartpole_linear_victim, "always", "zero")
+    assert closed == [1]
+    with pytest.raises(VictimError):
+        TimedAttack("MountainCar-v0", cartpole_linear_victim, "always", "zero")

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.wrappers import RecordEpisodeStatistics
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stable_baselines3.common.env_util import make_vec_env
 
 from jamrl.attack import AttackSpec
+from jamrl.envs import register_scenarios
 from jamrl.errors import VictimError
 from jamrl.evaluation import EvalResult, evaluate
 from jamrl.victims.adapt import as_victim
@@ -455,3 +460,109 @@ def test_counts_and_seeds_that_cannot_be_run_are_refused_before_any_work(victim,
     with pytest.raises(ValueError, match=message):
         evaluate(victim, make, **{"episodes": 1, "horizon": 5, **kwargs})
     assert made == []
+
+
+# --- the env as the caller has it (jamrl.envs.source) ---------------------------------------
+
+
+def _factory(env_id: str) -> Callable[[], gym.Env]:
+    return lambda: gym.make(env_id)
+
+
+FORMS: dict[str, Callable[[str], object]] = {
+    "factory": _factory,
+    "env": gym.make,
+    "wrapped env": lambda env_id: RecordEpisodeStatistics(gym.make(env_id)),
+    "SyncVectorEnv": lambda env_id: gym.vector.SyncVectorEnv([_factory(env_id)] * 3),
+    "make_vec": lambda env_id: gym.make_vec(env_id, 2, vectorization_mode="sync"),
+    "make_vec_env": lambda env_id: make_vec_env(env_id, 3),
+}
+"""Every form of an env id that ``evaluate`` takes besides the id, made from the id."""
+
+
+@pytest.fixture(scope="module")
+def banana_dqn():
+    from jamrl.victims.load import load_victim
+
+    return load_victim("zoo:banana-dqn")
+
+
+def _case(env_id, balancer, banana_dqn):
+    """The victim, an attack that does something to it, and a horizon that keeps it short."""
+    if env_id == "CartPole-v1":
+        return balancer, AttackSpec("random", "shuffle", budget=60), 100
+    return banana_dqn, AttackSpec("lin", "uniform", params=(("beta", 0.05), ("eps", 1.0))), 120
+
+
+@pytest.mark.parametrize("form", list(FORMS))
+@pytest.mark.parametrize("env_id", ["CartPole-v1", "jamrl/Banana-v0"])
+def test_every_form_of_the_env_gives_the_episodes_of_its_id(env_id, form, balancer, banana_dqn):
+    victim, spec, horizon = _case(env_id, balancer, banana_dqn)
+    kw = {"episodes": 5, "seed": 3, "horizon": horizon}
+    by_id = evaluate(victim, env_id, spec, **kw)
+    register_scenarios()  # for gym.make
+    env = FORMS[form](env_id)
+    r = evaluate(victim, env, spec, **kw)
+    same(by_id, r)
+    assert 0 < by_id.attacks.sum() < by_id.lengths.sum()  # the attack did something to compare
+    assert len(set(by_id.returns.tolist())) > 1 or len(set(by_id.attacks.tolist())) > 1
+    rows = getattr(env, "num_envs", 1)
+    assert r.extra == {"n_envs": rows, "horizon": horizon}
+    if form != "factory":  # the caller's: left open, and reset with each episode's seed again
+        same(by_id, evaluate(victim, env, spec, **kw))
+    assert evaluate(victim, env, spec, **{**kw, "episodes": 1}).extra["n_envs"] == 1
+
+
+def test_an_env_with_the_victims_processing_is_split_as_a_factory_is(balancer):
+    from gymnasium.wrappers import FrameStackObservation
+
+    env = FrameStackObservation(gym.make("CartPole-v1"), 3)
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(12, 2))
+    v = as_victim(
+        net, kind="q", observation_space=env.observation_space, action_space=env.action_space
+    )
+    spec = AttackSpec("random", "uniform", budget=20, params=(("eps", 1.0),))
+    kw = {"episodes": 4, "seed": 1, "horizon": 100}
+    factory = evaluate(v, lambda: FrameStackObservation(gym.make("CartPole-v1"), 3), spec, **kw)
+    same(factory, evaluate(v, env, spec, **kw))
+    assert factory.extra["attack_at"] == "sensor"
+
+
+def test_an_sb3_vec_frame_stack_is_the_victims_processing_and_jams_land_on_the_sensor():
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from jamrl.victims import FrameStack, ProcessedVictim, Processing
+
+    venv = VecFrameStack(make_vec_env("CartPole-v1", 2), 3)
+    torch.manual_seed(0)
+    net = torch.nn.Linear(12, 2)
+    space, actions = venv.observation_space, venv.action_space
+    inner = as_victim(net, kind="q", observation_space=space, action_space=actions)
+    sensor = gym.make("CartPole-v1").observation_space
+    stacked = ProcessedVictim(inner, Processing([FrameStack(3, axis=-1)], sensor))
+    spec = AttackSpec("random", "uniform", budget=8, params=(("eps", 1.0),))
+    kw = {"episodes": 4, "seed": 2, "horizon": 100}
+    r = evaluate(inner, venv, spec, **kw)
+    same(evaluate(stacked, "CartPole-v1", spec, **kw), r)
+    assert r.extra["attack_at"] == "sensor" and r.extra["n_envs"] == 2
+    clean = evaluate(inner, venv, None, **kw)
+    assert not np.array_equal(clean.returns, r.returns)
+
+
+def test_what_an_env_passed_cannot_do_is_refused_before_any_episode(balancer):
+    from jamrl.errors import JamrlError
+
+    env = gym.make("CartPole-v1")
+    with pytest.raises(JamrlError, match="plays one episode at a time"):
+        evaluate(balancer, env, episodes=2, n_envs=2)
+    with pytest.raises(JamrlError, match=r"env_kwargs are gym\.make.s"):
+        evaluate(balancer, env, episodes=2, env_kwargs=SHORT)
+    with pytest.raises(JamrlError, match="conflicts with the vector env passed, which holds 3"):
+        evaluate(balancer, make_vec_env("CartPole-v1", 3), episodes=2, n_envs=2)
+    venv = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 2)
+    with pytest.raises(JamrlError, match="vector_mode='async' takes an env id or a factory"):
+        evaluate(balancer, venv, episodes=2, vector_mode="async")
+    with pytest.raises(JamrlError, match="vector_mode must be 'sync' or 'async'"):
+        evaluate(balancer, "CartPole-v1", episodes=2, vector_mode="threads")  # type: ignore[arg-type]
+    with pytest.raises(JamrlError, match="steps its envs as one array"):
+        evaluate(balancer, gym.make_vec("CartPole-v1", 2), episodes=2)

@@ -8,6 +8,7 @@ import sqlite3
 import subprocess
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -486,3 +487,34 @@ def test_a_symbolic_link_for_the_store_is_refused(tmp_path: Path, name: str) -> 
     with pytest.raises(StoreError, match=f"{name} is a symbolic link"):
         Store(out / "results.sqlite")
     assert outside.read_bytes() == before
+
+
+def test_merge_adds_what_the_store_lacks_keeps_its_own_rows_and_counts_conflicts(
+    tmp_path: Path,
+) -> None:
+    other = Cell("CartPole-v1", "v.zip", "lin", "zero", None, seed=10, episodes=2)
+    with Store(tmp_path / "a.sqlite") as a:
+        a.add(CELL, [10, 11], [1.0, 2.0], [0, 0], [5, 5], 1.0, "wa", build=NOW)
+        a.start_run({"grid": "g", "episodes": 2})
+    with Store(tmp_path / "b.sqlite") as b:
+        b.add(CELL, [10], [1.0], [0], [5], 1.0, "wb", build=NOW)  # the same episode
+        b.add(CELL, [11, 12], [9.0, 3.0], [1, 0], [5, 7], 2.0, "wb", build=OLD)  # 11 differs
+        b.add(other, [10, 11], [4.0, 5.0], [2, 2], [9, 9], 2.0, "wb", build=OLD)
+        b.start_run({"grid": "h", "episodes": 5})
+    with Store(tmp_path / "a.sqlite") as a:
+        summary = a.merge(tmp_path / "b.sqlite")
+        assert (summary.episodes, summary.added, summary.same, summary.conflicts) == (5, 3, 1, 1)
+        assert [(e.seed, e.ret, e.worker) for e in a.episodes(replace(CELL, episodes=3))] == [
+            (10, 1.0, "wa"),
+            (11, 2.0, "wa"),  # kept: the store's own row wins
+            (12, 3.0, "wb"),
+        ]
+        assert [e.ret for e in a.episodes(other)] == [4.0, 5.0]
+        assert a.seed_builds(other.key) == {10: OLD, 11: OLD}  # the builds came along
+        runs = a.runs()
+        assert [r["grid"] for r in runs] == ["g", "h"]
+        assert runs[1]["merged_from"] == str(tmp_path / "b.sqlite")
+        again = a.merge(tmp_path / "b.sqlite")  # idempotent: nothing new, no second run row
+        assert (again.added, again.same, again.conflicts) == (0, 4, 1) and len(a.runs()) == 2
+        with pytest.raises(StoreError, match="into itself"):
+            a.merge(tmp_path / "a.sqlite")

@@ -9,6 +9,8 @@ import numpy as np
 
 from jamrl.attack.attacker import build_attacker
 from jamrl.attack.rules import AttackAt
+from jamrl.envs.source import EnvSource, resolve
+from jamrl.errors import JamrlError
 from jamrl.noise import Noise
 from jamrl.timing import Timing
 from jamrl.victims.prepare import prepare
@@ -34,7 +36,10 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
     the readings to jam them key by key and hands back Dicts.
 
     Args:
-        env: the environment.
+        env: the environment: an env (``gym.make(...)``, wrapped or not), an env id, a
+            zero-argument factory, or a Gymnasium ``SyncVectorEnv`` or SB3 ``DummyVecEnv``
+            of one env (its ``VecEnv`` wrappers join the victim's processing;
+            ``jamrl.envs.source``). Closing the wrapper closes it.
         victim: the agent whose preferences time the attack: a ``Victim``, a
             Stable-Baselines3 model or a ``torch.nn.Module`` (Q-values; it takes
             the env's spaces).
@@ -59,7 +64,7 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
 
     def __init__(
         self,
-        env: gym.Env[Any, Any],
+        env: EnvSource,
         victim: Any,
         timing: str | Timing = "never",
         noise: str | Noise = "zero",
@@ -69,21 +74,33 @@ class TimedAttack(gym.Wrapper[Any, Any, Any, Any]):
         obs_key: str | None = None,
         **params: Any,
     ) -> None:
-        space = env.observation_space
-        agent, sensor = prepare(victim, env)
-        super().__init__(sensor)
-        self.attacker = build_attacker(
-            agent,
-            self.env,
-            timing,
-            noise,
-            budget,
-            1,
-            horizon,
-            attack_at=attack_at,
-            obs_key=obs_key,
-            **params,
-        )
+        source = resolve(env)
+        if len(source.envs) > 1:
+            raise JamrlError(
+                f"TimedAttack wraps one env, and the vector env passed holds {len(source.envs)}: "
+                "make it with one env, or pass an env, an env id or a factory"
+            )
+        base = source.first()
+        try:
+            space = base.observation_space
+            agent, sensor = prepare(victim, base, source.wrappers)
+            super().__init__(sensor)
+            self.attacker = build_attacker(
+                agent,
+                self.env,
+                timing,
+                noise,
+                budget,
+                1,
+                horizon,
+                attack_at=attack_at,
+                obs_key=obs_key,
+                **params,
+            )
+        except BaseException:
+            if source.owned:  # made here: nobody else will close it
+                base.close()
+            raise
         self.attacker.bind_envs([self.env])
         self._dict = space if isinstance(space, gym.spaces.Dict) else None
         self.observation_space = space

@@ -66,11 +66,14 @@ class _VectorBatch(Batch):
     """A Gymnasium vector env with autoreset disabled: rows reset with their own seeds."""
 
     def __init__(
-        self, make: Callable[[], gym.Env[Any, Any]], n: int, mode: str, name: str | None = None
+        self,
+        makes: Sequence[Callable[[], gym.Env[Any, Any]]],
+        mode: str,
+        name: str | None = None,
     ) -> None:
         cls = AsyncVectorEnv if mode == "async" else SyncVectorEnv
-        self.venv = cls([make] * n, copy=False, autoreset_mode=AutoresetMode.DISABLED)
-        self.n = n
+        self.venv = cls(list(makes), copy=False, autoreset_mode=AutoresetMode.DISABLED)
+        self.n = len(makes)
         envs = self.envs
         self.name = name or (env_name(envs[0]) if envs else Batch.name)
         self._obs: np.ndarray | None = None
@@ -101,4 +104,18 @@ def make_batch(
 
     ``name`` is how error messages call the env (default: its id).
     """
-    return _SingleEnv(make()) if n == 1 else _VectorBatch(make, n, mode, name)
+    return _SingleEnv(make()) if n == 1 else _VectorBatch([make] * n, mode, name)
+
+
+def batch_of(envs: Sequence[gym.Env[Any, Any]], name: str | None = None) -> Batch:
+    """A batch of ``envs`` as they are (made elsewhere), one row each, stepped in this process.
+
+    Closing it closes them: leave it open to leave them to their owner.
+    """
+    if len(envs) == 1:
+        return _SingleEnv(envs[0])
+    return _VectorBatch([_given(env) for env in envs], "sync", name)
+
+
+def _given(env: gym.Env[Any, Any]) -> Callable[[], gym.Env[Any, Any]]:
+    return lambda: env

@@ -18,6 +18,11 @@ env factory whose outermost wrappers are ``FrameStackObservation`` /
 ``NormalizeObservation`` is split there (``jamrl.victims.sensor.split_env``): those
 wrappers become the victim's processing and the env below is the sensor. A
 Dict observation space is flattened to one Box per row (``jamrl.victims.dict_obs``).
+
+The env may be an id, a factory, an env, a Gymnasium ``SyncVectorEnv`` or an SB3
+``DummyVecEnv`` (``jamrl.envs.source``): an env plays one episode at a time, a vector
+env's envs are the rows (its ``VecEnv`` wrappers join the victim's processing), and the
+episodes are those of the env id. Envs passed are left open.
 """
 
 from __future__ import annotations
@@ -34,31 +39,19 @@ import numpy as np
 
 from jamrl.attack import AttackAt, Attacker, AttackSpec, check_attack_at
 from jamrl.envs.horizon import episode_horizon, warn_step_units
+from jamrl.envs.source import EnvSource, resolve
 from jamrl.errors import JamrlError, NonFiniteError, RolloutError
-from jamrl.evaluation.batch import Batch, _SingleEnv, env_name, make_batch
+from jamrl.evaluation.batch import Batch, _SingleEnv, batch_of, env_name, make_batch
 from jamrl.evaluation.result import CLEAN, EvalResult, check_run
 from jamrl.victims.base import Victim, check_compatible, processing_of
 from jamrl.victims.prepare import prepare, sensor_factory
 from jamrl.victims.processing import Processing
 
-EnvSource = str | Callable[[], gym.Env[Any, Any]]
+__all__ = ["EnvSource", "evaluate", "run_episodes"]
 
 # The finite checks compute x . 0, NaN for an infinite x: the NonFiniteError that
 # follows says so, numpy's "invalid value" warning would only repeat it.
 warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, __name__)
-
-
-def _maker(env: EnvSource, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env[Any, Any]]:
-    if isinstance(env, str):
-        env_id = env
-
-        def make() -> gym.Env[Any, Any]:
-            from jamrl.envs.make import make_env
-
-            return make_env(env_id, **env_kwargs)  # registers the scenarios, in workers too
-
-        return make
-    return env
 
 
 def evaluate(
@@ -67,7 +60,7 @@ def evaluate(
     attack: AttackSpec | None = None,
     episodes: int = 10,
     seed: int = 0,
-    n_envs: int = 1,
+    n_envs: int | None = None,
     vector_mode: Literal["sync", "async"] = "sync",
     horizon: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
@@ -82,18 +75,22 @@ def evaluate(
             ``torch.nn.Module`` that ``jamrl.as_victim`` adapts without a ``kind``
             (an actor on Box actions, a CleanRL-style agent); wrap a Q-value or
             logits module with ``as_victim(module, kind=...)`` first.
-        env: a Gymnasium id or a zero-argument factory.
+        env: a Gymnasium id, a zero-argument factory, an env (``gym.make(...)``, wrapped
+            or not), a Gymnasium ``SyncVectorEnv`` or an SB3 ``DummyVecEnv`` (under its
+            ``VecEnv`` wrappers or not; ``jamrl.envs.source``).
         attack: the attack, or None for a clean run.
         episodes: number of episodes; episode i is seeded with ``seed + i``.
         seed: the base seed.
-        n_envs: environments stepped together (a vector env when > 1).
-        vector_mode: ``sync`` steps them in this process, ``async`` in subprocesses.
+        n_envs: environments stepped together (a vector env when > 1); default 1, or a
+            vector env's ``num_envs`` (no other); 1 with an env.
+        vector_mode: ``sync`` steps them in this process, ``async`` in subprocesses (an
+            id or a factory only).
         horizon: the episode length T in agent steps: the timings plan over it and
             every episode stops there. Needed when the env's spec has no
             ``max_episode_steps``; given with one, it wins (the spec's limit still
             ends an episode that reaches it first). A spec limit that counts frames
             under frame skip is warned about (``jamrl.envs.horizon``).
-        env_kwargs: keyword arguments for ``gym.make``.
+        env_kwargs: keyword arguments for ``gym.make`` (an env id only).
         progress: called with (episodes done, episodes) after each episode.
         attack_at: for a victim with its own processing, where the noise lands:
             ``"sensor"`` (the reading, kept by the victim's frame stack) or
@@ -112,16 +109,19 @@ def evaluate(
         >>> r.episodes, bool(r.attacks.max() <= 5)
         (2, True)
     """
+    source = resolve(env, env_kwargs)
+    if vector_mode not in ("sync", "async"):
+        raise JamrlError(f"vector_mode must be 'sync' or 'async', got {vector_mode!r}")
+    n_envs = source.n_envs(n_envs, vector_mode)
     check_run(episodes, seed, n_envs)
     check_attack_at(attack_at)
     if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int)):
         raise JamrlError(f"horizon must be a whole number of steps, got {horizon!r}")
     if horizon is not None and horizon < 1:
         raise JamrlError(f"horizon must be >= 1 step, got {horizon}")
-    make = _maker(env, env_kwargs or {})
     n = min(n_envs, episodes)
-    probe = make()
-    name = env if isinstance(env, str) else env_name(probe)
+    probe = source.first()
+    name = source.env_id or env_name(probe)
     try:
         limit = probe.spec.max_episode_steps if probe.spec is not None else None
         warn_step_units(probe, horizon)
@@ -130,8 +130,8 @@ def evaluate(
                 f"{name} has no step limit (max_episode_steps): pass horizon=N "
                 "(--horizon N), the most steps an episode may last"
             )
-        victim, probe = prepare(victim, probe)  # the one preparation path (victims.prepare)
-        make = sensor_factory(make)
+        # the one preparation path (victims.prepare)
+        victim, probe = prepare(victim, probe, source.wrappers)
         if obs_key is not None and attack is None:
             raise JamrlError("obs_key names the Dict key to attack; a clean run takes none")
         check_compatible(victim, probe.observation_space, probe.action_space)
@@ -141,21 +141,25 @@ def evaluate(
             else None
         )
     except BaseException:
-        probe.close()
+        if source.owned:
+            probe.close()
         raise
     horizon_used = (
         episode_horizon(probe, horizon) if attacker is not None or limit is None else None
     )
     if n == 1:
         batch: Batch = _SingleEnv(probe)
-    else:
+    elif source.make is not None:
         probe.close()
-        batch = make_batch(make, n, vector_mode, name)
+        batch = make_batch(sensor_factory(source.make), n, vector_mode, name)
+    else:  # the rows of a vector env passed, each prepared as the probe was
+        batch = batch_of([probe, *(_sensor(e) for e in source.envs[1:n])], name)
     batch.name = name
     try:
         run = run_episodes(victim, batch, attacker, range(seed, seed + episodes), progress, horizon)
     finally:
-        batch.close()
+        if source.owned:  # envs passed stay open: they are the caller's
+            batch.close()
     return EvalResult(
         run.returns,
         run.attacks,
@@ -171,6 +175,11 @@ def evaluate(
         | ({"attack_at": attack_at} if processing_of(victim) is not None else {})
         | ({"obs_key": obs_key} if obs_key is not None else {}),
     )
+
+
+def _sensor(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+    """An env passed, as ``prepare`` leaves the probe: victim-side wrappers off, Dicts flat."""
+    return sensor_factory(lambda: env)()
 
 
 def run_episodes(

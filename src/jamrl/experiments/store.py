@@ -95,6 +95,17 @@ UPSERT = (
 """A new ``(key, seed)`` is inserted; a stored one is replaced only by another build's row."""
 
 
+@dataclass(frozen=True)
+class MergeSummary:
+    """What ``Store.merge`` did: the other store's episodes, those added, those both held
+    with the same numbers, and those both held with different numbers (kept as they were)."""
+
+    episodes: int
+    added: int
+    same: int
+    conflicts: int
+
+
 class StoreError(JamrlError):
     """A ``results.sqlite`` that cannot be opened as a jamrl store."""
 
@@ -432,6 +443,58 @@ class Store:
             "SELECT key, seed, return, attacks, steps FROM episodes ORDER BY key, seed"
         )
         return list(rows)
+
+    def merge(self, other: str | Path) -> MergeSummary:
+        """Copy into this store what ``other`` (another results store) holds and it lacks.
+
+        For stores filled apart (two machines, or a second run into a copy while the
+        first folder was busy): cells and builds are added, episodes of a
+        ``(key, seed)`` this store lacks are added with their build, and ``other``'s
+        runs are appended with ``merged_from`` in their info. An episode both hold
+        keeps this store's row; one whose numbers differ is counted in
+        ``conflicts``. One transaction: a failed merge changes nothing.
+        """
+        source = Store(other)
+        try:
+            if source.path.resolve() == self.path.resolve():
+                raise StoreError(f"{self.path}: cannot merge a store into itself")
+            cells = list(source.db.execute("SELECT key, config FROM cells"))
+            builds = dict(source.db.execute("SELECT id, info FROM builds"))
+            rows = list(source.db.execute("SELECT * FROM episodes ORDER BY key, seed"))
+            runs = list(source.db.execute("SELECT started, finished, info FROM runs ORDER BY id"))
+        finally:
+            source.close()
+        added = conflicts = 0
+        with self._transaction() as db:
+            db.executemany("INSERT OR IGNORE INTO cells (key, config) VALUES (?, ?)", cells)
+            ids: dict[Any, int | None] = {None: None}
+            for old, info in builds.items():
+                db.execute("INSERT OR IGNORE INTO builds (info) VALUES (?)", (info,))
+                ids[old] = int(
+                    db.execute("SELECT id FROM builds WHERE info = ?", (info,)).fetchone()[0]
+                )
+            for key, seed, ret, attacks, steps, seconds, cpu, worker, build in rows:
+                mine = db.execute(
+                    "SELECT return, attacks, steps FROM episodes WHERE key = ? AND seed = ?",
+                    (key, seed),
+                ).fetchone()
+                if mine is None:
+                    db.execute(
+                        "INSERT INTO episodes VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (key, seed, ret, attacks, steps, seconds, cpu, worker, ids.get(build)),
+                    )
+                    added += 1
+                elif tuple(mine) != (ret, attacks, steps):
+                    conflicts += 1
+            have = {str(r[0]) for r in db.execute("SELECT info FROM runs")}
+            for started, finished, info in runs:
+                run = {**json.loads(info), "merged_from": str(source.path)}
+                if json.dumps(run, default=str) not in have:
+                    db.execute(
+                        "INSERT INTO runs (started, finished, info) VALUES (?, ?, ?)",
+                        (started, finished, json.dumps(run, default=str)),
+                    )
+        return MergeSummary(len(rows), added, len(rows) - added - conflicts, conflicts)
 
     def start_run(self, info: dict[str, Any]) -> int:
         with self._transaction() as db:
