@@ -544,7 +544,7 @@ def test_a_jamrl_warning_is_one_line_once_and_the_run_goes_on(capsys, dqn_zip, m
     import jamrl.cli.common as common_cli
     from jamrl.envs.horizon import warn_step_units
 
-    def make_env(env_id: str):
+    def make_env(env_id: str, wrappers=()):
         env = MaxAndSkipObservation(gym.make(env_id), skip=2)  # its limit counts half-steps
         warn_step_units(env)
         warn_step_units(env)  # a second caller: the same message is printed once

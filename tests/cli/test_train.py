@@ -221,3 +221,28 @@ def test_leftovers_go_only_once_the_new_run_has_rewritten_part_of_the_entry(
     write_text(tmp_path / "v.safetensors", "new")
     assert remove_leftovers(previous) == [tmp_path / "v.curve.csv", tmp_path / "v.curve.png"]
     assert sorted(os.listdir(tmp_path)) == ["v.json", "v.safetensors"]
+
+
+def test_train_adversary_takes_wrappers_and_trains_in_this_process(tmp_path, minigrid_dqn):
+    out = tmp_path / "adv"
+    args = [
+        "train-adversary", "--env", "minigrid:MiniGrid-Empty-5x5-v0",
+        "--wrapper", "minigrid.wrappers:ImgObsWrapper",
+        "--wrapper", 'gymnasium.wrappers:TimeLimit:{"max_episode_steps": 5}',
+        "--victim", f"dqn:{minigrid_dqn}", "--noise", "zero", "--budget", "2",
+        "--generations", "1", "--population", "1", "--episodes-per-eval", "1", "--out", str(out),
+    ]  # fmt: skip
+    result = CliRunner().invoke(app(), args)
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "adv.json").read_text())
+    assert meta["env"] == "minigrid:MiniGrid-Empty-5x5-v0" and meta["train"]["workers"] == 1
+    assert PEPGTiming(str(tmp_path / "adv.json")).policy.arch.budget == 2
+    result = CliRunner().invoke(app(), [*args, "--workers", "2"])
+    assert isinstance(result.exception, JamrlError)
+    assert "--wrapper trains in this process: give --workers 1, not 2" in str(result.exception)
+
+
+def test_a_bad_wrapper_is_refused_before_training(tmp_path, dqn_zip):
+    with pytest.raises(JamrlError, match=r"^--wrapper 'gymnasium:make': .* not a gymnasium\.Wr"):
+        call(victim=str(dqn_zip), out=tmp_path / "adv", wrapper=["gymnasium:make"])
+    assert not list(tmp_path.iterdir())

@@ -53,3 +53,22 @@ def test_known_env_tells_without_making_the_env(env_id: str, known: bool) -> Non
 
 def test_known_env_of_an_rlzoo_folder_is_whether_it_exists(tmp_path) -> None:
     assert known_env(f"rlzoo:{tmp_path}") and not known_env(f"rlzoo:{tmp_path / 'gone'}")
+
+
+def test_a_module_id_imports_its_module_first() -> None:
+    pytest.importorskip("minigrid")
+    env = make_env("minigrid:MiniGrid-Empty-5x5-v0")
+    assert type(env.unwrapped).__name__ == "EmptyEnv"
+    assert known_env("minigrid:MiniGrid-Empty-5x5-v0")
+    assert not known_env("minigrid:MiniGrid-NoSuch-v0")
+
+
+@pytest.mark.parametrize("call", [make_env, known_env], ids=["make_env", "known_env"])
+def test_a_module_that_cannot_be_imported_is_one_error_naming_it(call) -> None:
+    with pytest.raises(JamrlError) as exc:
+        call("no_such_env_module_xyz:Thing-v0")
+    assert str(exc.value) == (
+        "environment 'no_such_env_module_xyz:Thing-v0': cannot import 'no_such_env_module_xyz', "
+        "the module that registers it (ModuleNotFoundError: No module named "
+        "'no_such_env_module_xyz')"
+    )

@@ -289,3 +289,52 @@ def test_the_cli_refuses_a_folder_that_would_run_code_unless_trusted(folder, tmp
         f"warning: --trust-pickle: {copy} is unpickled by rl_zoo3's and Stable-Baselines3's own "
         "loaders; a pickle can run any code, so load only files you trust"
     ]
+
+
+def _attack(args: list[str], capsys) -> tuple[int, str, str]:
+    with pytest.raises(SystemExit) as exc:
+        main(["attack", *args])
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def test_the_folders_own_env_id_is_the_folders_env(folder: Path, capsys) -> None:
+    base = ["--victim", f"rlzoo:{folder}", "--timing", "random", "--budget", "5", "--json"]
+    base += ["--episodes", "2", "--seed", "3"]
+    code, out, err = _attack([*base, "--env", "CartPole-v1"], capsys)
+    assert code == 0, err  # refused before: "trained on rlzoo:DIR, not CartPole-v1"
+    named = json.loads(out)
+    code, out, err = _attack([*base, "--env", f"rlzoo:{folder}"], capsys)
+    assert code == 0, err
+    folders = json.loads(out)
+    assert named["env"] == folders["env"] == f"rlzoo:{folder}"  # Monitor and VecNormalize too
+    assert named["returns"] == folders["returns"] and named["attacks"] == folders["attacks"]
+
+
+def test_another_env_than_the_folders_is_still_refused(folder: Path, capsys) -> None:
+    code, _, err = _attack(["--victim", f"rlzoo:{folder}", "--env", "Acrobot-v1"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert f"was trained on rlzoo:{folder}, not Acrobot-v1" in err
+
+
+def test_an_atari_folders_own_env_id_is_the_game_inside_its_wrappers(tmp_path: Path) -> None:
+    """``--env PongNoFrameskip-v4`` for a folder trained on it: the folder's AtariWrapper
+    (84x84 grey frames), not the raw 210x160 RGB game."""
+    pytest.importorskip("ale_py")
+    import yaml
+
+    from jamrl.cli.common import victim_env
+
+    run = tmp_path / "a2c" / "PongNoFrameskip-v4_1"
+    (run / "PongNoFrameskip-v4").mkdir(parents=True)
+    config = {
+        "env_wrapper": ["stable_baselines3.common.atari_wrappers.AtariWrapper"],
+        "frame_stack": 4,
+        "policy": "CnnPolicy",
+    }
+    (run / "PongNoFrameskip-v4" / "config.yml").write_text(yaml.dump(config))
+    (run / "PongNoFrameskip-v4.zip").write_bytes(b"the env alone never reads the model")
+    env, space, _ = victim_env(f"rlzoo:{run}", "PongNoFrameskip-v4")
+    assert env == f"rlzoo:{run}" and space.shape == (84, 84, 1)
+    other = victim_env(f"rlzoo:{run}", "BreakoutNoFrameskip-v4", need_limit=False)
+    assert other[0] == "BreakoutNoFrameskip-v4"  # another game: the provenance check refuses it

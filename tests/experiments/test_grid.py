@@ -105,7 +105,7 @@ def test_atari_and_rlzoo_env_specs_are_grid_envs(tmp_path: Path, victim_zip: Pat
     for bad, message in [
         (
             "atari:CartPole-v1",
-            "unknown environment 'atari:CartPole-v1'; use a Gymnasium id, atari:ID",
+            "unknown environment 'atari:CartPole-v1'; use a Gymnasium id, MODULE:ID",
         ),
         ("rlzoo:logs/gone", "rl-zoo3 folder"),
     ]:
@@ -326,3 +326,78 @@ def test_ten_thousand_cells_expand(victim_zip: Path) -> None:
     assert grid_module.grid_size(data) == (
         10_000, "1 env x 1 victim x 100 seeds x 2 timings x 5 noises x 5 budgets x 2 betas"
     )  # fmt: skip
+
+
+def test_a_cell_without_wrappers_keeps_the_key_it_always_had() -> None:
+    """The committed stores (``docs/results/results.sqlite``) are keyed by these hashes."""
+    plain = Cell("CartPole-v1", "dqn.zip", "random", "zero", 40, seed=0, episodes=3)
+    full = Cell(
+        "CartPole-v1", "dqn.zip", "lin", "fgsm", None, (("beta", 0.3), ("eps", 0.1)), 5, 7,
+        (("victim", "ab" * 32),), (("render_mode", "rgb_array"),),
+    )  # fmt: skip
+    assert (plain.key, full.key) == ("b0f8394aa65bd76f", "5cfba2d577454867")
+    assert "wrappers" not in plain.config() and plain.env_source() == "CartPole-v1"
+
+
+WRAPPED = """
+envs = ["minigrid:MiniGrid-Empty-5x5-v0"]
+victims = ["victim.zip"]
+timings = ["never", "random"]
+budgets = [3]
+episodes = 2
+"""
+IMG = "minigrid.wrappers:ImgObsWrapper"
+LIMIT = 'gymnasium.wrappers:TimeLimit:{"max_episode_steps":20}'
+
+
+def test_wrappers_are_part_of_the_key_and_of_the_env(tmp_path: Path, victim_zip: Path) -> None:
+    pytest.importorskip("minigrid")
+    import pickle
+
+    from jamrl.envs.wrappers import WrappedEnvFactory
+
+    plain = load_grid(write(tmp_path, WRAPPED))
+    limit = 'gymnasium.wrappers:TimeLimit:{"max_episode_steps": 20}'
+    text = WRAPPED + f"wrappers = ['{IMG}', '{limit}']\n"
+    wrapped = load_grid(write(tmp_path, text))
+    assert all(c.wrappers == (IMG, LIMIT) for c in wrapped.cells)  # canonical, in order
+    assert all(c.wrappers == () for c in plain.cells)
+    assert {c.key for c in wrapped.cells}.isdisjoint(c.key for c in plain.cells)
+    cell = wrapped.cells[0]
+    assert cell.config()["wrappers"] == [IMG, LIMIT]
+    source = pickle.loads(pickle.dumps(cell)).env_source()  # as a worker rebuilds it
+    assert isinstance(source, WrappedEnvFactory) and str(source) == cell.env
+    env = source()
+    assert env.observation_space.shape == (7, 7, 3) and env.spec.max_episode_steps == 20
+    assert cell.make_env().observation_space.shape == (7, 7, 3)
+    reordered = make_cell(cell.env, cell.victim, wrappers=[LIMIT, IMG])
+    assert reordered.key != make_cell(cell.env, cell.victim, wrappers=[IMG, LIMIT]).key
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ('["no_such_module_xyz:Wrap"]', "wrappers[0]: wrapper 'no_such_module_xyz:Wrap': cannot "),
+        ('["gymnasium:make"]', "wrappers[0]: wrapper 'gymnasium:make': gymnasium:make is a "),
+        ("['gymnasium.wrappers:TimeLimit:{bad']", "keyword arguments are not valid JSON"),
+        ('"minigrid.wrappers:ImgObsWrapper"', "wrappers: must be a list"),
+        ("[3]", "wrappers[0]: must be a non-empty string"),
+    ],
+)
+def test_a_bad_wrapper_is_a_grid_error_naming_it(
+    tmp_path: Path, victim_zip: Path, value: str, message: str
+) -> None:
+    with pytest.raises(GridError) as exc:
+        load_grid(write(tmp_path, GOOD + f"wrappers = {value}\n"))
+    assert message in str(exc.value)
+
+
+def test_a_module_id_is_a_grid_env_and_its_module_is_imported(tmp_path: Path, victim_zip) -> None:
+    pytest.importorskip("minigrid")
+    text = 'envs = ["ENV"]\nvictims = ["victim.zip"]\ntimings = ["never"]\n'
+    grid = load_grid(write(tmp_path, text.replace("ENV", "minigrid:MiniGrid-Empty-5x5-v0")))
+    assert grid.cells[0].env == "minigrid:MiniGrid-Empty-5x5-v0"
+    with pytest.raises(GridError, match=r"^envs\[0\]: environment 'no_such_env_module_xyz:T-v0': "):
+        load_grid(write(tmp_path, text.replace("ENV", "no_such_env_module_xyz:T-v0")))
+    with pytest.raises(GridError, match=r"envs\[0\]: unknown environment 'minigrid:NoSuch-v0'"):
+        load_grid(write(tmp_path, text.replace("ENV", "minigrid:NoSuch-v0")))

@@ -8,7 +8,14 @@ from typing import Annotated
 
 import typer
 
-from jamrl.cli.common import UsageError, console, result_table, victim_env
+from jamrl.cli.common import (
+    UsageError,
+    console,
+    env_source,
+    parse_wrappers,
+    result_table,
+    victim_env,
+)
 from jamrl.cli.names import CALIBRATED_TIMINGS
 from jamrl.cli.options import (
     Adversary,
@@ -31,6 +38,7 @@ from jamrl.cli.options import (
     TrustPickle,
     Victim,
     VictimEnv,
+    Wrappers,
 )
 from jamrl.cli.progress import progress_bar
 
@@ -92,6 +100,7 @@ FLAG_NAMES = {"rate": "--rate", "beta": "--beta", "log_gap": "--log-gap"}
 def attack(
     victim: Victim,
     env: VictimEnv = None,
+    wrapper: Wrappers = None,
     timing: Timing = "random",
     noise: Noise = "zero",
     budget: AttackBudget = None,
@@ -197,7 +206,11 @@ def attack(
         check_run(calibration_episodes, what="--calibration-")
     if horizon is not None and horizon < 1:
         raise UsageError(f"--horizon must be >= 1 step, got {horizon}")
-    env, space, agent = victim_env(victim, env, horizon, trust_pickle=trust_pickle)
+    wrappers = parse_wrappers(wrapper)  # each module imported and checked before any victim
+    env, space, agent = victim_env(
+        victim, env, horizon, trust_pickle=trust_pickle, wrappers=wrappers
+    )
+    source = env_source(env, wrappers)  # the env id, or a factory that applies the wrappers
     if agent is None:
         agent = load_victim(victim, space, trust_pickle=trust_pickle)  # an SB3 file fits the env
     check_provenance(env, victim, adversary, allow_env_mismatch)
@@ -219,7 +232,7 @@ def attack(
         n_cal = calibration_episodes or CALIBRATION_REFINE_EPISODES
         calibration = calibrate_beta(
             agent,
-            env,
+            source,
             timing,
             noise,
             rate,
@@ -237,7 +250,7 @@ def attack(
     with progress_bar(spec.label) as update:
         result = evaluate(
             agent,
-            env,
+            source,
             spec,
             episodes=episodes,
             seed=seed,
@@ -248,12 +261,15 @@ def attack(
             obs_key=obs_key,
         )
     row = {"env": env, "victim": victim, **result.to_dict()}
+    if wrappers:
+        row["wrappers"] = [str(w) for w in wrappers]
     if calibration is not None:
         row["calibration"] = calibration.to_dict()
     if as_json:
         sys.stdout.write(json.dumps(row) + "\n")
         return
-    console.print(result_table([row], f"{env} · {victim}"))
+    shown = " + ".join([env, *(w.name for w in wrappers)])
+    console.print(result_table([row], f"{shown} · {victim}"))
     if rate is not None and calibration is None:
         from jamrl.timing.lin import rate_frames
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,18 +26,52 @@ def first_line(doc: str | None) -> str:
     return (doc or "").strip().splitlines()[0] if doc else ""
 
 
-def make_env(env_id: str) -> Any:
-    """``gym.make(env_id)`` (``atari:ID`` too), or a ``UsageError`` that says where ids are."""
+UNKNOWN_ENV = (
+    "`jamrl list` shows jamrl's own scenarios, and an env that another package registers is "
+    "named MODULE:ENV_ID, which imports MODULE first (e.g. --env "
+    "minigrid:MiniGrid-Empty-5x5-v0)."
+)
+"""How the unknown-env error ends: where ids come from."""
+
+
+def make_env(env_id: str, wrappers: Sequence[Any] = ()) -> Any:
+    """``gym.make(env_id)`` (``atari:ID``, ``MODULE:ID`` too) inside ``wrappers``
+    (``WrapperSpec``), or a ``UsageError`` that says where ids are."""
     import gymnasium as gym
 
     from jamrl.envs.make import make_env as make
+    from jamrl.envs.wrappers import apply_wrappers
 
     try:
-        return make(env_id)
+        env = make(env_id)
     except gym.error.Error as exc:
-        raise UsageError(
-            f"unknown environment {env_id!r} ({exc}); `jamrl list` shows jamrl's"
-        ) from exc
+        reason = " ".join(str(exc).split()).rstrip(".")
+        raise UsageError(f"unknown environment {env_id!r} ({reason}); {UNKNOWN_ENV}") from exc
+    return apply_wrappers(env, wrappers)  # a wrapper that cannot be built: one error naming it
+
+
+def parse_wrappers(specs: Sequence[str] | None) -> tuple[Any, ...]:
+    """Each ``--wrapper`` as a ``WrapperSpec``, checked now (its module imported), before any
+    victim is loaded; a ``UsageError`` naming the one that is wrong."""
+    from jamrl.envs.wrappers import parse_wrapper
+    from jamrl.errors import JamrlError
+
+    out = []
+    for spec in specs or ():
+        try:
+            out.append(parse_wrapper(spec, where="--wrapper"))
+        except JamrlError as exc:
+            raise UsageError(str(exc)) from exc
+    return tuple(out)
+
+
+def env_source(env: str, wrappers: Sequence[Any] = ()) -> Any:
+    """What a run plays in: ``env`` itself, or with ``wrappers`` a factory that applies them."""
+    if not wrappers:
+        return env
+    from jamrl.envs.wrappers import env_factory
+
+    return env_factory(env, wrappers)
 
 
 def victim_env(
@@ -47,18 +81,25 @@ def victim_env(
     *,
     need_limit: bool = True,
     trust_pickle: bool = False,
+    wrappers: Sequence[Any] = (),
 ) -> tuple[str, Any, Any]:
     """The env ``victim`` runs on (``env``, or the one its manifest names), its observation
-    space, and the victim when naming the env meant loading it (else None).
+    space (inside ``wrappers``, ``WrapperSpec``), and the victim when naming the env meant
+    loading it (else None).
 
     A ``UsageError`` for a victim with no manifest env and no ``env``, an unknown env and,
     with ``need_limit``, an env with no step limit and no ``horizon``. An rl-zoo3 folder
-    given ``trust_pickle`` is loaded before its env is built (the env reads it trusted).
+    given ``trust_pickle`` is loaded before its env is built (the env reads it trusted);
+    its own env id (``CartPole-v1`` for a folder trained on it) means ``rlzoo:DIR``, the
+    env with the folder's wrappers (``jamrl.envs.rlzoo.own_env``).
     """
+    from jamrl.envs.rlzoo import own_env
     from jamrl.victims.load import entry_env, load_victim, parse_victim
 
     agent = None
     kind = parse_victim(victim).kind
+    if env is not None and kind == "rlzoo":
+        env = own_env(entry_env(victim) or env, env)
     if env is None:
         if kind != "sb3":
             agent = load_victim(victim, trust_pickle=trust_pickle)  # a broken one says so here
@@ -70,7 +111,7 @@ def victim_env(
             )
     if agent is None and trust_pickle and kind == "rlzoo":
         agent = load_victim(victim, trust_pickle=True)
-    probe = make_env(env)
+    probe = make_env(env, wrappers)
     limited = probe.spec is not None and probe.spec.max_episode_steps is not None
     space = probe.observation_space
     probe.close()

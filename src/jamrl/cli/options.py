@@ -41,6 +41,7 @@ __all__ = [
     "TrustPickle",
     "Victim",
     "VictimEnv",
+    "Wrappers",
 ]
 
 TrainEnv = Annotated[str, typer.Option(help="Gymnasium id, e.g. jamrl/Banana-v0.")]
@@ -112,13 +113,31 @@ Victim = Annotated[
         "rl-zoo3 experiment folder, with its env)."
     ),
 ]
+MODULE_HELP = (
+    "MODULE:ID for an env another package registers (Gymnasium's form: MODULE is imported "
+    "first, which runs its code, e.g. minigrid:MiniGrid-Empty-5x5-v0)"
+)
 VictimEnv = Annotated[
     str | None,
     typer.Option(
-        help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; atari:ID for an ALE game "
-        "inside SB3's AtariWrapper (e.g. atari:PongNoFrameskip-v4), "
-        "atari-preprocessing:ID inside Gymnasium's AtariPreprocessing; optional for a "
-        "zoo:NAME, .json or rlzoo:DIR victim, which runs on its own env."
+        help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; " + MODULE_HELP + "; "
+        "atari:ID for an ALE game inside SB3's AtariWrapper (e.g. "
+        "atari:PongNoFrameskip-v4), atari-preprocessing:ID inside Gymnasium's "
+        "AtariPreprocessing; optional for a zoo:NAME, .json or rlzoo:DIR victim, which runs "
+        "on its own env (an rlzoo:DIR victim's own env id, e.g. CartPole-v1, means that env "
+        "too, with the folder's wrappers)."
+    ),
+]
+Wrappers = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--wrapper",
+        metavar="MODULE:CLASS",
+        help="A Gymnasium wrapper around the env, MODULE:CLASS or MODULE:CLASS:JSON-KWARGS, "
+        "e.g. minigrid.wrappers:ImgObsWrapper or "
+        '\'gymnasium.wrappers:FilterObservation:{"filter_keys": ["image"]}\'; repeatable, '
+        "applied in the order given (the last outermost). Importing MODULE runs its code, "
+        "as MODULE:ID in --env does: name only modules you trust.",
     ),
 ]
 Horizon = Annotated[

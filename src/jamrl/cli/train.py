@@ -8,8 +8,17 @@ from typing import Annotated
 import typer
 
 from jamrl.atomic import refuse_symlink
-from jamrl.cli.common import UsageError, check_out_prefix, console, err, make_env
+from jamrl.cli.common import (
+    UsageError,
+    check_out_prefix,
+    console,
+    env_source,
+    err,
+    make_env,
+    parse_wrappers,
+)
 from jamrl.cli.options import (
+    MODULE_HELP,
     Algo,
     Noise,
     Steps,
@@ -17,6 +26,7 @@ from jamrl.cli.options import (
     TrainOut,
     TrainSeed,
     TrustPickle,
+    Wrappers,
 )
 from jamrl.cli.progress import progress_bar
 from jamrl.machine import cores
@@ -113,7 +123,9 @@ def train(
 
 def train_adversary(
     *,
-    env: Annotated[str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0.")],
+    env: Annotated[
+        str, typer.Option(help="Gymnasium id, e.g. CartPole-v1 or jamrl/Banana-v0; " + MODULE_HELP)
+    ],
     victim: Annotated[
         str, typer.Option(help="Victim spec: zoo:NAME, PREFIX.json, PATH.zip (SB3) or ALGO:PATH.")
     ],
@@ -137,16 +149,29 @@ def train_adversary(
         Path, typer.Option(help="Path prefix: writes OUT.json, .safetensors, .curve.csv/.png.")
     ],
     workers: Annotated[
-        int, typer.Option(help="Processes playing each generation's episodes.")
-    ] = DEFAULT_WORKERS,
+        int | None,
+        typer.Option(
+            help=f"Processes playing each generation's episodes (default: {DEFAULT_WORKERS}; "
+            "1 with --wrapper, which trains in this process)."
+        ),
+    ] = None,
+    wrapper: Wrappers = None,
     trust_pickle: TrustPickle = False,
 ) -> None:
     """Train a black-box PEPG adversary (PEPG-ASA) that times the jamming of a victim."""
     from jamrl.victims.load import trusted_pickles
 
+    wrappers = parse_wrappers(wrapper)
+    if workers is None:
+        workers = 1 if wrappers else DEFAULT_WORKERS
+    elif wrappers and workers > 1:
+        raise UsageError(
+            f"--wrapper trains in this process: give --workers 1, not {workers} (worker "
+            "processes rebuild the env from its id alone)"
+        )
     with trusted_pickles(trust_pickle):
         _train_adversary(env, victim, noise, budget, generations, population,
-                         episodes_per_eval, reward, seed, out, workers)  # fmt: skip
+                         episodes_per_eval, reward, seed, out, workers, wrappers)  # fmt: skip
 
 
 def _train_adversary(
@@ -161,15 +186,16 @@ def _train_adversary(
     seed: int,
     out: Path,
     workers: int,
+    wrappers: tuple[object, ...] = (),
 ) -> None:
     from jamrl.adversary import AdversaryConfig
     from jamrl.adversary import train_adversary as train
 
     check_out_prefix(out, ENTRY_FILES)
-    make_env(env).close()
+    make_env(env, wrappers).close()
     config = AdversaryConfig(
-        env, victim, noise, budget, generations, population, episodes_per_eval, reward, seed,
-        workers,
+        env_source(env, wrappers), victim, noise, budget, generations, population,
+        episodes_per_eval, reward, seed, workers,
     )  # fmt: skip
     with progress_bar("PEPG", unit="gen") as update:
 

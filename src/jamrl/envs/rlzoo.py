@@ -125,13 +125,7 @@ def read_folder(path: str | Path, trust_pickle: bool = False) -> ZooFolder:
         raise VictimError(f"rl-zoo3 folder {str(root)!r} not found")
     if model is not None and not model.is_file():
         raise VictimError(f"model file {str(model)!r} not found")
-    envs = sorted(d.name for d in root.iterdir() if (d / "config.yml").is_file())
-    if len(envs) != 1:
-        raise VictimError(
-            f"{root} is not an rl-zoo3 experiment folder: it needs one ENV/config.yml "
-            f"subfolder, it has {len(envs)} ({', '.join(envs) or 'none'})"
-        )
-    env_id = envs[0]
+    env_id = folder_env_id(root)
     if model is None:
         for candidate in (root / f"{env_id}.zip", root / "best_model.zip"):
             if candidate.is_file():
@@ -152,6 +146,47 @@ def read_folder(path: str | Path, trust_pickle: bool = False) -> ZooFolder:
     if "env_wrapper" in hyperparams:
         hyperparams["env_wrapper"] = eval_wrappers(hyperparams["env_wrapper"])
     return ZooFolder(root, env_id, model, hyperparams, env_kwargs, trusted)
+
+
+def folder_env_id(path: str | Path) -> str:
+    """The env an experiment folder trained on: the name of its one ``ENV/config.yml``
+    subfolder (``CartPole-v1``, ``PongNoFrameskip-v4``); nothing is read. A ``VictimError``
+    for a folder that has none, or several."""
+    root = Path(path)
+    if not root.is_dir():
+        raise VictimError(f"rl-zoo3 folder {str(root)!r} not found")
+    envs = sorted(d.name for d in root.iterdir() if (d / "config.yml").is_file())
+    if len(envs) != 1:
+        raise VictimError(
+            f"{root} is not an rl-zoo3 experiment folder: it needs one ENV/config.yml "
+            f"subfolder, it has {len(envs)} ({', '.join(envs) or 'none'})"
+        )
+    return envs[0]
+
+
+def own_env(folder_env: str, env: str) -> str:
+    """The env spec ``env`` means for the victim of the folder ``folder_env`` (``rlzoo:DIR``):
+    the folder's own env id (``--env CartPole-v1`` for a folder trained on it) is
+    ``rlzoo:DIR``, its env with its wrappers (Atari's ``AtariWrapper``, ``Monitor``...);
+    any other ``env`` is itself (a different env, which the provenance check refuses).
+
+    Examples:
+        >>> import tempfile
+        >>> root = Path(tempfile.mkdtemp())
+        >>> (root / "PongNoFrameskip-v4").mkdir()
+        >>> _ = (root / "PongNoFrameskip-v4" / "config.yml").write_text("frame_stack: 4")
+        >>> own_env(f"rlzoo:{root}", "PongNoFrameskip-v4") == f"rlzoo:{root}"
+        True
+        >>> own_env(f"rlzoo:{root}", "BreakoutNoFrameskip-v4")
+        'BreakoutNoFrameskip-v4'
+    """
+    if env == folder_env or not folder_env.startswith(PREFIX):
+        return env
+    try:
+        trained_on = folder_env_id(folder_env.removeprefix(PREFIX))
+    except VictimError:
+        return env  # loading the folder says what is wrong with it
+    return folder_env if env == trained_on else env
 
 
 def _env_kwargs(hyperparams: dict[str, Any], args: Any) -> dict[str, Any]:

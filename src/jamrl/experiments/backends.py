@@ -106,9 +106,10 @@ def attack_spec_of(cell: Cell, victim: Any = None) -> AttackSpec | None:
         from jamrl.victims.load import load_victim
 
         rest = {k: v for k, v in cell.params if k != CALIBRATED_RATE}
+        source, env_kwargs = _env_of(cell)
         cal = calibrate_beta(
             victim if victim is not None else load_victim(cell.victim),
-            cell.env,
+            source,
             cell.timing,
             cell.noise,
             rate,
@@ -118,10 +119,18 @@ def attack_spec_of(cell: Cell, victim: Any = None) -> AttackSpec | None:
             seed=CALIBRATION["seed"],
             tol=CALIBRATION["tol"],
             params=rest,
-            env_kwargs=dict(cell.env_kwargs),
+            env_kwargs=env_kwargs,
         )
         _THRESHOLDS[ident] = dict(cal.threshold)
     return cell.attack_spec(_THRESHOLDS[ident])
+
+
+def _env_of(cell: Cell) -> tuple[Any, dict[str, Any] | None]:
+    """The env a cell's episodes play in and ``gym.make``'s keyword arguments beside it: its
+    id and ``env_kwargs``, or with ``wrappers`` a factory that applies them (and holds the
+    keyword arguments: a factory takes none beside it). Workers rebuild it from the cell."""
+    source = cell.env_source()
+    return source, (dict(cell.env_kwargs) if isinstance(source, str) else None)
 
 
 def _worker_init() -> None:
@@ -152,14 +161,15 @@ def run_task(task: Task) -> TaskResult:
         victim = _VICTIMS.get(cell.victim)
         if victim is None:
             victim = _VICTIMS[cell.victim] = load_victim(cell.victim)
+        source, env_kwargs = _env_of(cell)
         result = evaluate(
             victim,
-            cell.env,
+            source,
             attack_spec_of(cell, victim),
             episodes=task.episodes,
             seed=task.seed,
             n_envs=min(task.n_envs, task.episodes),
-            env_kwargs=dict(cell.env_kwargs),
+            env_kwargs=env_kwargs,
         )
     except Exception as exc:  # reported per task; the rest of the grid goes on
         return TaskResult(

@@ -128,14 +128,13 @@ def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> Problems
     """
     import gymnasium as gym
 
-    from jamrl.envs.make import make_env
     from jamrl.errors import VictimError
     from jamrl.victims.base import check_compatible
     from jamrl.victims.load import check_provenance, load_victim
 
     problems = Problems()
     victims: dict[str, Any] = {}
-    envs: dict[tuple[str, tuple[tuple[str, Any], ...]], Any] = {}
+    envs: dict[tuple[str, tuple[tuple[str, Any], ...], tuple[str, ...]], Any] = {}
     try:
         for cell in cells:
             if cell.missing is not None or cell.key in problems:
@@ -151,9 +150,9 @@ def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> Problems
                 if isinstance(victims[cell.victim], VictimError):
                     problems.unreadable.add(cell.victim)
                     raise victims[cell.victim]
-                env_key = (cell.env, cell.env_kwargs)
+                env_key = (cell.env, cell.env_kwargs, cell.wrappers)
                 if env_key not in envs:
-                    envs[env_key] = make_env(cell.env, **dict(cell.env_kwargs))  # atari:, rlzoo:
+                    envs[env_key] = cell.make_env()  # atari:, rlzoo:, and the cell's wrappers
                 victim, env = victims[cell.victim], envs[env_key]
                 check_compatible(victim, env.observation_space, env.action_space)
                 # a rate cell's calibrated threshold comes when it runs: any beta builds it
@@ -357,7 +356,14 @@ def run_grid(
 def with_baselines(grid: Grid) -> Grid:
     """The grid plus a clean cell for every (env, victim, seeds) that lacks one."""
     extra = [
-        make_cell(c.env, c.victim, seed=c.seed, episodes=c.episodes, env_kwargs=dict(c.env_kwargs))
+        make_cell(
+            c.env,
+            c.victim,
+            seed=c.seed,
+            episodes=c.episodes,
+            env_kwargs=dict(c.env_kwargs),
+            wrappers=c.wrappers,
+        )
         for c in grid.cells
         if c.attacked
     ]

@@ -24,12 +24,15 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     n_envs = 5                            # environments stepped together in a cell
     # allow_env_mismatch = true           # run zoo victims off their env, adversaries
     #                                     # against other victims (refused by default)
+    # wrappers = ["minigrid.wrappers:ImgObsWrapper"]  # Gymnasium wrappers around every env,
+    #                                     # MODULE:CLASS[:JSON-KWARGS], the last outermost
 
     [params]                              # more attack parameters (eps, sigma, adversary...)
     eps = 0.3
 
 ``load_grid`` refuses a malformed file with a ``GridError`` naming the field,
-before any work starts.
+before any work starts. ``wrappers`` (``jamrl.envs.wrappers``) are imported then: a
+module's code runs, as an env id ``MODULE:ID`` imports ``MODULE``.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from jamrl.attack import MAX_BUDGET, AttackSpec
+from jamrl.envs.wrappers import WrappedEnvFactory, env_factory, parse_wrapper
 from jamrl.errors import GridError, JamrlError
 from jamrl.evaluation import MAX_EPISODES, MAX_N_ENVS, MAX_SEED
 from jamrl.timing.pepg import adversary_fingerprint
@@ -82,6 +86,7 @@ KEYS = (
     "n_envs",
     "params",
     "allow_env_mismatch",
+    "wrappers",
 )
 
 
@@ -121,6 +126,9 @@ class Cell:
         fingerprint: hashes of the weights the specs point to (part of the key).
         env_kwargs: keyword arguments for ``gym.make`` (part of the key).
         missing: why the cell cannot run (e.g. ``"missing zoo:banana-dqn"``), or None.
+        wrappers: Gymnasium wrappers around the env, ``MODULE:CLASS[:JSON]`` as
+            ``jamrl.envs.wrappers.parse_wrapper`` writes them, the last outermost (part of
+            the key when there are any: a cell without keeps the key it always had).
 
     Examples:
         >>> c = Cell("CartPole-v1", "dqn.zip", "random", "zero", 40, seed=0, episodes=3)
@@ -139,6 +147,7 @@ class Cell:
     fingerprint: tuple[tuple[str, str], ...] = ()
     env_kwargs: Params = ()
     missing: str | None = None
+    wrappers: tuple[str, ...] = ()
 
     def config(self) -> dict[str, Any]:
         """Everything that decides an episode's outcome, besides its seed.
@@ -146,7 +155,7 @@ class Cell:
         A rate-matched cell adds how its beta is calibrated (``CALIBRATION``); a revised
         timing its ``revision`` (``jamrl.timing.base.Timing``).
         """
-        out = {
+        out: dict[str, Any] = {
             "env": self.env,
             "victim": self.victim,
             "timing": self.timing,
@@ -156,6 +165,8 @@ class Cell:
             "env_kwargs": dict(self.env_kwargs),
             "fingerprint": dict(self.fingerprint),
         }
+        if self.wrappers:  # absent otherwise: the keys of unwrapped cells stay as they were
+            out["wrappers"] = list(self.wrappers)
         if self.param(CALIBRATED_RATE) is not None:
             out["calibration"] = dict(CALIBRATION)
         revision = _timing_revision(self.timing)
@@ -179,6 +190,18 @@ class Cell:
 
     def param(self, name: str, default: Any = None) -> Any:
         return dict(self.params).get(name, default)
+
+    def env_source(self) -> str | WrappedEnvFactory:
+        """What a run plays in: the env id (with ``env_kwargs`` beside it), or, with
+        ``wrappers``, a picklable factory that applies them (worker processes rebuild it,
+        importing the wrappers' modules there; ``env_kwargs`` inside)."""
+        if not self.wrappers:
+            return self.env
+        return env_factory(self.env, self.wrappers, dict(self.env_kwargs))
+
+    def make_env(self) -> Any:
+        """The cell's env: ``make_env(env, **env_kwargs)`` inside its ``wrappers``."""
+        return env_factory(self.env, self.wrappers, dict(self.env_kwargs))()
 
     @property
     def rate(self) -> float | None:
@@ -257,14 +280,16 @@ def make_cell(
     seed: int = 0,
     episodes: int = 10,
     env_kwargs: Mapping[str, Any] | None = None,
+    wrappers: Sequence[str] = (),
 ) -> Cell:
     """A cell with its fingerprints filled in and ``missing`` set when a spec is absent.
 
     Only the parameters that the timing or noise takes are kept (so that a
     ``beta`` never splits two random cells apart); a clean cell keeps none.
+    ``wrappers``: ``MODULE:CLASS[:JSON]`` specs, kept as ``parse_wrapper`` writes them.
     """
     return _CellMaker().make(
-        env, victim, timing, noise, budget, params, seed, episodes, env_kwargs
+        env, victim, timing, noise, budget, params, seed, episodes, env_kwargs, wrappers
     )  # fmt: skip
 
 
@@ -275,6 +300,12 @@ class _CellMaker:
     def __init__(self) -> None:
         self._names: dict[tuple[str, str], set[str]] = {}
         self._prints: dict[tuple[str, str], str | None] = {}
+        self._wrappers: dict[str, str] = {}
+
+    def wrapper(self, spec: str) -> str:
+        if spec not in self._wrappers:
+            self._wrappers[spec] = str(parse_wrapper(spec))
+        return self._wrappers[spec]
 
     def names(self, timing: str, noise: str) -> set[str]:
         if (timing, noise) not in self._names:
@@ -298,6 +329,7 @@ class _CellMaker:
         seed: int = 0,
         episodes: int = 10,
         env_kwargs: Mapping[str, Any] | None = None,
+        wrappers: Sequence[str] = (),
     ) -> Cell:
         kept = {} if timing == NO_ATTACK else _accepted(self.names(timing, noise), params or {})
         if timing == NO_ATTACK:
@@ -327,6 +359,7 @@ class _CellMaker:
             tuple(prints),
             tuple(sorted((env_kwargs or {}).items())),
             missing,
+            tuple(self.wrapper(w) for w in wrappers),
         )
 
 
@@ -460,6 +493,7 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             )
     if "adversary" in params:
         params["adversary"] = _adversary(params["adversary"], base)
+    wrappers = [_wrapper(w, i) for i, w in enumerate(_list(data, "wrappers", []))]
     pairs = []
     for i, victim in enumerate(victims):
         if envs:
@@ -480,6 +514,7 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             {**params, "beta": beta, rate_key: rate},
             seed,
             episodes,
+            wrappers=wrappers,
         )
         for (env, victim), seed, timing, noise, budget, beta, rate in itertools.product(
             pairs, seeds, timings, noises, budgets, betas, rates
@@ -528,7 +563,7 @@ def _list(data: Mapping[str, Any], key: str, default: list[Any] | None) -> list[
     value = data[key]
     if not isinstance(value, list):
         raise GridError(f"{key}: must be a list, got {type(value).__name__} {value!r}")
-    if not value and key != "envs":
+    if not value and key not in ("envs", "wrappers"):
         raise GridError(f"{key}: must not be empty")
     return value
 
@@ -594,13 +629,27 @@ def _env(value: Any, i: int, base: Path) -> str:
         if not folder.is_dir():
             raise GridError(f"envs[{i}]: rl-zoo3 folder {str(folder)!r} not found")
         return f"rlzoo:{folder}"
-    if not known_env(env_id):
+    try:
+        known = known_env(env_id)  # MODULE:ID imports MODULE (its code runs)
+    except JamrlError as exc:
+        raise GridError(f"envs[{i}]: {exc}") from exc
+    if not known:
         short = ", ".join(SCENARIO_ENVS)
         raise GridError(
-            f"envs[{i}]: unknown environment {value!r}; use a Gymnasium id, atari:ID, "
-            f"rlzoo:DIR or {short}"
+            f"envs[{i}]: unknown environment {value!r}; use a Gymnasium id, MODULE:ID (an "
+            f"env the module registers), atari:ID, rlzoo:DIR or {short}"
         )
     return env_id
+
+
+def _wrapper(value: Any, i: int) -> str:
+    """A wrapper spec, ``MODULE:CLASS[:JSON-KWARGS]``, imported and checked now."""
+    where = f"wrappers[{i}]"
+    spec = _str(value, where)
+    try:
+        return str(parse_wrapper(spec))
+    except JamrlError as exc:
+        raise GridError(f"{where}: {exc}") from exc
 
 
 def _resolve(path: Path, base: Path) -> Path:
