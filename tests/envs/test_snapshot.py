@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import gymnasium as gym
@@ -10,6 +11,7 @@ import pytest
 
 import jamrl  # noqa: F401  (registers the scenarios)
 from jamrl.envs.snapshot import (
+    VERIFY_STEPS,
     SnapshotError,
     check_snapshotable,
     restore_env,
@@ -54,11 +56,127 @@ def test_cartpole_the_demos_env_has_an_adapter() -> None:
         assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
 
 
-def test_an_env_without_snapshots_is_named() -> None:
-    env = gym.make("MountainCar-v0")
-    with pytest.raises(SnapshotError, match=r"MountainCarEnv in 'MountainCar-v0'") as e:
+def test_an_env_whose_deep_copy_fails_is_named() -> None:
+    pytest.importorskip("Box2D")
+    env = gym.make("LunarLander-v3")  # its Box2D world cannot be deep-copied
+    with pytest.raises(SnapshotError, match=r"LunarLander in 'LunarLander-v3'") as e:
         check_snapshotable(env)
-    assert "snapshot()/restore()" in str(e.value) and isinstance(e.value, JamrlError)
+    assert "has no snapshot()/restore() and a deep copy of it fails (TypeError" in str(e.value)
+    assert "docs/oracle-any-env.md" in str(e.value) and isinstance(e.value, JamrlError)
+    assert len(str(e.value).splitlines()) == 1
+
+
+CALLS: Counter[tuple[int, str]] = Counter()
+"""Each env's resets and steps, by id: outside the envs, which a restore puts back."""
+
+
+class GlobalNoise(gym.Env[np.ndarray, int]):
+    """A random walk that draws its steps from numpy's global RNG: no deep copy holds it."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float64)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self) -> None:
+        self.x = np.zeros(1)
+
+    @property
+    def resets(self) -> int:
+        return CALLS[id(self), "reset"]
+
+    @property
+    def steps(self) -> int:
+        return CALLS[id(self), "step"]
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        CALLS[id(self), "reset"] += 1
+        self.x = np.zeros(1)
+        return self.x.copy(), {}
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        CALLS[id(self), "step"] += 1
+        self.x += action + np.random.normal()  # the global generator, outside the env
+        return self.x.copy(), float(self.x[0]), False, False, {}
+
+
+class Seeded(GlobalNoise):
+    """The same walk on the env's own ``np_random``: it replays."""
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        CALLS[id(self), "step"] += 1
+        self.x += action + self.np_random.normal()
+        return self.x.copy(), float(self.x[0]), False, False, {}
+
+
+def test_an_env_drawing_from_a_global_rng_is_refused_with_what_differed() -> None:
+    env = GlobalNoise()
+    with pytest.raises(SnapshotError) as e:
+        check_snapshotable(env)
+    assert str(e.value).startswith("the oracle timing simulates ahead on the victim's env")
+    assert "GlobalNoise in GlobalNoise has no snapshot()/restore() and does not replay " in (
+        str(e.value)
+    )
+    assert "step 1's observation differed" in str(e.value)
+    steps = env.steps
+    with pytest.raises(SnapshotError, match="step 1's observation differed"):
+        snapshot_env(env)  # the verdict is kept: not checked again
+    assert env.steps == steps == 2 * VERIFY_STEPS
+
+
+def test_a_replaying_env_is_checked_once_and_put_back_as_it_was() -> None:
+    env, twin = Seeded(), Seeded()
+    for e in (env, twin):
+        e.reset(seed=5)
+        e.step(1)
+    check_snapshotable(env)
+    assert (env.resets, env.steps) == (2, 1 + 2 * VERIFY_STEPS)  # its check: a reset, replays
+    snapshot_env(env)
+    check_snapshotable(env)
+    assert (env.resets, env.steps) == (2, 1 + 2 * VERIFY_STEPS)  # once per env
+    mine, theirs = _replay(env, np.ones(5)), _replay(twin, np.ones(5))
+    assert [(o.tolist(), *r) for o, *r in mine] == [(o.tolist(), *r) for o, *r in theirs]
+    assert env.np_random_seed == 5
+
+
+def test_the_generic_saver_replays_highway_bit_for_bit() -> None:
+    pytest.importorskip("highway_env")
+    import highway_env  # noqa: F401  (registers highway-v0)
+
+    config = {"vehicles_count": 5, "duration": 20, "simulation_frequency": 5}
+    env = gym.make("highway-v0", config=config)  # no snapshot()/restore() of its own
+    env.reset(seed=1)
+    actions = np.random.default_rng(0).integers(0, 5, 6)
+    _replay(env, actions[:2])
+    snap = snapshot_env(env)
+    assert "road" in snap.layers[-1]  # the base env's attributes, deep-copied
+    first = _replay(env, actions)
+    env.reset(seed=2)  # elsewhere entirely
+    for _ in range(2):  # a snapshot can be restored more than once
+        restore_env(env, snap)
+        again = _replay(env, actions)
+        assert len(again) == len(first) == len(actions)
+        for a, b in zip(first, again, strict=True):
+            assert a[0].tobytes() == b[0].tobytes() and a[1:] == b[1:]
+
+
+def test_jamrls_scenarios_and_cartpole_are_never_deep_copied(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import jamrl.envs.snapshot as snapshot
+
+    def refuse(*args: object) -> None:
+        raise AssertionError("deep-copied")
+
+    monkeypatch.setattr(snapshot, "_copy_out", refuse)
+    monkeypatch.setattr(snapshot, "_copy_in", refuse)
+    for env_id in ("jamrl/Banana-v0", "jamrl/DonkeyDiscrete-v0", "jamrl/Reacher-v0",
+                   "CartPole-v1"):  # fmt: skip
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        check_snapshotable(env)
+        restore_env(env, snapshot_env(env))
 
 
 def test_an_unknown_wrapper_is_named() -> None:

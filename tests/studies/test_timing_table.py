@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import json
+import threading
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 import jamrl
 from jamrl.errors import GridError
@@ -15,6 +20,7 @@ from jamrl.studies.timing_table import (
     ORACLE_SKIPPED,
     TableJob,
     TablePoint,
+    episode_cap,
     left_out,
     lin_column,
     lin_shares,
@@ -199,3 +205,64 @@ def test_cells_a_continuous_victim_cannot_take_are_not_run_and_say_why(
     text = (tmp_path / "t.md").read_text()
     assert "not run (n/a: timing 'wma' reads per-action preferences" in text
     assert "| zero | " in text and "not finished yet" not in text
+
+
+class LockedCartPole(CartPoleEnv):
+    """CartPole holding a lock: no snapshot()/restore() of its own, and no deep copy."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.lock = threading.Lock()
+
+
+LOCKED = "jamrl-test/LockedCartPole-v0"
+
+
+def test_the_oracle_on_an_env_it_cannot_save_is_left_out_before_any_work(
+    tmp_path: Path, dqn_cartpole: tuple[object, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import jamrl.studies.timing_table as timing_table
+
+    if LOCKED not in gym.registry:
+        gym.register(LOCKED, LockedCartPole, max_episode_steps=40)
+    given: list[str] = []
+
+    def run_cells(out: Path, name: str, cells: list[Any], *args: Any) -> Any:
+        given.extend(c.timing for c in cells)
+        return real(out, name, cells, *args)
+
+    real = timing_table.run_cells
+    monkeypatch.setattr(timing_table, "run_cells", run_cells)
+    job = TableJob(str(dqn_cartpole[1]), LOCKED, episodes=2, oracle_episodes=1,
+                   noises=("zero",), lin_rates=(0.05,), n_envs=2)  # fmt: skip
+    result = run_table(job, tmp_path / "s", tmp_path / "t.md", backend="serial")
+    assert "oracle" not in given and given[0] == "never"  # never handed to the engine
+    assert not result.failures  # so nothing failed
+    oracle_c = job.columns()[3]
+    why = result.not_run[f"zero|{oracle_c}"]
+    assert why.startswith("n/a: the oracle timing simulates ahead on the victim's environment")
+    assert "LockedCartPole in 'jamrl-test/LockedCartPole-v0' has no snapshot()/restore()" in why
+    assert "a deep copy of it fails (TypeError: cannot pickle '_thread.lock' object)" in why
+    assert {p.column for p in result.points} == set(job.columns()) - {oracle_c}
+    zero = next(x for x in (tmp_path / "t.md").read_text().splitlines() if x.startswith("| zero"))
+    assert f"not run ({why})" in zero and "not finished yet" not in zero
+
+
+def test_a_horizon_sets_every_cells_step_limit_and_t(
+    tmp_path: Path, dqn_cartpole: tuple[object, Path]
+) -> None:
+    if "jamrl-test/CartPoleNoCap-v0" not in gym.registry:
+        gym.register("jamrl-test/CartPoleNoCap-v0", "gymnasium.envs.classic_control:CartPoleEnv")
+    job = TableJob(str(dqn_cartpole[1]), "jamrl-test/CartPoleNoCap-v0", episodes=2,
+                   oracle_episodes=1, rate=0.1, noises=("zero",), lin_rates=(0.1,), n_envs=2,
+                   horizon=30)  # fmt: skip
+    assert all(c.cell.env_kwargs == (("max_episode_steps", 30),) for c in plan(job, 30, 20.0))
+    result = run_table(job, tmp_path / "s", tmp_path / "t.md", backend="serial")
+    assert not result.failures and result.clean.steps <= 2 * 30
+    data = json.loads((tmp_path / "t.json").read_text())
+    assert data["job"]["horizon"] == 30
+    assert episode_cap(job.env, 30) == episode_cap("CartPole-v1", 30) == 30  # T, for every H
+    assert all(max(p.returns) <= 30 for p in result.points)  # CartPole: 1 a step, capped at T
+    with pytest.raises(GridError, match="an atari: game counts in emulator frames"):
+        run_table(replace(job, env="atari:PongNoFrameskip-v4"), tmp_path / "a", tmp_path / "a.md")
+    assert not (tmp_path / "a").exists()

@@ -17,6 +17,7 @@ from jamrl.errors import JamrlError
 from jamrl.evaluation import evaluate
 from jamrl.timing import TIMINGS, Oracle, Timing, make_timing
 from jamrl.timing.oracle import should_jam
+from jamrl.victims.adapt import as_victim
 from jamrl.victims.load import load_victim
 from jamrl.victims.torch_modules import TorchVictim
 
@@ -227,16 +228,30 @@ def test_the_oracle_attacks_within_its_budget_and_does_damage() -> None:
     assert r.mean_return <= clean.mean_return
 
 
-def test_an_env_without_snapshots_is_a_clear_error() -> None:
-    env = gym.make("MountainCar-v0")
-    net = torch.nn.Linear(2, 3)
+def test_an_env_it_cannot_save_is_a_clear_error() -> None:
+    pytest.importorskip("Box2D")
+    env = gym.make("LunarLander-v3")  # no snapshot()/restore(), and no deep copy of Box2D's
+    net = torch.nn.Linear(8, 4)
     v = TorchVictim(net, "q", env.observation_space, env.action_space)
     with pytest.raises(SnapshotError) as e:
         TimedAttack(env, v, "oracle", budget=3)
-    assert "snapshot()/restore()" in str(e.value) and "MountainCar-v0" in str(e.value)
+    assert "snapshot()/restore()" in str(e.value) and "LunarLander-v3" in str(e.value)
     assert isinstance(e.value, JamrlError)
-    with pytest.raises(SnapshotError, match="MountainCar"):
-        evaluate(v, "MountainCar-v0", AttackSpec("oracle", "zero", 3), 1)
+    with pytest.raises(SnapshotError, match="LunarLander"):
+        evaluate(v, "LunarLander-v3", AttackSpec("oracle", "zero", 3), 1)
+
+
+def test_an_env_that_replays_from_a_deep_copy_runs_the_oracle() -> None:
+    env = gym.make("Pendulum-v1")  # no snapshot()/restore() of its own
+    torch.manual_seed(0)
+    v = as_victim(torch.nn.Linear(3, 1), observation_space=env.observation_space,
+                  action_space=env.action_space)  # fmt: skip
+    spec = AttackSpec("oracle", "zero", 3, lookahead=5, episode_plans=0)
+    kwargs = {"max_episode_steps": 40}
+    first = evaluate(v, "Pendulum-v1", spec, 2, env_kwargs=kwargs)
+    again = evaluate(v, "Pendulum-v1", spec, 2, env_kwargs=kwargs)
+    assert first.attacks.max() <= 3 and first.attacks.sum() > 0
+    assert list(first.returns) == list(again.returns)  # restored exactly: deterministic
 
 
 def test_envs_in_other_processes_are_refused() -> None:

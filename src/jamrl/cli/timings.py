@@ -17,7 +17,7 @@ from jamrl.cli.experiments import (
     grid_progress,
     resumable,
 )
-from jamrl.cli.options import NEnvs, TrustPickle
+from jamrl.cli.options import Horizon, NEnvs, TrustPickle
 from jamrl.cli.progress import progress_bar
 
 DEFAULT_NOISES = ("zero", "gaussian", "fgsm")
@@ -55,6 +55,7 @@ def timings(
         ),
     ] = False,
     n_envs: NEnvs = 4,
+    horizon: Horizon = None,
     out: Annotated[
         Path, typer.Option(help="Experiment folder for the results store; a rerun resumes.")
     ] = Path("timings"),
@@ -73,12 +74,14 @@ def timings(
     Random (H = R x T), lin and wma (R of every episode), the oracle (H = R x the clean
     mean length) and always-attack, each paired by seed with the clean episodes (95%
     intervals); and Lin's damage at 5%, 10%, 25% as a share of always's (Lin et al. 2017).
+    The oracle needs an env it can save and restore: on one it cannot, its cells say why
+    and the rest runs. --horizon T makes every cell's env with max_episode_steps=T.
     """
     from jamrl.victims.load import trusted_pickles
 
     with trusted_pickles(trust_pickle):
         _timings(victim, env, rate, noise, episodes, oracle_episodes, oracle_fgsm, n_envs,
-                 out, table, backend, workers)  # fmt: skip
+                 horizon, out, table, backend, workers)  # fmt: skip
 
 
 def _timings(
@@ -90,6 +93,7 @@ def _timings(
     oracle_episodes: int,
     oracle_fgsm: bool,
     n_envs: int,
+    horizon: int | None,
     out: Path,
     table: Path | None,
     backend: str,
@@ -108,6 +112,8 @@ def _timings(
             raise UsageError(f"unknown noise {name!r}; choose one of: {', '.join(NOISES)}")
     check_threshold(rate=rate, names=FLAG_NAMES)  # the library's rule, in flag names
     check_run(episodes, 0, n_envs, what="--")
+    if horizon is not None and horizon < 1:
+        raise UsageError(f"--horizon must be >= 1 step, got {horizon}")
     if not 0 <= oracle_episodes <= episodes:
         raise UsageError(
             f"--oracle-episodes must be in [0, --episodes = {episodes}], got {oracle_episodes}"
@@ -123,10 +129,11 @@ def _timings(
         noises if oracle_fgsm else tuple(n for n in noises if not NOISES[n].needs_gradient)
     )
     job = TableJob(victim, env, episodes, oracle_episodes, rate, noises=noises,
-                   oracle_noises=oracle_noises, n_envs=n_envs)  # fmt: skip
+                   oracle_noises=oracle_noises, n_envs=n_envs, horizon=horizon)  # fmt: skip
     command = f"jamrl timings --victim {victim} --env {env} --rate {rate:g} " + (
         f"--episodes {episodes} --oracle-episodes {oracle_episodes} --n-envs {n_envs} "
-        f"--out {out} --table {md}"
+        + ("" if horizon is None else f"--horizon {horizon} ")
+        + f"--out {out} --table {md}"
     )
     with resumable(out), progress_bar(f"timings {victim}") as update:
         result = run_table(job, out, md, workers, backend, grid_progress(update), command)
@@ -135,4 +142,8 @@ def _timings(
     console = Console(markup=False, emoji=False)
     for name, path in result.files.items():
         console.print(f"{name}: {path}")
+    oracle = job.columns()[3]
+    for why in dict.fromkeys(w for k, w in result.not_run.items() if k.endswith(f"|{oracle}")):
+        if why.startswith("n/a: "):  # the env, not the options, left it out: say so
+            console.print(f"oracle: n/a — {why.removeprefix('n/a: ')}", soft_wrap=True)
     exit_if_failed(result.failures)

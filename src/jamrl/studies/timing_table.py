@@ -7,7 +7,9 @@ Columns, for each noise (rows), all on the same seeds ``seed .. seed + episodes 
 * ``lin`` and ``wma`` holding ``rate`` of every episode (their ``rate`` parameter);
 * the ``oracle`` with H = round(rate x the clean episodes' mean length), on the first
   ``oracle_episodes`` seeds (it simulates ahead of every step, so it is costly; FGSM's
-  lookahead is left out by default);
+  lookahead is left out by default). It needs an env it can save and restore
+  (``jamrl.envs.snapshot``): on one it cannot, its cells are left out before any work,
+  with the reason in the table;
 * ``always``: every frame.
 
 A second table tests Lin et al. (2017)'s claim that their strategically-timed attack
@@ -22,6 +24,10 @@ Every cell runs through the grid engine into one ``results.sqlite``
 episodes carry their build's provenance, and the workers run cells side by side (the
 oracle's first: ``engine.cost``). The clean cell runs first, since the oracle's budget
 depends on its episodes' length.
+
+``TableJob.horizon`` sets T: every cell's env is made with ``max_episode_steps=T``
+(``gym.make``'s, in place of the spec's step limit; part of the cells' keys), for an env
+with no step limit of its own or to shorten its episodes.
 """
 
 from __future__ import annotations
@@ -67,6 +73,13 @@ class TableJob:
     oracle_noises: tuple[str, ...] = ("zero", "gaussian")
     n_envs: int = 4
     seed: int = 0
+    horizon: int | None = None
+    """T in agent steps: every episode stops there (None: the env's own step limit)."""
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The cells' ``gym.make`` keyword arguments: the step limit ``horizon`` sets."""
+        return {} if self.horizon is None else {"max_episode_steps": self.horizon}
 
     @property
     def pct(self) -> str:
@@ -79,7 +92,8 @@ class TableJob:
                 f"oracle, H = {p} of an episode", "always"]  # fmt: skip
 
     def clean_cell(self) -> Cell:
-        return make_cell(self.env, self.victim, seed=self.seed, episodes=self.episodes)
+        return make_cell(self.env, self.victim, seed=self.seed, episodes=self.episodes,
+                         env_kwargs=self.env_kwargs)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -131,7 +145,8 @@ def plan(job: TableJob, horizon: int, game: float) -> list[TableCell]:
             if (noise, column) in skipped:
                 continue
             n = min(job.oracle_episodes, job.episodes) if timing == "oracle" else job.episodes
-            cell = make_cell(job.env, job.victim, timing, noise, budget, params, job.seed, n)
+            cell = make_cell(job.env, job.victim, timing, noise, budget, params, job.seed, n,
+                             job.env_kwargs)  # fmt: skip
             out.append(TableCell(noise, column, cell))
     return out
 
@@ -315,17 +330,58 @@ def plot(points: Sequence[TablePoint], job: TableJob, path: Path, title: str) ->
     return path
 
 
-def episode_cap(env: str) -> int:
-    """T: the env's step cap in agent steps (``envs.horizon.env_horizon``), as a GridError."""
-    from jamrl.envs.horizon import env_horizon
+HORIZON_PREFIXES = ("atari:", "atari-preprocessing:", "rlzoo:")
+"""Env specs whose step limit a ``horizon`` cannot set through ``max_episode_steps``: an
+ALE game's counts emulator frames below the frame skip, an rl-zoo3 folder's env takes
+its keyword arguments from the folder."""
 
+
+def episode_cap(env: str, horizon: int | None = None) -> int:
+    """T: ``horizon``, else the env's step cap in agent steps
+    (``envs.horizon.env_horizon``), as a GridError."""
+    from jamrl.envs.horizon import check_horizon, env_horizon
+
+    if horizon is not None:
+        if env.startswith(HORIZON_PREFIXES):
+            raise GridError(
+                f"a horizon for {env}: the table sets it as gym.make's max_episode_steps, "
+                "which an atari: game counts in emulator frames and an rlzoo: env takes from "
+                "its folder; run it without one (its own step limit)"
+            )
+        try:
+            return check_horizon(horizon)
+        except JamrlError as exc:
+            raise GridError(str(exc)) from exc
     try:
         return env_horizon(env)
     except JamrlError as exc:
         raise GridError(
             f"{env} has no step limit (max_episode_steps): the table needs T for random's H "
-            "and the timings' pace; register it with one, or wrap it in a TimeLimit"
+            "and the timings' pace; give it a horizon (--horizon N), register it with one, "
+            "or wrap it in a TimeLimit"
         ) from exc
+
+
+def oracle_problem(job: TableJob) -> str | None:
+    """Why the oracle cannot run on the job's env (``jamrl.envs.snapshot``), or None.
+
+    The env is made as the cells make it and as the victim plays in it (its victim-side
+    wrappers split off, ``victims.prepare.sensor_factory``), and checked once: a base env
+    without ``snapshot()``/``restore()`` is stepped a few times to see that it replays from
+    a deep copy.
+    """
+    from jamrl.envs.make import make_env
+    from jamrl.envs.snapshot import SnapshotError, check_snapshotable
+    from jamrl.victims.prepare import sensor_factory
+
+    env = sensor_factory(lambda: make_env(job.env, **job.env_kwargs))()
+    try:
+        check_snapshotable(env)
+    except SnapshotError as exc:
+        return str(exc)
+    finally:
+        env.close()
+    return None
 
 
 @dataclass
@@ -364,13 +420,22 @@ def run_table(
     clean = job.clean_cell()
     if clean.missing is not None:
         raise GridError(f"{job.victim}: {clean.missing}")
-    horizon = episode_cap(job.env)  # an env with no step cap fails here, before any work
+    horizon = episode_cap(job.env, job.horizon)  # no step cap: fails here, before any work
     # every cell is checked before any work; the oracle's budget is provisional here (its
     # building does not depend on it). A cell the victim cannot take is left out, with why.
-    problems = check_cells([clean, *(c.cell for c in plan(job, horizon, horizon))])
+    provisional = plan(job, horizon, horizon)
+    problems = check_cells([clean, *(c.cell for c in provisional)])
     if clean.key in problems:
         raise GridError(f"{job.victim} on {job.env}: {problems[clean.key]}")
     not_run = left_out(job)
+    # by (noise, column): the oracle's cells change key once its budget is known
+    problem_at = {(c.noise, c.column): problems[c.cell.key] for c in provisional
+                  if c.cell.key in problems}  # fmt: skip
+    oracles = [c for c in provisional if c.cell.timing == "oracle" and c.cell.key not in problems]
+    why_not = oracle_problem(job) if oracles else None
+    if why_not is not None:  # an env it cannot save and restore: said now, not after the rest
+        for c in oracles:
+            problem_at[(c.noise, c.column)] = why_not
     summary = run_cells(
         out, GRID_NAMES[0], [clean], job.n_envs,
         Runner(backend, workers, progress=_phase(progress, "clean cells")),
@@ -380,7 +445,7 @@ def run_table(
     clean_stats = read_store(summary, lambda store: store.stats(clean))
     cells = []
     for c in plan(job, horizon, clean_stats.steps / max(clean_stats.n, 1)):
-        why = problems.get(c.cell.key)
+        why = problem_at.get((c.noise, c.column))
         if why is None:
             cells.append(c)
         else:
