@@ -15,13 +15,24 @@ theme:
     - navigation.top
     - content.code.copy
 
+not_in_nav: |
+  /results/detection/findings.md
+  /results/detection/detectors.md
+
 nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Using jamrl:
       - Victims: victims.md
-      - "Victims from other frameworks": frameworks.md
+      - "Victims from other frameworks":
+          - Overview: frameworks.md
+          - "Stable-Baselines3 and rl-zoo3": frameworks/sb3.md
+          - CleanRL: frameworks/cleanrl.md
+          - Tianshou: frameworks/tianshou.md
+          - "ONNX and Unity ML-Agents": frameworks/onnx.md
       - "Environments you already have": envs.md
+      - "Third-party envs and wrappers from the CLI": envs-cli.md
+      - "The oracle on any env": oracle-any-env.md
       - Scenarios: scenarios.md
       - The zoo: zoo.md
       - How the timings are read: timings.md
@@ -38,6 +49,7 @@ nav:
       - Oracle bound: results/oracle.md
       - Defence report: results/defense.md
       - "Timing table: Pong": results/pong.md
+      - "Detection study": results/detection/detection.md
   - Engineering:
       - Reliability: reliability.md
       - Speed: speed.md

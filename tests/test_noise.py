@@ -29,7 +29,7 @@ VECTOR = gym.spaces.Box(
     np.array([1.0, 2.0, 3.0, 10.0, 6.0, 0.5], np.float32),
     dtype=np.float32,
 )
-IMAGE = gym.spaces.Box(0, 255, (8, 6, 3), np.uint8)
+IMAGE = gym.spaces.Box(0, 255, (16, 18, 3), np.uint8)  # pixels: both sides >= 16
 SPACES = {"vector": VECTOR, "image": IMAGE}
 
 
@@ -527,13 +527,13 @@ def test_pgd_and_mad_read_the_victim_through_its_processing_as_fgsm(attack_at):
     from jamrl.victims.processed import ProcessedVictim
     from jamrl.victims.processing import FrameStack, Processing, Transpose
 
-    sensor = gym.spaces.Box(0, 255, (6, 5, 1), np.uint8)
+    sensor = gym.spaces.Box(0, 255, (16, 17, 1), np.uint8)
     proc = Processing([FrameStack(2), Transpose()], sensor)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(60, 3))
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(2 * 16 * 17, 3))
     inner = TorchVictim(net, "q", proc.observation_space, gym.spaces.Discrete(3))
     victim = ProcessedVictim(inner, proc)
-    frames = np.random.default_rng(0).integers(50, 200, (3, 2, 6, 5, 1), dtype=np.uint8)
+    frames = np.random.default_rng(0).integers(50, 200, (3, 2, 16, 17, 1), dtype=np.uint8)
 
     def run(noise):
         att = Attacker(victim, Always(), noise, sensor, horizon=10, n_envs=2, attack_at=attack_at)
@@ -653,6 +653,7 @@ def test_box_span_is_the_widest_entry_in_eps_units() -> None:
 
     assert box_span(VECTOR) == 20.0  # the [-10, 10] entry
     assert box_span(IMAGE) == 1.0  # 255 pixel values: eps 1 on the [0, 1] scale
+    assert box_span(MINIGRID) == 255.0  # a grid of indices: in its own units
     assert box_span(gym.spaces.Box(-np.inf, np.inf, (2,))) == FLOAT32_MAX
     assert box_span(gym.make("CartPole-v1").observation_space) == FLOAT32_MAX
     assert box_span(gym.spaces.Box(0, 0, (0,))) == 0.0
@@ -715,3 +716,131 @@ def test_to_space_is_np_clip_against_the_bounds_then_rint_then_cast(space, dtype
         want = want.astype(space.dtype)
         got = to_space(x.copy(), space)
         assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+# --- eps's units: pixels only on images; jamrl's own spaces as before ------------------------
+
+
+def _old_scale(space: gym.spaces.Box) -> float:
+    """The unit rule before MiniGrid: 255 on any uint8 Box, else 1 (the committed results')."""
+    return 255.0 if space.dtype == np.uint8 else 1.0
+
+
+def _pinned_spaces() -> dict[str, gym.spaces.Box]:
+    """Every space jamrl's committed results jam: its scenarios', Atari frames and stacks,
+    and each zoo victim's sensor and policy spaces (its manifest's ``arch`` and ``processing``)."""
+    import json
+    from importlib import resources
+
+    from jamrl.envs import register_scenarios
+    from jamrl.victims.load import _observation_space
+    from jamrl.victims.processing import from_json
+
+    register_scenarios()
+    out: dict[str, gym.spaces.Box] = {}
+    for env_id in ("jamrl/Banana-v0", "jamrl/Reacher-v0", "jamrl/Donkey-v0"):
+        env = gym.make(env_id)
+        out[env_id] = env.observation_space  # type: ignore[assignment]
+        env.close()
+    for shape in ((84, 84), (84, 84, 1), (84, 84, 4), (4, 84, 84), (1, 84, 84), (80, 80, 3)):
+        out[f"frames{shape}"] = gym.spaces.Box(0, 255, shape, np.uint8)
+    for path in sorted(resources.files("jamrl.zoo").iterdir(), key=lambda p: p.name):
+        if not path.name.endswith(".json"):
+            continue
+        manifest = json.loads(path.read_text())
+        arch = manifest.get("arch")
+        if isinstance(arch, dict) and "obs_shape" in arch:
+            out[path.name] = _observation_space(arch)
+        if manifest.get("processing") is not None:
+            proc = from_json(manifest["processing"])
+            out[f"{path.name}:sensor"] = proc.sensor_space
+            out[f"{path.name}:policy"] = proc.policy_space
+    return out
+
+
+def test_the_units_on_jamrls_own_spaces_are_as_before_byte_for_byte(linear_victim, monkeypatch):
+    import jamrl.noise as noise_module
+    from jamrl.noise import box_span, eps_scale, noise_units
+
+    spaces = _pinned_spaces()
+    shapes = {tuple(s.shape) for s in spaces.values()}
+    assert {(37,), (33,), (80, 80, 3), (4, 84, 84), (84, 84, 1)} <= shapes  # the zoo's, found
+    for name, space in spaces.items():
+        assert eps_scale(space) == _old_scale(space), name
+        assert noise_units(space) == ("pixel" if space.dtype == np.uint8 else "observation")
+    noises = [make_noise(n, eps=e) for n in ("fgsm", "pgd", "mad", "uniform") for e in (0.3, 0.01)]
+    for name, space in spaces.items():
+        if len(space.shape) != 1 and space.dtype != np.uint8:
+            continue
+        victim = victim_for(space, linear_victim)
+        if space.dtype == np.uint8:
+            obs = sample(space, 2, 0)
+        else:  # an unbounded entry samples nothing: readings drawn within +-5 of 0
+            low, high = np.maximum(space.low, -5), np.minimum(space.high, 5)
+            obs = sample(gym.spaces.Box(low, high, dtype=space.dtype), 2, 0)
+        new = [z(obs, space, np.random.default_rng(1), victim) for z in noises]
+        limits = box_span(space)
+        with monkeypatch.context() as m:
+            m.setattr(noise_module, "_scale", _old_scale)
+            old = [z(obs, space, np.random.default_rng(1), victim) for z in noises]
+            assert box_span(space) == limits
+        for z, a, b in zip(noises, new, old, strict=True):
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), (name, z)
+
+
+MINIGRID = gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)  # ImgObsWrapper: indices 0-10, not pixels
+
+
+@pytest.mark.parametrize(
+    ("shape", "pixels"),
+    [
+        ((7, 7, 3), False),  # MiniGrid's symbolic view
+        ((5, 5, 3), False),
+        ((15, 15, 3), False),
+        ((16, 16, 3), True),
+        ((84, 84), True),
+        ((8, 84), False),
+        ((4, 84, 84), True),
+        ((84, 84, 12), True),  # 4 stacked RGB frames
+        ((84, 84, 100), False),  # more "channels" than either side: not an image
+        ((37,), False),
+        ((2, 84, 84, 3), False),
+    ],
+)
+def test_a_uint8_box_is_pixels_only_when_image_shaped(shape, pixels) -> None:
+    from jamrl.noise import eps_scale, noise_units
+    from jamrl.spaces import is_pixel_image
+
+    space = gym.spaces.Box(0, 255, shape, np.uint8)
+    assert is_pixel_image(space) is pixels
+    assert eps_scale(space) == (255.0 if pixels else 1.0)
+    assert noise_units(space) == ("pixel" if pixels else "observation")
+    assert not is_pixel_image(gym.spaces.Box(0, 1, shape, np.float32))
+
+
+@pytest.mark.parametrize("name", ["fgsm", "pgd", "mad", "uniform"])
+def test_on_a_uint8_grid_eps_is_in_the_grids_own_units(name, linear_victim) -> None:
+    victim = victim_for(MINIGRID, linear_victim)
+    obs = np.random.default_rng(0).integers(1, 10, (3, *MINIGRID.shape)).astype(np.uint8)
+    out = make_noise(name, eps=1.0)(obs, MINIGRID, np.random.default_rng(0), victim)
+    delta = np.abs(out.astype(int) - obs.astype(int))
+    assert out.dtype == np.uint8 and delta.max() == 1  # one index, not 255 levels
+    if name == "fgsm":
+        assert delta.min() == 1  # every entry stepped by one unit
+
+
+@pytest.mark.parametrize("name", ["fgsm", "pgd", "mad", "uniform"])
+def test_an_eps_that_rounds_to_nothing_on_an_integer_box_is_refused(name, linear_victim):
+    from jamrl.noise import check_noise_fits
+
+    with pytest.raises(JamrlError, match=r"eps 0.3 rounds to no change .*give eps >= 1$"):
+        check_noise_fits(name, {}, MINIGRID)  # the default eps, before a run
+    victim = victim_for(MINIGRID, linear_victim)
+    obs = np.zeros((1, *MINIGRID.shape), np.uint8)
+    with pytest.raises(JamrlError, match="rounds to no change"):  # a Dict key: as it is jammed
+        make_noise(name)(obs, MINIGRID, np.random.default_rng(0), victim)
+    flat = gym.spaces.Box(0, 255, (150,), np.int64)  # a flattened Dict mixes its keys' units
+    check_noise_fits(name, {}, flat)
+    check_noise_fits(name, {"eps": 0.002}, IMAGE)  # 0.51 of a pixel level: it moves
+    with pytest.raises(JamrlError, match=r"\[0, 1\]-scaled pixels"):
+        check_noise_fits(name, {"eps": 0.001}, IMAGE)

@@ -17,7 +17,13 @@ space with its dtype and shape:
 * ``shuffle`` — Algorithm 1, step 11: the observation's entries permuted.
 * ``uniform`` — bounded random noise, ``U(-eps, eps)`` per entry.
 
-For uint8 images eps is in units of the [0, 1]-scaled pixel (0.3 -> 76.5).
+eps (and alpha) are in the units of the observation they jam (``eps_scale``,
+``noise_units``): on pixels (``jamrl.spaces.is_pixel_image``: a uint8 Box shaped like
+an image, 2-D or with channels first or last, both sides >= 16) one unit is the
+[0, 1]-scaled pixel, 255 levels (0.3 -> 76.5); on any other Box, a float vector or a
+uint8 grid of indices (MiniGrid's 7x7x3), one unit is one unit of the observation
+itself. An integer observation is rounded after the jam, so an eps under half its
+unit (0.3 on MiniGrid's grid) would change nothing: it is refused.
 The gradient noises read the victim through ``torch_preferences`` on the batch
 they are given, so the attacker's view (the victim's own processing) is what
 they differentiate.
@@ -39,7 +45,7 @@ import torch
 from scipy import ndimage
 
 from jamrl.errors import JamrlError, VictimError
-from jamrl.spaces import spatial_axes
+from jamrl.spaces import is_pixel_image, spatial_axes
 from jamrl.victims.base import Victim
 
 MAX_SIGMA = 1000.0
@@ -57,9 +63,83 @@ def check_size(name: str, value: Any, high: float = math.inf) -> float:
     return float(value)
 
 
-def _scale(space: gym.spaces.Box) -> float:
-    """One unit of eps in observation units: 255 for uint8 images, else 1."""
-    return 255.0 if space.dtype == np.uint8 else 1.0
+def eps_scale(space: gym.spaces.Box) -> float:
+    """One unit of eps in observation units: 255 on pixels, else 1.
+
+    Pixels are what ``jamrl.spaces.is_pixel_image`` says: a uint8 Box shaped like an
+    image (``(H, W)``, or channels / stacked frames first or last, fewer than either
+    side) with both sides at least 16. There eps is in the [0, 1]-scaled pixel; on any
+    other Box (float vectors, MiniGrid's uint8 ``(7, 7, 3)`` grid of indices) in the
+    observation's own units.
+
+    Examples:
+        >>> import gymnasium as gym, numpy as np
+        >>> eps_scale(gym.spaces.Box(0, 255, (84, 84, 4), np.uint8))
+        255.0
+        >>> eps_scale(gym.spaces.Box(0, 255, (7, 7, 3), np.uint8))
+        1.0
+    """
+    return float(_per_space("scale", space, _pixel_scale))
+
+
+def _pixel_scale(space: gym.spaces.Box) -> float:
+    return 255.0 if is_pixel_image(space) else 1.0
+
+
+_scale = eps_scale  # the name the noises below use
+
+UNITS = {255.0: "pixel", 1.0: "observation"}
+"""``noise_units``' names for ``eps_scale``'s two values."""
+
+
+def noise_units(space: gym.Space[Any]) -> str:
+    """The units eps and alpha are in on ``space``: ``"pixel"`` or ``"observation"``.
+
+    ``"pixel"``: the [0, 1]-scaled pixel of a uint8 image (eps 1 is 255 levels);
+    ``"observation"``: the observation's own units. ``evaluate`` records it beside a
+    run of a sized noise (``EvalResult.extra["eps_units"]``).
+
+    Examples:
+        >>> import gymnasium as gym, numpy as np
+        >>> noise_units(gym.spaces.Box(0, 255, (80, 80, 3), np.uint8))
+        'pixel'
+        >>> noise_units(gym.spaces.Box(-1, 1, (37,)))
+        'observation'
+    """
+    if not isinstance(space, gym.spaces.Box):
+        return "observation"
+    return UNITS[eps_scale(space)]
+
+
+def check_rounding(noise: str, eps: float, space: gym.spaces.Box) -> None:
+    """``JamrlError`` for an eps that rounds back to the clean reading on an integer Box.
+
+    An integer observation is rounded after the jam: a change under half a unit
+    (``eps * eps_scale(space) < 0.5``) is no change at all, and a run of it would
+    report a victim unharmed by a noise that never reached it.
+
+    Examples:
+        >>> import gymnasium as gym, numpy as np
+        >>> check_rounding("fgsm", 1.0, gym.spaces.Box(0, 255, (7, 7, 3), np.uint8))
+        >>> check_rounding("fgsm", 0.3, gym.spaces.Box(0, 255, (84, 84), np.uint8))
+    """
+    if not np.issubdtype(space.dtype, np.integer):
+        return
+    unit = eps_scale(space)
+    if eps * unit >= 0.5:
+        return
+    if unit == 1.0:
+        why, least = (
+            "these integer readings are not a pixel image (uint8, image-shaped, both sides "
+            ">= 16), so eps is in their own units",
+            "1",
+        )
+    else:
+        why, least = "eps is in [0, 1]-scaled pixels (1 = 255 levels)", f"{1 / 255:.4f}"
+    raise JamrlError(
+        f"{noise}'s eps {eps:g} rounds to no change on {space}: {why}, and each jammed "
+        f"entry moves by under half a unit; give eps >= {least}"
+    )
 
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -67,7 +147,7 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def box_span(space: gym.spaces.Box) -> float:
-    """The widest range one entry of ``space`` spans, in eps's units (a uint8 image's: 1).
+    """The widest range one entry of ``space`` spans, in eps's units (pixels': 1).
 
     An unbounded entry spans what float32 holds (``FLOAT32_MAX``).
 
@@ -75,8 +155,10 @@ def box_span(space: gym.spaces.Box) -> float:
         >>> import gymnasium as gym, numpy as np
         >>> box_span(gym.spaces.Box(-1, 1, (3,)))
         2.0
-        >>> box_span(gym.spaces.Box(0, 255, (2, 2), np.uint8))
+        >>> box_span(gym.spaces.Box(0, 255, (84, 84), np.uint8))
         1.0
+        >>> box_span(gym.spaces.Box(0, 255, (7, 7, 3), np.uint8))  # not an image
+        255.0
     """
     low = np.asarray(space.low, np.float64)
     high = np.asarray(space.high, np.float64)
@@ -181,7 +263,8 @@ class Noise(ABC):
     uses_rng: ClassVar[bool] = False
     spatial: ClassVar[bool] = False
     sizes: ClassVar[tuple[str, ...]] = ()
-    """The parameters in eps's units (observation units; uint8: the [0, 1]-scaled pixel)."""
+    """The parameters in eps's units (``noise_units``: pixels' [0, 1] scale, else the
+    observation's own)."""
 
     @classmethod
     def parameter_names(cls) -> tuple[str, ...]:
@@ -195,6 +278,10 @@ class Noise(ABC):
         typo (``1e300``), and on an unbounded entry it overflows float32 into infinities
         the victim would be blamed for.
         """
+        if space.shape is not None and len(space.shape) != 1 and "eps" in self.sizes:
+            # a flattened Dict (1-D) mixes its keys' units: a vector is checked as it is
+            # jammed, each Dict key in its own space (``check_rounding`` in the noise)
+            check_rounding(self.name, getattr(self, "eps", 0.5), space)
         limit = box_span(space)
         if limit <= 0:  # every entry fixed: nothing to jam
             return
@@ -307,7 +394,11 @@ class ShuffleNoise(Noise):
 
 @dataclass
 class UniformNoise(Noise):
-    """Bounded random noise: ``s_t + U(-eps, eps)`` per entry, clipped."""
+    """Bounded random noise: ``s_t + U(-eps, eps)`` per entry, clipped.
+
+    eps in FGSM's units (``eps_scale``): the [0, 1]-scaled pixel on a uint8 image
+    (image-shaped, sides >= 16), else the observation's own units.
+    """
 
     name: ClassVar[str] = "uniform"
     uses_rng: ClassVar[bool] = True
@@ -318,6 +409,7 @@ class UniformNoise(Noise):
         check_size("eps", self.eps)
 
     def __call__(self, obs, space, rng, victim=None):
+        check_rounding(self.name, self.eps, space)
         e = self.eps * _scale(space)
         return to_space(obs + rng.uniform(-e, e, size=obs.shape), space)
 
@@ -391,6 +483,7 @@ def _ascend(
     FGSM). eps and alpha are taken as float32 holds them, as FGSM's step is, so that one
     step of size eps from the clean point is FGSM's step exactly.
     """
+    check_rounding(noise.name, noise.eps, space)
     unit = _scale(space)
     radius, step = _f32(noise.eps * unit), _f32(noise.step_size * unit)
     clean = obs.astype(np.float64)
@@ -440,6 +533,9 @@ class FGSMNoise(Noise):
     J is the cross-entropy between the victim's action distribution
     (``softmax`` of its Q-values or logits) and y, its own greedy action on the
     clean observation, so the step pushes the victim away from what it would do.
+    eps is in the [0, 1]-scaled pixel on a uint8 image (``jamrl.spaces.is_pixel_image``:
+    image-shaped, both sides >= 16), else in the observation's own units
+    (``eps_scale``); on an integer observation an eps under half a unit is refused.
 
     Examples:
         >>> import gymnasium as gym, numpy as np, torch
@@ -461,6 +557,7 @@ class FGSMNoise(Noise):
         check_size("eps", self.eps)
 
     def __call__(self, obs, space, rng, victim=None):
+        check_rounding(self.name, self.eps, space)
         sign = _grad_sign(_gradient_victim(self.name, victim), obs, _cross_entropy())
         return to_space(obs.astype(np.float64) + _f32(self.eps * _scale(space)) * sign, space)
 
@@ -518,8 +615,9 @@ class PGDNoise(_ProjectedAscent):
     greedy action on the clean observation (fixed). ``alpha`` defaults to
     ``2.5 * eps / steps``: the steps travel 2.5 eps, so from a start on the ball's edge
     they still reach its far side. ``steps=1, alpha=eps, random_start=False`` is FGSM
-    exactly. eps and alpha are in FGSM's units (uint8:
-    the [0, 1]-scaled pixel), and the eps ball's radius is FGSM's float32 step.
+    exactly. eps and alpha are in FGSM's units (``eps_scale``: the [0, 1]-scaled pixel
+    on a uint8 image, else the observation's own), and the eps ball's radius is FGSM's
+    float32 step.
 
     Examples:
         >>> import gymnasium as gym, numpy as np, torch
@@ -561,7 +659,8 @@ class MADNoise(_ProjectedAscent):
     the victim's preferences: its policy for a policy victim, ``softmax(Q)`` for a
     Q-value victim. ``init = 0.1``: the authors' code starts ``eps / steps`` away (a
     random sign), 0.1 eps at 10 steps; alpha defaults to ``2.5 * eps / steps``, as PGD
-    (theirs: ``eps / steps``). Units as FGSM (uint8: the [0, 1]-scaled pixel).
+    (theirs: ``eps / steps``). Units as FGSM (``eps_scale``: the [0, 1]-scaled pixel on a
+    uint8 image, else the observation's own).
 
     Examples:
         >>> import gymnasium as gym, numpy as np, torch

@@ -346,10 +346,10 @@ def test_sensor_attacks_do_not_depend_on_n_envs(attack_at: str) -> None:
 
 
 def test_fgsm_at_the_sensor_stays_within_eps_in_sensor_units() -> None:
-    sensor = gym.spaces.Box(0, 255, (6, 5, 1), np.uint8)
+    sensor = gym.spaces.Box(0, 255, (16, 18, 1), np.uint8)
     proc = Processing([FrameStack(2), Transpose()], sensor)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(60, 3))
+    net = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(2 * 16 * 18, 3))
     inner = TorchVictim(net, "q", proc.observation_space, gym.spaces.Discrete(3))
     victim = ProcessedVictim(inner, proc)
     att = Attacker(victim, Always(), FGSMNoise(eps=0.1), sensor, horizon=10, n_envs=2)
@@ -357,9 +357,9 @@ def test_fgsm_at_the_sensor_stays_within_eps_in_sensor_units() -> None:
     for r in rows:
         att.reset(int(r), int(r))
     rng = np.random.default_rng(0)
-    first = rng.integers(50, 200, (2, 6, 5, 1), dtype=np.uint8)
+    first = rng.integers(50, 200, (2, 16, 18, 1), dtype=np.uint8)
     d0 = att(first, rows, np.zeros(2, int))
-    second = rng.integers(50, 200, (2, 6, 5, 1), dtype=np.uint8)
+    second = rng.integers(50, 200, (2, 16, 18, 1), dtype=np.uint8)
     d = att(second, rows, np.ones(2, int))
     assert d.reading is not None and d.reading.dtype == np.uint8
     delta = d.reading.astype(int) - second.astype(int)

@@ -507,7 +507,8 @@ def test_every_form_of_the_env_gives_the_episodes_of_its_id(env_id, form, balanc
     assert 0 < by_id.attacks.sum() < by_id.lengths.sum()  # the attack did something to compare
     assert len(set(by_id.returns.tolist())) > 1 or len(set(by_id.attacks.tolist())) > 1
     rows = getattr(env, "num_envs", 1)
-    assert r.extra == {"n_envs": rows, "horizon": horizon}
+    units = {"eps_units": "observation"} if spec.noise_name == "uniform" else {}
+    assert r.extra == {"n_envs": rows, "horizon": horizon} | units
     if form != "factory":  # the caller's: left open, and reset with each episode's seed again
         same(by_id, evaluate(victim, env, spec, **kw))
     assert evaluate(victim, env, spec, **{**kw, "episodes": 1}).extra["n_envs"] == 1
@@ -566,3 +567,164 @@ def test_what_an_env_passed_cannot_do_is_refused_before_any_episode(balancer):
         evaluate(balancer, "CartPole-v1", episodes=2, vector_mode="threads")  # type: ignore[arg-type]
     with pytest.raises(JamrlError, match="steps its envs as one array"):
         evaluate(balancer, gym.make_vec("CartPole-v1", 2), episodes=2)
+
+
+# --- eps's units in the result --------------------------------------------------------------
+
+
+def test_a_sized_noise_records_the_units_of_its_eps(balancer, linear_victim):
+    spec = AttackSpec("random", "fgsm", budget=3, eps=0.1)
+    r = evaluate(balancer, "CartPole-v1", spec, episodes=1, horizon=10)
+    assert r.extra["eps_units"] == "observation" and r.to_dict()["eps_units"] == "observation"
+    zero = evaluate(balancer, "CartPole-v1", AttackSpec("random", "zero", budget=3), episodes=1)
+    assert "eps_units" not in zero.extra  # no size, no units
+
+    class Frames(gym.Env):
+        observation_space = gym.spaces.Box(0, 255, (16, 16), np.uint8)
+        action_space = gym.spaces.Discrete(2)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return self.observation_space.sample(), {}
+
+        def step(self, action):
+            return self.observation_space.sample(), 0.0, False, False, {}
+
+    pixels = linear_victim(Frames.observation_space, n_actions=2, scale=1 / 255)
+    r = evaluate(pixels, Frames, AttackSpec("always", "uniform", eps=0.1), episodes=1, horizon=3)
+    assert r.extra["eps_units"] == "pixel"
+
+
+# --- episodes are whole games: a life lost is not an episode --------------------------------
+
+
+class Lives(gym.Env):
+    """A game of 3 lives, each 2-6 steps long (drawn at reset): reward 1 per step, the step's
+    life in ``info``; ``ale.lives()`` as ALE's, for SB3's ``EpisodicLifeEnv``."""
+
+    observation_space = gym.spaces.Box(0, 10, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self) -> None:
+        self.ale = self  # EpisodicLifeEnv reads env.unwrapped.ale.lives()
+        self.left: list[int] = []
+
+    def lives(self) -> int:
+        return len(self.left)
+
+    def _obs(self) -> np.ndarray:
+        return np.array([len(self.left), self.left[0] if self.left else 0], np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.left = [int(n) for n in self.np_random.integers(2, 7, 3)]
+        return self._obs(), {}
+
+    def step(self, action):
+        self.left[0] -= 1
+        if self.left[0] == 0:
+            self.left.pop(0)
+        return self._obs(), 1.0, not self.left, False, {}
+
+
+def _games(seeds, horizon=100) -> list[int]:
+    """Each seed's whole game in agent steps, capped at ``horizon``: its lives' steps less
+    the no-op step EpisodicLifeEnv's reset plays after each life lost but the last."""
+    out = []
+    for s in seeds:
+        env = Lives()
+        env.reset(seed=s)
+        out.append(min(sum(env.left) - (len(env.left) - 1), horizon))
+    return out
+
+
+@pytest.mark.parametrize("spec", [None, AttackSpec("always", "zero", budget=4)])
+@pytest.mark.parametrize("horizon", [100, 9])
+def test_an_episodic_life_env_plays_whole_games_whatever_n_envs(spec, horizon, linear_victim):
+    from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
+
+    victim = linear_victim(Lives.observation_space, n_actions=2, seed=1)
+    kw = {"episodes": 5, "seed": 3, "horizon": horizon}
+    runs = [
+        evaluate(victim, lambda: EpisodicLifeEnv(Lives()), spec, n_envs=n, **kw) for n in (1, 3)
+    ]
+    same(*runs)
+    want = _games(range(3, 8), horizon)  # each seed's own game, to its end or the horizon
+    assert runs[0].lengths.tolist() == want and runs[0].returns.tolist() == want
+    assert any(w > 6 for w in want)  # games of several lives, or the test shows nothing
+    if spec is not None:
+        assert runs[0].attacks.tolist() == [min(4, w) for w in want]  # the budget is per game
+
+
+def test_an_episodic_life_env_in_subprocesses_plays_whole_games_too(linear_victim):
+    from stable_baselines3.common.atari_wrappers import EpisodicLifeEnv
+
+    victim = linear_victim(Lives.observation_space, n_actions=2, seed=1)
+    kw = {"episodes": 4, "seed": 3, "horizon": 9}
+    r = evaluate(victim, lambda: EpisodicLifeEnv(Lives()), n_envs=2, vector_mode="async", **kw)
+    assert r.lengths.tolist() == _games(range(3, 7), 9)
+
+
+def test_a_cleanrl_atari_env_counts_whole_games_whatever_n_envs():
+    """CleanRL's Atari thunk (EpisodicLifeEnv and all) with the victim's FrameStack split off:
+    at n_envs 1 an "episode" used to be one life, the next seed's reset a no-op step."""
+    ale_py = pytest.importorskip("ale_py")
+    from stable_baselines3.common.atari_wrappers import (
+        ClipRewardEnv,
+        EpisodicLifeEnv,
+        FireResetEnv,
+        MaxAndSkipEnv,
+        NoopResetEnv,
+    )
+
+    gym.register_envs(ale_py)
+
+    def thunk() -> gym.Env:  # cleanrl/ppo_atari.py's make_env, gymnasium 1.x spelling
+        env = gym.make("BreakoutNoFrameskip-v4")
+        env = RecordEpisodeStatistics(env)
+        env = NoopResetEnv(env, noop_max=30)
+        env = MaxAndSkipEnv(env, skip=4)
+        env = EpisodicLifeEnv(env)
+        env = FireResetEnv(env)
+        env = ClipRewardEnv(env)
+        env = gym.wrappers.ResizeObservation(env, (84, 84))
+        env = gym.wrappers.GrayscaleObservation(env)
+        return gym.wrappers.FrameStackObservation(env, 4)
+
+    class PixelSum:
+        """Acts on its stack's pixel sum: exact integers, so a batch never changes an action."""
+
+        kind = "policy"
+        observation_space = gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
+        action_space = gym.spaces.Discrete(4)
+
+        def act(self, obs):
+            return (obs.reshape(len(obs), -1).astype(np.int64).sum(1) // 3) % 4
+
+        def preferences(self, obs):
+            return np.log(np.eye(4)[self.act(obs)] * 0.9 + 0.025)
+
+        def torch_preferences(self, obs):
+            raise NotImplementedError
+
+    spec = AttackSpec("random", "zero", budget=10)
+    kw = {"episodes": 3, "seed": 0, "horizon": 150}
+    runs = [evaluate(PixelSum(), thunk, a, n_envs=n, **kw) for a in (None, spec) for n in (1, 3)]
+    same(runs[0], runs[1])
+    same(runs[2], runs[3])
+    assert runs[0].lengths.min() > 60  # whole games (or the horizon), not one life (~25 steps)
+
+
+def test_an_attack_on_an_env_that_observes_no_box_is_one_error_saying_what_to_do():
+    import warnings
+
+    from stable_baselines3 import DQN
+
+    from jamrl.errors import JamrlError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = DQN("MlpPolicy", "FrozenLake-v1", device="cpu")
+    assert evaluate(model, "FrozenLake-v1", episodes=1).episodes == 1  # clean: nothing to jam
+    with pytest.raises(JamrlError, match=r"observes Discrete\(16\) \(a category\): jamrl jams Box"):
+        evaluate(model, "FrozenLake-v1", AttackSpec("random", "zero", budget=2), episodes=1)

@@ -156,6 +156,8 @@ def test_discrete_keys_are_left_alone_by_default_and_refused_by_name():
     assert [k.name for k in layout.targets(None)] == ["camera"]
     with pytest.raises(JamrlError, match=r"obs key 'mode' is Discrete\(3\): only Box keys"):
         layout.targets("mode")
+    with pytest.raises(JamrlError, match=r"name one of the Box keys \(camera\), or leave"):
+        layout.targets("mode")
     with pytest.raises(JamrlError, match="no Box key"):
         DictLayout(gym.spaces.Dict({"mode": gym.spaces.Discrete(3)})).targets(None)
 
@@ -221,3 +223,61 @@ def test_a_recurrent_multi_input_victim_scores_as_evaluate_policy():
     assert evaluate(model, ENV_ID, episodes=3, n_envs=2).returns.tolist() == want
     spec = AttackSpec("random", "fgsm", budget=5)
     assert evaluate(model, ENV_ID, spec, episodes=1, obs_key="camera").attacks.tolist() == [5]
+
+
+def test_a_text_key_is_one_error_naming_the_wrapper_that_drops_it():
+    space = gym.spaces.Dict(
+        {
+            "pos": gym.spaces.Box(-1, 1, (2,)),
+            "note": gym.spaces.Text(8),
+            "mode": gym.spaces.Discrete(2),
+        }
+    )
+    for make in (lambda: DictLayout(space), lambda: flatten_env(_Observes(space))):
+        with pytest.raises(JamrlError) as info:  # not flatten_space's bare NotImplementedError
+            make()
+        message = str(info.value)
+        assert message.startswith("Dict key 'note' is a Text space: jamrl flattens")
+        assert 'FilterObservation(env, ["mode", "pos"])' in message
+        flag = (
+            """--wrapper 'gymnasium.wrappers:FilterObservation:{"filter_keys": ["mode", "pos"]}'"""
+        )
+        assert flag in message
+    nested = gym.spaces.Dict({"inner": gym.spaces.Tuple([gym.spaces.Discrete(2)])})
+    with pytest.raises(JamrlError, match="'inner' is a Tuple space, and so is every other key"):
+        DictLayout(nested)
+
+
+class _Observes(gym.Env):
+    """An env observing ``space`` (its samples), 5 steps long."""
+
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, space):
+        self.observation_space = space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, {}
+
+
+def test_minigrids_mission_is_one_error_line_and_exit_2_from_the_command_line(tmp_path, capsys):
+    pytest.importorskip("minigrid")
+    from minigrid.wrappers import ImgObsWrapper
+    from stable_baselines3 import DQN
+
+    from jamrl.cli import main
+
+    env_id = "minigrid:MiniGrid-Empty-5x5-v0"
+    DQN("MlpPolicy", ImgObsWrapper(gym.make(env_id)), device="cpu").save(tmp_path / "dqn.zip")
+    with pytest.raises(SystemExit) as exc:
+        main(["attack", "--env", env_id, "--victim", f"dqn:{tmp_path / 'dqn.zip'}",
+              "--horizon", "5", "--episodes", "1"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith("error: Dict key 'mission' is a MissionSpace: jamrl flattens")
+    assert 'FilterObservation(env, ["direction", "image"])' in err
+    assert "minigrid.wrappers.ImgObsWrapper keeps the image alone" in err

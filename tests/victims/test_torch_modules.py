@@ -492,3 +492,25 @@ def test_a_continuous_actor_with_a_tuple_output_reads_the_named_item():
         as_victim(Actor(), observation_space=OBS4, action_space=box)
     v = as_victim(Actor(), observation_space=OBS4, action_space=box, output=0)
     np.testing.assert_allclose(v.act(np.full((2, 4), 0.5, np.float32)), np.tanh(0.5), atol=1e-6)
+
+
+class _Raises(nn.Module):
+    """A module whose error runs to several lines, as torch's own shape errors can."""
+
+    def forward(self, x):
+        raise RuntimeError("shapes do not fit\n  at line 3 of a TorchScript trace\n  ...")
+
+
+@pytest.mark.parametrize("acts", [gym.spaces.Discrete(2), gym.spaces.Box(-1, 1, (1,))])
+def test_a_module_that_fails_on_one_observation_is_one_line_saying_what_to_check(acts):
+    obs = gym.spaces.Box(-1, 1, (3,))
+    kind = "q" if isinstance(acts, gym.spaces.Discrete) else None
+    with pytest.raises(VictimError) as info:
+        as_victim(_Raises(), kind=kind, observation_space=obs, action_space=acts)
+    message = str(info.value)
+    assert "\n" not in message and "RuntimeError: shapes do not fit;" in message
+    assert "fails on one observation of shape (3,)" in message
+    assert message.endswith("check that it was built for this environment's observation space")
+    with pytest.raises(VictimError, match=r"\(n, 5\)"):  # the wrong width: torch's own error
+        as_victim(nn.Linear(4, 2), kind="q", observation_space=gym.spaces.Box(-1, 1, (5,)),
+                  action_space=gym.spaces.Discrete(2))  # fmt: skip

@@ -3,7 +3,10 @@
 Episode ``i`` of a run is seeded with ``seed + i`` (environment and attack
 alike), so a run's numbers do not depend on how many environments step in
 parallel: ``n_envs > 1`` runs a Gymnasium vector env and batches the victim's
-inference, and gives the same episodes as ``n_envs = 1``.
+inference, and gives the same episodes as ``n_envs = 1`` -- up to the victim's
+floating point: a batched forward can round differently in the last bits, which
+changes the greedy action where two preferences tie to that precision
+(docs: Getting started).
 
 Every observation, reward and continuous action is checked for NaN and
 infinity as it enters (one cheap check per batch, not per row; a victim's
@@ -43,6 +46,8 @@ from jamrl.envs.source import EnvSource, resolve
 from jamrl.errors import JamrlError, NonFiniteError, RolloutError
 from jamrl.evaluation.batch import Batch, _SingleEnv, batch_of, env_name, make_batch
 from jamrl.evaluation.result import CLEAN, EvalResult, check_run
+from jamrl.noise import noise_units
+from jamrl.spaces import check_jammable
 from jamrl.victims.base import Victim, check_compatible, processing_of
 from jamrl.victims.prepare import prepare, sensor_factory
 from jamrl.victims.processing import Processing
@@ -135,6 +140,8 @@ def evaluate(
         if obs_key is not None and attack is None:
             raise JamrlError("obs_key names the Dict key to attack; a clean run takes none")
         check_compatible(victim, probe.observation_space, probe.action_space)
+        if attack is not None:
+            check_jammable(probe.observation_space)
         attacker = (
             attack.build(victim, probe, n, horizon, attack_at, obs_key)
             if attack is not None
@@ -173,8 +180,25 @@ def evaluate(
         label=attack.label if attack else CLEAN,
         extra={"n_envs": n, "horizon": horizon_used}
         | ({"attack_at": attack_at} if processing_of(victim) is not None else {})
-        | ({"obs_key": obs_key} if obs_key is not None else {}),
+        | ({"obs_key": obs_key} if obs_key is not None else {})
+        | _units(attacker),
     )
+
+
+def _units(attacker: Attacker | None) -> dict[str, Any]:
+    """``{"eps_units": ...}`` for a noise with sizes (eps, alpha), else nothing.
+
+    ``jamrl.noise.noise_units`` of the space the noise lands in: ``"pixel"`` (the
+    [0, 1]-scaled pixel of a uint8 image) or ``"observation"`` (its own units); key by key
+    (``{key: units}``) on a Dict whose jammed keys differ.
+    """
+    if attacker is None or not attacker.noise.sizes:
+        return {}
+    if attacker.keys is None:
+        return {"eps_units": noise_units(attacker.space)}
+    units = {k.name: noise_units(k.space) for k in attacker.keys}
+    one = set(units.values())
+    return {"eps_units": one.pop() if len(one) == 1 else units}
 
 
 def _sensor(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
@@ -198,6 +222,11 @@ def run_episodes(
     episode when its own ends, so the episodes do not depend on ``batch.n``.
     ``max_steps`` ends every episode there (for an env with no step limit).
     Memory grows with the episodes played, not with ``len(seeds)``.
+
+    An episode is a whole game: on an env with an ``EpisodicLifeEnv`` (CleanRL's and
+    SB3's Atari wrappers), a life lost resets the row unseeded, which plays on in the
+    same game (the victim's frame stack refilled, as in training), and the episode ends
+    when the game is over (``jamrl.evaluation.batch``), as ``evaluate_policy`` counts it.
 
     Raises:
         NonFiniteError: an observation, reward or continuous action is NaN or
@@ -269,12 +298,25 @@ def run_episodes(
             where.not_finite("reward", reward)
         if check_obs and not math.isfinite(obs.ravel().dot(obs_zeros)):
             where.not_finite("observation", obs)
-        if max_steps is not None:
-            done = done | (step_of >= max_steps)
+        cut = None if max_steps is None else step_of >= max_steps
+        if cut is not None:
+            done = done | cut
         if not done.any():
             continue
         fresh_seeds: list[int | None] = [None] * n
-        for row in (int(r) for r in np.flatnonzero(done)):
+        if batch.episodic_life:  # a life lost: the game goes on, unseeded, in the same row
+            try:
+                lives = done & ~batch.games_over()
+            except Exception as exc:
+                where.fail(exc, "the environment")
+            if cut is not None:
+                lives &= ~cut  # the horizon ends the game
+            for row in (int(r) for r in np.flatnonzero(lives)):
+                _new_life(row, attacker, proc)
+            ended = done & ~lives
+        else:
+            ended = done
+        for row in (int(r) for r in np.flatnonzero(ended)):
             ep = int(episode_of[row])
             if ep < episodes:
                 returns[ep], lengths[ep] = float(ret_of[row]), int(step_of[row])
@@ -357,6 +399,16 @@ class _Where:
 
 def _kind(v: float) -> str:
     return "nan" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+
+
+def _new_life(row: int, attacker: Attacker | None, proc: Processing | None) -> None:
+    """A life lost on ``row``, its game going on: the victim's processing (its frame
+    stack) starts afresh, as at the reset that follows in training; the attack's budget,
+    timing and noise stream go on with the game."""
+    if attacker is not None and attacker.processing is not None:
+        attacker.processing.reset(np.array([row]))
+    elif proc is not None:
+        proc.reset(np.array([row]))
 
 
 def _row_seed(seeds: Sequence[int], ep: int) -> int:

@@ -13,7 +13,9 @@ Dict (an SB3 ``MultiInputPolicy``) unflattens the vector in torch
 Which keys are jammed: every Box key by default, or the one named ``obs_key``.
 Discrete and MultiBinary keys are never jammed (zero-out, blur or a gradient step
 mean nothing on a category or a bit): a default attack leaves them untouched,
-and naming one is refused.
+and naming one is refused. A key of any other kind (``Text``, MiniGrid's ``mission``; a
+nested ``Dict`` or ``Tuple``) cannot be flattened: it is refused with the
+``FilterObservation`` that drops it (``check_flattenable``).
 """
 
 from __future__ import annotations
@@ -72,15 +74,11 @@ class DictLayout:
 
     def __init__(self, space: gym.spaces.Dict) -> None:
         self.space = space
+        check_flattenable(space)  # before flatten_space, which fails on text with no message
         self.flat_space: gym.spaces.Box = gym.spaces.flatten_space(space)  # type: ignore[assignment]
         self.keys: list[Key] = []
         start = 0
         for name, sub in space.spaces.items():
-            if not isinstance(sub, (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiBinary)):
-                raise JamrlError(
-                    f"Dict key {name!r} is a {type(sub).__name__}; jamrl flattens Dicts of "
-                    "Box, Discrete and MultiBinary keys only"
-                )
             stop = start + gym.spaces.flatdim(sub)
             self.keys.append(Key(str(name), sub, start, stop))
             start = stop
@@ -103,9 +101,16 @@ class DictLayout:
             raise JamrlError(f"unknown obs key {obs_key!r}; the keys are: {', '.join(self.names)}")
         key = by_name[obs_key]
         if not key.box:
+            box_names = [k.name for k in self.keys if k.box]
+            what = (
+                f"name one of the Box keys ({', '.join(box_names)}), or leave obs_key out to jam "
+                "them all"
+                if box_names
+                else "this Dict has no Box key to jam"
+            )
             raise JamrlError(
                 f"obs key {obs_key!r} is {key.space}: only Box keys can be jammed "
-                f"(the Box keys: {', '.join(k.name for k in self.keys if k.box) or 'none'})"
+                f"(zeroing or a gradient step mean nothing on a category or a bit); {what}"
             )
         return [key]
 
@@ -128,6 +133,55 @@ class DictLayout:
                 part = part.permute(0, 3, 1, 2)
             out[k.name] = part
         return out
+
+
+FLAT_KEYS = (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiBinary)
+"""The kinds of Dict key jamrl flattens (and jams, the Box keys)."""
+
+
+def check_flattenable(space: gym.spaces.Dict) -> None:
+    """``JamrlError`` naming the first key that is not a Box, Discrete or MultiBinary.
+
+    A text key (``Text``, MiniGrid's ``mission``) cannot be one flat vector, nor can a
+    nested ``Dict`` or ``Tuple`` be jammed key by key; the message names the wrapper
+    that drops it, with the keys to keep.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> check_flattenable(gym.spaces.Dict({"x": gym.spaces.Box(0, 1, (2,)),
+        ...                                    "note": gym.spaces.Text(8)}))
+        Traceback (most recent call last):
+        ...
+        jamrl.errors.JamrlError: Dict key 'note' is a Text space: jamrl flattens ...
+    """
+    bad = [str(k) for k, sub in space.spaces.items() if not isinstance(sub, FLAT_KEYS)]
+    if not bad:
+        return
+    name = bad[0]
+    sub = space.spaces[name]
+    keep = [str(k) for k in space.spaces if str(k) not in bad]
+    kind = type(sub).__name__
+    if not kind.endswith("Space"):
+        kind += " space"
+    if not keep:
+        raise JamrlError(
+            f"Dict key {name!r} is a {kind}, and so is every other key ({', '.join(bad)}): "
+            "jamrl flattens Dict observations of Box, Discrete and MultiBinary keys only; "
+            "wrap the env so that it observes a Box"
+        )
+    listed = ", ".join(f'"{k}"' for k in keep)
+    hint = (
+        " (MiniGrid's minigrid.wrappers.ImgObsWrapper keeps the image alone)"
+        if "image" in keep and type(sub).__name__ == "MissionSpace"
+        else ""
+    )
+    drop = "it" if len(bad) == 1 else "the keys " + ", ".join(map(repr, bad))
+    raise JamrlError(
+        f"Dict key {name!r} is a {kind}: jamrl flattens Dict observations of Box, Discrete "
+        f"and MultiBinary keys only; drop {drop} "
+        f"with gymnasium.wrappers.FilterObservation(env, [{listed}]) (jamrl attack --wrapper "
+        f"'gymnasium.wrappers:FilterObservation:{{\"filter_keys\": [{listed}]}}'){hint}"
+    )
 
 
 def layout_of(env: Any) -> DictLayout | None:

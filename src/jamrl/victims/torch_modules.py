@@ -30,6 +30,7 @@ __all__ = [
     "QuantileMean",
     "TorchVictim",
     "adapt_module",
+    "fails_on",
     "is_cleanrl_agent",
     "pick_output",
 ]
@@ -136,6 +137,27 @@ def pick_output(out: Any, output: OutputKey | None) -> torch.Tensor:
     return item
 
 
+def fails_on(
+    what: str, shape: tuple[int, ...], exc: BaseException, probe: str = "one observation"
+) -> VictimError:
+    """The one-line ``VictimError`` for a module that raised on a probe observation.
+
+    Only the first line of the module's error is kept (a shape mismatch deep in torch
+    can run to many), and it says what to check.
+
+    Examples:
+        >>> str(fails_on("the module", (4,), RuntimeError("mat1 and mat2")))[:64]
+        'the module fails on one observation of shape (4,): RuntimeError:'
+    """
+    text = str(exc).strip().splitlines()
+    first = text[0].strip() if text else "(no message)"
+    return VictimError(
+        f"{what} fails on {probe} of shape {shape}: {type(exc).__name__}: {first}; "
+        f"it must take a float32 batch (n, {', '.join(map(str, shape))}) of the environment's "
+        "observations: check that it was built for this environment's observation space"
+    )
+
+
 def is_cleanrl_agent(module: nn.Module) -> bool:
     """A CleanRL-style PPO agent: no ``forward``, a ``get_action_and_value(x, action)``."""
     return callable(getattr(module, "get_action_and_value", None))
@@ -201,10 +223,8 @@ class CleanRLLogits(nn.Module):
             with torch.inference_mode():
                 exact = self._exact(x)
         except Exception as exc:
-            raise VictimError(
-                f"the agent's get_action_and_value(x, action) fails on observations of shape "
-                f"{tuple(space.shape or ())}: {type(exc).__name__}: {exc}"
-            ) from exc
+            what = "the agent's get_action_and_value(x, action)"
+            raise fails_on(what, tuple(space.shape or ()), exc, "observations") from exc
         for name, fn in self._candidates().items():
             try:
                 with torch.inference_mode():
@@ -277,9 +297,7 @@ class ContinuousTorchVictim:
         except VictimError:
             raise
         except Exception as exc:
-            raise VictimError(
-                f"the actor fails on one observation of shape {shape}: {type(exc).__name__}: {exc}"
-            ) from exc
+            raise fails_on("the actor", shape, exc) from exc
         want = self._box.shape
         if out.size != int(np.prod(want)):
             raise VictimError(
@@ -420,10 +438,7 @@ class TorchVictim:
         except VictimError:
             raise
         except Exception as exc:
-            raise VictimError(
-                f"the module fails on one observation of shape {tuple(shape)}: "
-                f"{type(exc).__name__}: {exc}"
-            ) from exc
+            raise fails_on("the module", tuple(shape), exc) from exc
         n = int(self.action_space.n)  # type: ignore[attr-defined]
         if out.dim() != 2 or out.shape[1] != n:
             raise VictimError(
