@@ -424,3 +424,21 @@ def test_the_table_of_claims_is_well_formed() -> None:
             assert all(spec["kind"] in KINDS for spec in specs), specs
     for spec in claims.get("table", []):
         assert ("copy" in spec) != ("cell" in spec), spec
+
+
+def test_every_detection_finding_the_docs_quote_is_the_studys_own_words() -> None:
+    # docs/detection.md quotes docs/results/detection/findings.md (written by the study);
+    # each quoted fragment ("..." split at an ellipsis) must be there verbatim, up to
+    # line breaks, so a rerun that moves a number fails here.
+    doc = (ROOT / "docs" / "detection.md").read_text()
+    section = doc[doc.index("### What it finds") : doc.index("The study's own summary")]
+    findings = " ".join((ROOT / "docs/results/detection/findings.md").read_text().split())
+    quotes = re.findall(r'"([^"]+)"', " ".join(section.split()))
+    assert len(quotes) >= 20
+    missing = [
+        piece.strip()
+        for quote in quotes
+        for piece in quote.split("…")
+        if piece.strip() and piece.strip() not in findings
+    ]
+    assert not missing, missing

@@ -35,8 +35,10 @@ def test_the_shipped_zoo_lists_every_entry_as_good(capsys: pytest.CaptureFixture
     assert code == 0 and err == ""
     shipped = len(list(zoo.ZOO_DIR.glob("*.json")))
     seeds = len(list(zoo.ZOO_DIR.glob("*-s[0-9]*.json")))  # more training seeds of a victim
-    # the scenarios' 12 victims, 12 adversaries and pong-ppo, and the extra seeds
-    assert len(entries) == shipped == 25 + seeds and seeds >= 1
+    detectors = [n for n, m in entries.items() if m.get("kind") == "detector"]
+    # the scenarios' 12 victims, 12 adversaries and pong-ppo, the extra seeds, the detectors
+    assert len(entries) == shipped == 25 + seeds + len(detectors) and seeds >= 1
+    assert len(detectors) == 6 and all(n.endswith("-detector") for n in detectors)
     assert not [name for name, m in entries.items() if "error" in m]
 
 

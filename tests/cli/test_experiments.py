@@ -251,6 +251,48 @@ def test_reproduce_defense_asks_for_the_defence_report(
     assert asked == [False, True]
 
 
+def test_reproduce_detect_runs_the_detection_study_into_its_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from jamrl.experiments.engine import RunSummary
+    from jamrl.experiments.report import Layout
+    from jamrl.studies import detection
+    from jamrl.studies import reproduce as table1
+
+    layout = Layout("t", [], [], {})
+    summary = RunSummary(tmp_path, 1.0, 1, 1, [], {"cells": 1})
+    monkeypatch.setattr(table1, "table1_layouts", lambda *a, **k: [layout, layout])
+    monkeypatch.setattr(table1, "run_grid", lambda *a, **k: summary)
+    monkeypatch.setattr(table1, "_write_report", lambda *a, **k: tmp_path / "report.md")
+    for name in ("write_results_csv", "layout_markdown", "per_noise_markdown"):
+        monkeypatch.setattr(f"jamrl.experiments.report.{name}", lambda *a, **k: "")
+    monkeypatch.setattr("jamrl.experiments.figures.fig1", lambda *a, **k: tmp_path / "f1")
+    monkeypatch.setattr("jamrl.experiments.figures.fig3", lambda *a, **k: tmp_path / "f3")
+    studied = []
+
+    def study(out, job, *args, **kwargs):
+        studied.append((Path(out), job))
+        return {"md": Path(out) / "detection.md"}
+
+    monkeypatch.setattr(detection, "run_detection_study", study)
+    (tmp_path / "results.sqlite").touch()
+    monkeypatch.setattr(table1, "Store", _NullStore)
+    result = table1.reproduce(tmp_path, quick=True, detect=True, curves=False)
+    assert studied == [(tmp_path / "detection", detection.QUICK_JOB)]
+    assert result.files["detection_md"] == tmp_path / "detection" / "detection.md"
+
+
+class _NullStore:
+    def __init__(self, *args: Any) -> None:
+        pass
+
+    def __enter__(self) -> _NullStore:
+        return self
+
+    def __exit__(self, *args: Any) -> None:
+        pass
+
+
 JAMRL = Path(__file__).resolve().parents[2] / ".venv" / "bin" / "jamrl"
 
 
@@ -380,3 +422,33 @@ def test_ctrl_c_in_a_command_with_a_store_says_what_it_kept(
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "aborted: 0 episodes kept; the same command resumes"
     assert [line for line in err if "abort" in line] == err[-1:]
+
+
+def test_a_grids_wrappers_wrap_every_cell_and_its_clean_twin(
+    tmp_path: Path, minigrid_dqn: Path
+) -> None:
+    """``wrappers = [...]``: the checks, the tasks (what workers run) and the clean baseline
+    a budget sweep adds all play in the wrapped env; the raw MiniGrid Dict fits no victim."""
+    from jamrl.experiments.grid import load_grid
+    from jamrl.experiments.store import STORE_NAME, Store
+
+    img = "minigrid.wrappers:ImgObsWrapper"
+    limit = 'gymnasium.wrappers:TimeLimit:{"max_episode_steps": 6}'
+    grid = tmp_path / "g.toml"
+    grid.write_text(
+        'envs = ["minigrid:MiniGrid-Empty-5x5-v0"]\n'
+        f'victims = ["dqn:{minigrid_dqn}"]\n'
+        f"wrappers = ['{img}', '{limit}']\n"
+        'timings = ["random"]\nbudgets = [1, 2]\nepisodes = 2\nn_envs = 2\n'
+    )
+    out = tmp_path / "out"
+    result = invoke("sweep", str(grid), "--out", str(out), "--backend", "serial")
+    assert result.exit_code == 0, result.output
+    from jamrl.experiments.engine import with_baselines
+
+    cells = with_baselines(load_grid(grid)).cells
+    assert [c.timing for c in cells] == ["random", "random", "never"]  # the clean twin added
+    assert len({c.wrappers for c in cells}) == 1 and len(cells[0].wrappers) == 2
+    with Store(out / STORE_NAME) as store:
+        for cell in cells:
+            assert [e.steps for e in store.episodes(cell)] == [6, 6], cell.label  # TimeLimit

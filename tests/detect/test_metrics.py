@@ -123,3 +123,56 @@ def test_an_unknown_detector_is_refused() -> None:
     attacked, clean = synthetic(2, blind=True)
     with pytest.raises(JamrlError, match="no detector 'x'"):
         detection_report(attacked, clean, "x")
+
+
+def test_the_fast_figures_are_the_reference_ones() -> None:
+    """The bootstrap's precomputed figures equal the plain ones under any weighting."""
+    from jamrl.detect.metrics import _Fast, _figures, _Pooled
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        n, t = 6, int(rng.integers(2, 30))
+        jams = [rng.random(t) < 0.2 for _ in range(n)]
+        jams[0][:] = False  # an episode without a jam
+        noisy = [np.round(rng.normal(size=t) + 2 * j, 1) for j in jams]  # ties, too
+        for s in noisy:
+            s[0] = np.nan
+        clean_scores = [np.round(rng.normal(size=t), 1) for _ in range(n)]
+        att = Watched("a", np.arange(n), np.zeros(n), jams, {"d": noisy})
+        clean = Watched(
+            "c", np.arange(n), np.zeros(n), [np.zeros(t, bool)] * n, {"d": clean_scores}
+        )
+        pa, pc = _Pooled.of(att, "d"), _Pooled.of(clean, "d")
+        for threshold in (None, 0.5):
+            fast = _Fast(pa, pc, 0.1, threshold)
+            for _ in range(5):
+                wa = np.bincount(rng.integers(0, n, n), minlength=n).astype(float)
+                wc = wa if trial % 2 else np.bincount(rng.integers(0, n, n), minlength=n) * 1.0
+                ref = _figures(pa, pc, wa, wc, 0.1, threshold)
+                got = fast.figures(wa, wc)
+                for k, v in ref.items():
+                    assert got[k] == pytest.approx(v, nan_ok=True), (k, trial)
+
+
+def test_the_batched_figures_are_the_single_ones() -> None:
+    from jamrl.detect.metrics import _Fast, _Pooled
+
+    rng = np.random.default_rng(5)
+    n, t = 7, 25
+    jams = [rng.random(t) < 0.2 for _ in range(n)]
+    jams[1][:] = False
+    noisy = [np.round(rng.normal(size=t) + 2 * j, 1) for j in jams]
+    clean_scores = [np.round(rng.normal(size=t), 1) for _ in range(n)]
+    for s in (*noisy, *clean_scores):
+        s[0] = np.nan
+    att = Watched("a", np.arange(n), np.zeros(n), jams, {"d": noisy})
+    clean = Watched("c", np.arange(n), np.zeros(n), [np.zeros(t, bool)] * n, {"d": clean_scores})
+    for threshold in (None, 0.3):
+        fast = _Fast(_Pooled.of(att, "d"), _Pooled.of(clean, "d"), 0.05, threshold)
+        wa = np.array([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(9)], float)
+        wc = np.array([np.bincount(rng.integers(0, n, n), minlength=n) for _ in range(9)], float)
+        many = fast.many(wa, wc)
+        for i in range(9):
+            one = fast.figures(wa[i], wc[i])
+            for k, v in one.items():
+                assert many[k][i] == pytest.approx(v, nan_ok=True), k

@@ -72,3 +72,30 @@ def test_a_clean_run_has_no_jam_and_names_must_differ(banana: Victim) -> None:
     assert w.scores["a"][0].tolist() == w.scores["b"][0].tolist()
     with pytest.raises(JamrlError, match="share a name"):
         watch(banana, ENV, [Recorder(), Recorder()], episodes=1, horizon=T)
+
+
+def test_batched_scores_are_the_online_ones(banana: Victim) -> None:
+    """A detector scoring whole episodes after the fact gives what it gives frame by frame."""
+    from jamrl.detect.train import load_detector
+
+    trained = load_detector("zoo:banana-dqn-detector", "zoo:banana-dqn", ENV)
+
+    class Online:  # the same detector, hiding its batch path
+        def __init__(self, d: Any) -> None:
+            self.d, self.name = d, d.name
+
+        def reset(self, row: int) -> None:
+            self.d.reset(row)
+
+        def score(self, *args: Any) -> float:
+            return float(self.d.score(*args))
+
+    spec = AttackSpec("random", "fgsm", budget=8)
+    batched = watch(banana, ENV, trained.detectors(banana), spec, episodes=2, seed=3, horizon=T)
+    online = watch(banana, ENV, [Online(d) for d in trained.detectors(banana)], spec, 2, 3, T)
+    assert all(getattr(d, "batchable", False) for d in trained.detectors(banana))
+    for name in batched.scores:
+        for a, b in zip(batched.scores[name], online.scores[name], strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=name)
+    kept = trained.detectors(banana, keep_predictions=True)  # keeps its predictions: online
+    assert not kept[0].batchable

@@ -87,6 +87,15 @@ def _zoo_row(name: str, m: dict[str, Any]) -> tuple[str, str, str, str, str]:
         victim = str(m.get("victim", "?")).removeprefix("zoo:")
         kind = f"pepg/{m.get('noise', '?')}/{m.get('reward', {}).get('name', '?')} vs {victim}"
         amount = f"{t.get('generations', '?')} gens x {t.get('population', '?')} pairs"
+    elif m.get("kind") == "detector":  # each detector's held-out clean false-positive rate
+        rates = [f"{d}: {100 * v.get('heldout_fpr', float('nan')):.1f}%"
+                 for d, v in m.get("detectors", {}).items()]  # fmt: skip
+        held = m.get("data", {}).get("heldout", {}).get("episodes", "?")
+        score = f"clean FPR (target {100 * m.get('fpr', float('nan')):.0f}%) " + ", ".join(rates)
+        score += f", {held}"
+        kind = "detector vs " + str(m.get("victim", "?")).removeprefix("zoo:")
+        amount = f"{t.get('steps', '?')} steps"
+        t = {"seconds": m.get("seconds", 0)}
     else:
         c = m.get("clean", {})
         mean, std = c.get("mean_return", float("nan")), c.get("std_return", float("nan"))
@@ -101,7 +110,7 @@ def zoo(
     as_json: Annotated[bool, typer.Option("--json", help="Print the manifests as JSON.")] = False,
     markdown: Annotated[bool, typer.Option("--markdown", help="Print a Markdown table.")] = False,
 ) -> None:
-    """List the shipped victims and adversaries (use them as --victim zoo:NAME).
+    """List the shipped victims, adversaries and detectors (use them as --victim zoo:NAME).
 
     Every entry is verified (fields, ``manifest_sha256``, the weights' hash); a
     damaged one is listed as DAMAGED with its reason, named on stderr, and the
@@ -112,7 +121,7 @@ def zoo(
     from jamrl.zoo.manifest import read_entry
 
     entries: dict[str, dict[str, Any]] = {}
-    for kind in ("victim", "adversary"):
+    for kind in ("victim", "adversary", "detector"):
         for name in entry_names(kind):
             try:
                 entries[name] = read_entry(f"zoo:{name}", kind).manifest

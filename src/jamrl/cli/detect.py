@@ -45,6 +45,9 @@ from jamrl.cli.options import (
 )
 from jamrl.cli.train import Overwrite, previous_entry, remove_leftovers
 
+MITIGATORS = ("residual", "foresight")
+"""``jamrl.detect.mitigate.MITIGATORS``, spelled out: the command line imports no torch."""
+
 DETECTOR_FILES = (".json", ".safetensors")
 """What ``train-detector --out PREFIX`` writes: PREFIX + each suffix."""
 FIGURES = (
@@ -207,9 +210,17 @@ def train_detector(
         f"false-positive rate at a {fpr:g} target:"
     ]
     for name, d in m["detectors"].items():
+        band = d.get("heldout_fpr_interval")
+        spread = (
+            f" [{100 * band[0]:.2f}%, {100 * band[1]:.2f}%] over episodes"
+            if band
+            else " (no interval below 10 episodes)"
+        )
+        worst = d.get("heldout_fpr_worst_episode")
         lines.append(
-            f"  {name}: {100 * d['heldout_fpr']:.2f}% of {d['heldout_frames']} frames "
-            f"(threshold {d['threshold']:.4g})"
+            f"  {name}: {100 * d['heldout_fpr']:.2f}% of {d['heldout_frames']} frames{spread}"
+            + (f", worst episode {100 * worst:.1f}%" if worst is not None else "")
+            + f" (threshold {d['threshold']:.4g})"
         )
     sys.stdout.write("\n".join(lines) + "\n")
 
@@ -260,6 +271,38 @@ def detect(
             "the clean figures) instead of the clean twin's at --fpr.",
         ),
     ] = False,
+    mitigate: Annotated[
+        str | None,
+        typer.Option(
+            help="Also play the attack and its clean twin defended: where this detector "
+            "(residual or foresight) alarms at its trained threshold, the victim acts on the "
+            "predicted frame; prints the return it recovers and what it costs clean."
+        ),
+    ] = None,
+    evade: Annotated[
+        bool,
+        typer.Option(
+            "--evade",
+            help="An adaptive attacker: jam only where none of the entry's detectors would "
+            "alarm at its trained threshold (it knows them).",
+        ),
+    ] = False,
+    evade_slack: Annotated[
+        float,
+        typer.Option(
+            "--evade-slack",
+            help="With --evade: jam only where each score stays under this share of its "
+            "threshold, in (0, 1].",
+        ),
+    ] = 1.0,
+    evade_scales: Annotated[
+        str,
+        typer.Option(
+            "--evade-scales",
+            help="With --evade: the noise sizes tried, largest first, each in (0, 1] "
+            "(1,0.5,0.25: a quieter jam where the full one would alarm).",
+        ),
+    ] = "1",
     as_json: AsJson = False,
     allow_env_mismatch: AllowEnvMismatch = False,
 ) -> None:
@@ -291,6 +334,16 @@ def detect(
     check_run(episodes, seed, 1, what="--")
     _at_least("--horizon", horizon, 1)
     _check_fpr(fpr)
+    if mitigate is not None and mitigate not in MITIGATORS:
+        raise UsageError(
+            f"--mitigate acts on a predicted frame: choose one of {', '.join(MITIGATORS)}, "
+            f"not {mitigate!r}"
+        )
+    if not 0.0 < evade_slack <= 1.0:
+        raise UsageError(f"--evade-slack must be in (0, 1], got {evade_slack:g}")
+    scales = _scales(evade_scales)
+    if not evade and (evade_slack != 1.0 or scales != (1.0,)):
+        raise UsageError("--evade-slack and --evade-scales apply with --evade")
     manifest = entry_paths(detector)[0]
     if not detector.startswith("zoo:") and not manifest.is_file():
         raise UsageError(
@@ -312,19 +365,32 @@ def detect(
     probe, agent = attacked_env(victim, env, None, None, env_kwargs)  # the victim as it plays
     probe.close()
     names = ", ".join(d.name for d in trained.detectors(agent))
+    if mitigate is not None:
+        trained.mitigator(agent, mitigate)  # refused here, before any episode, if it cannot
+    label = spec.label
+    if evade:
+        from jamrl.detect.adaptive import evasive_spec
+
+        copies = [(d, trained.thresholds[_key(d.name)]) for d in trained.detectors(agent)]
+        spec = evasive_spec(spec, copies, evade_slack, scales)
+        label = f"evasive({label})"
     start = time.perf_counter()
     runs = []
-    for label, attack in (("clean", None), (spec.label, spec)):
-        _say(f"watching {episodes} {label} episodes (seeds {seed}-{seed + episodes - 1}): {names}")
+    for what, attack in (("clean", None), (label, spec)):
+        _say(f"watching {episodes} {what} episodes (seeds {seed}-{seed + episodes - 1}): {names}")
         runs.append(
             watch(
                 victim, env, trained.detectors(agent), attack, episodes, seed, horizon, env_kwargs
             )
         )
     clean, attacked = runs
+    defended: dict[str, Any] | None = None
+    if mitigate is not None:
+        defended = _defended(trained, agent, mitigate, victim, env, spec, episodes, seed,
+                             horizon, env_kwargs, clean, attacked)  # fmt: skip
     reports = {}
     for d in trained.detectors(agent):
-        key = "foresight" if d.name.startswith("foresight") else d.name
+        key = _key(d.name)
         threshold = trained.thresholds[key] if deployed else None
         reports[d.name] = detection_report(attacked, clean, d.name, at, threshold, seed=seed)
     seconds = time.perf_counter() - start
@@ -332,8 +398,9 @@ def detect(
         "env": env,
         "victim": victim,
         "detector": detector,
-        "attack": spec.label,
+        "attack": label,
         "timing": timing,
+        "evade": {"slack": evade_slack, "scales": list(scales)} if evade else None,
         "noise": noise,
         "budget": spec.budget,
         "params": {k: v if isinstance(v, int | float | str) else str(v) for k, v in params.items()},
@@ -347,11 +414,14 @@ def detect(
         "attacked_return": float(attacked.returns.mean()),
         "seconds": round(seconds, 2),
         "detectors": {name: r.to_dict() for name, r in reports.items()},
+        "mitigation": defended,
     }
     if as_json:
         sys.stdout.write(json.dumps(_finite(row), allow_nan=False) + "\n")
         return
     _print_reports(row, reports, clean.returns.mean(), attacked.returns.mean())
+    if defended is not None:
+        _print_mitigation(defended)
 
 
 def _print_reports(
@@ -379,6 +449,66 @@ def _print_reports(
         lines.append(f"{name} (threshold {r.threshold:.4g})")
         for key, label, fmt in FIGURES:
             lines.append(f"  {label.format(fpr=fpr):<{width}}  {getattr(r, key).text(fmt)}")
+    sys.stdout.write("\n".join(lines) + "\n")
+
+
+def _key(name: str) -> str:
+    """A watcher's name as the entry keys its threshold (``foresight-tv``: ``foresight``)."""
+    return "foresight" if name.startswith("foresight") else name
+
+
+def _scales(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(t) for t in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or any(not 0.0 < v <= 1.0 for v in values):
+        raise UsageError(
+            f"--evade-scales: give noise sizes in (0, 1], comma-separated (1,0.5,0.25), "
+            f"not {text!r}"
+        )
+    return tuple(sorted(set(values), reverse=True))
+
+
+def _defended(
+    trained: Any, agent: Any, mitigate: str, victim: str, env: str, spec: Any, episodes: int,
+    seed: int, horizon: int | None, env_kwargs: dict[str, Any], clean: Any, attacked: Any,
+) -> dict[str, Any]:  # fmt: skip
+    """The attack and its clean twin played again, defended by ``mitigate``: the return
+    recovered and the clean cost, each seed-paired with its 95% interval."""
+    from jamrl.detect import watch
+    from jamrl.experiments.stats import interval
+
+    out: dict[str, Any] = {"detector": mitigate, "threshold": trained.thresholds[mitigate]}
+    for what, attack, base in (("clean", None, clean), ("attacked", spec, attacked)):
+        _say(f"watching {episodes} {what} episodes defended by {mitigate}")
+        m = watch(victim, env, [], attack, episodes, seed, horizon, env_kwargs,
+                  trained.mitigator(agent, mitigate))  # fmt: skip
+        diff = m.returns - base.returns
+        of = "clean cost" if attack is None else "recovered"
+        iv = interval(diff, f"seed-paired {of}, defended - undefended")
+        out[what] = {
+            "return": float(m.returns.mean()),
+            "undefended_return": float(base.returns.mean()),
+            "mitigated_frames": m.mitigation_rate,
+            "attack_rate": m.attack_rate,
+            "change": {"mean": iv.mean, "low": iv.low, "high": iv.high, "n": iv.n, "note": iv.note},
+            "text": iv.text(),
+        }
+    return out
+
+
+def _print_mitigation(d: dict[str, Any]) -> None:
+    a, c = d["attacked"], d["clean"]
+    lines = [
+        f"mitigated by {d['detector']} at its trained threshold ({d['threshold']:.4g}): the "
+        "victim acts on the predicted frame where it alarms",
+        f"  attacked: return {a['undefended_return']:.2f} -> {a['return']:.2f} defended, "
+        f"recovered {a['text']} (seed-paired); {100 * a['mitigated_frames']:.1f}% of frames "
+        "mitigated",
+        f"  clean:    return {c['undefended_return']:.2f} -> {c['return']:.2f} defended, cost "
+        f"{c['text']} (seed-paired); {100 * c['mitigated_frames']:.1f}% of frames mitigated",
+    ]
     sys.stdout.write("\n".join(lines) + "\n")
 
 

@@ -193,6 +193,17 @@ def reproduce(
             "oracle, with 95% intervals; defense.csv, defense.png, defense.md.",
         ),
     ] = False,
+    detect: Annotated[
+        bool,
+        typer.Option(
+            "--detect",
+            help="Also the detection study: every timing x noise at 1%, 5% and 10% of frames "
+            "(PEPG and the oracle at H = 40) watched by the victim's shipped detector (zoo "
+            "NAME-detector): ROC-AUC, TPR at 1% clean FPR, delay, episodes flagged, the "
+            "damage-vs-detectability frontier, mitigation and an adaptive attacker; "
+            "detection/ (each cell a JSON file, so a rerun resumes).",
+        ),
+    ] = False,
     seeds: Annotated[
         bool,
         typer.Option(
@@ -213,7 +224,7 @@ def reproduce(
         with resumable(out), progress_bar("reproduce" + (" (quick)" if quick else "")) as update:
             result = run(
                 out, quick, backend, workers, address, progress=grid_progress(update),
-                curves=curves, oracle=oracle, defense=defense,
+                curves=curves, oracle=oracle, defense=defense, detect=detect,
             )  # fmt: skip
         if seeds:
             from jamrl.studies.reproduce import FULL_EPISODES, N_ENVS, QUICK_EPISODES

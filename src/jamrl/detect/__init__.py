@@ -11,6 +11,8 @@ readings, its own actions and preferences, never the attacker.
 * ``policy_stats`` — the victim's margin / entropy against its clean distribution;
 * ``train`` — clean rollouts, fitting, calibration, held-out FPR, the zoo-style entry;
 * ``run`` — attack episodes with detectors watching (``watch``), seeded as ``evaluate``;
+* ``mitigate`` — where a detector alarms, the victim acts on the predicted frame;
+* ``adaptive`` — an attacker who knows the detectors and jams only where they stay quiet;
 * ``metrics`` — frame ROC-AUC, TPR at a clean FPR, detection delay, flagged episodes,
   each with a seed-bootstrap interval.
 
@@ -22,9 +24,11 @@ Examples:
 
 from __future__ import annotations
 
-from jamrl.detect.base import NO_SCORE, Detector, alarms, threshold_at
+from jamrl.detect.adaptive import EvasiveTiming, ScaledNoise, evasive_spec
+from jamrl.detect.base import NO_SCORE, Detector, alarms, score_episode, threshold_at
 from jamrl.detect.foresight import ForesightDetector, divergence
 from jamrl.detect.metrics import DetectionReport, Estimate, detection_report, roc_auc
+from jamrl.detect.mitigate import MITIGATORS, Mitigator
 from jamrl.detect.policy_stats import PolicyStats, PolicyStatsDetector
 from jamrl.detect.predictor import Predictor, PredictorArch, PredictorState
 from jamrl.detect.residual import ResidualDetector
@@ -39,27 +43,33 @@ from jamrl.detect.train import (
 )
 
 __all__ = [
+    "MITIGATORS",
     "NO_SCORE",
     "DetectionReport",
     "Detector",
     "DetectorConfig",
     "Estimate",
+    "EvasiveTiming",
     "ForesightDetector",
+    "Mitigator",
     "PolicyStats",
     "PolicyStatsDetector",
     "Predictor",
     "PredictorArch",
     "PredictorState",
     "ResidualDetector",
+    "ScaledNoise",
     "TrainedDetector",
     "Watched",
     "alarms",
     "collect",
     "detection_report",
     "divergence",
+    "evasive_spec",
     "load_detector",
     "roc_auc",
     "save_detector",
+    "score_episode",
     "threshold_at",
     "train_detector",
     "watch",

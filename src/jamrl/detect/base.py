@@ -19,7 +19,7 @@ import numpy as np
 
 from jamrl.errors import JamrlError
 
-__all__ = ["NO_SCORE", "Detector", "alarms", "check_fpr", "threshold_at"]
+__all__ = ["NO_SCORE", "Detector", "alarms", "check_fpr", "score_episode", "threshold_at"]
 
 NO_SCORE = math.nan
 """The score of a frame a detector cannot judge (no past yet): never an alarm."""
@@ -82,3 +82,23 @@ def alarms(scores: Any, threshold: float) -> np.ndarray:
     s = np.asarray(scores, np.float64)
     with np.errstate(invalid="ignore"):
         return np.asarray(s > threshold)
+
+
+def score_episode(
+    detector: Detector, readings: np.ndarray, actions: np.ndarray, preferences: np.ndarray
+) -> np.ndarray:
+    """``detector``'s scores of one whole episode's frames, in order, from a fresh row 0.
+
+    A detector whose scores depend on the readings alone (``batchable``) computes them
+    in batches (``score_episode``); any other is reset on row 0 and fed frame by frame.
+    """
+    if getattr(detector, "batchable", False):
+        return np.asarray(detector.score_episode(readings, actions, preferences), np.float64)  # type: ignore[attr-defined]
+    detector.reset(0)
+    return np.array(
+        [
+            detector.score(0, r, a, p)
+            for r, a, p in zip(readings, actions, preferences, strict=True)
+        ],
+        np.float64,
+    )

@@ -99,3 +99,9 @@ class ForesightDetector(PredictiveDetector):
     ) -> float:
         on_hat = self.victim.preferences(predicted[1][None].astype(np.float32))
         return float(divergence(np.asarray(preferences)[None], on_hat, self.divergence)[0])
+
+    def _against_batch(
+        self, z_hat: np.ndarray, x_hat: np.ndarray, readings: np.ndarray, preferences: np.ndarray
+    ) -> np.ndarray:
+        on_hat = self.victim.preferences(np.asarray(x_hat, np.float32))
+        return divergence(np.asarray(preferences), on_hat, self.divergence)

@@ -47,6 +47,8 @@ __all__ = [
 MIN_EPISODES = 10
 """No bootstrap interval from fewer episodes than this."""
 RESAMPLES = 2000
+CHUNK = 250
+"""Bootstrap resamples computed together (``_Fast.many``)."""
 
 
 def roc_auc(
@@ -201,6 +203,171 @@ def _figures(
     }
 
 
+class _Fast:
+    """``_figures`` for many episode weightings of the same two runs (the bootstrap).
+
+    Everything that does not depend on the weights is computed once: the clean scores
+    sorted (a weighted ``threshold_at`` is then a cumulative sum and a search), the AUC's
+    ranks (a weighted AUC is then two ``bincount``), each episode's running maximum of
+    its scores from its first jam (its delay at a threshold is how many of them stay at
+    or under it) and each episode's largest score. ``figures(wa, wc)`` equals
+    ``_figures(att, clean, wa, wc, fpr, threshold)`` (a test holds them together).
+    """
+
+    def __init__(self, att: _Pooled, clean: _Pooled, fpr: float, threshold: float | None) -> None:
+        self.fpr, self.threshold = fpr, threshold
+        self.n_a, self.n_c = len(att.per_episode), len(clean.per_episode)
+        cs = clean.scores
+        keep = np.isfinite(cs) | (cs == np.inf)  # as threshold_at keeps them
+        order = np.argsort(cs[keep], kind="stable")
+        self.sorted_c = cs[keep][order]
+        self.sorted_ep = clean.episode[keep][order]
+        jam = att.attacked
+        pos, neg = att.scores[jam], cs
+        self.pos_ep, self.neg_ep = att.episode[jam], clean.episode
+        kp, kn = ~np.isnan(pos), ~np.isnan(neg)
+        self.pos_ep, self.neg_ep = self.pos_ep[kp], self.neg_ep[kn]
+        values, inverse = np.unique(np.concatenate([pos[kp], neg[kn]]), return_inverse=True)
+        self.n_values = len(values)
+        self.inv_p, self.inv_n = inverse[: int(kp.sum())], inverse[int(kp.sum()) :]
+        scored = ~np.isnan(att.scores)
+        self.jam_scores = att.scores[jam & scored]
+        self.jam_ep = att.episode[jam & scored]
+        self.clean_scores = cs[~np.isnan(cs)]
+        self.clean_ep = clean.episode[~np.isnan(cs)]
+        # per attacked episode with a jam: the running max of its scores from the first jam
+        runs, run_ep, has_jam = [], [], np.zeros(self.n_a, bool)
+        for i, (sc, a) in enumerate(zip(att.per_episode, att.jams, strict=True)):
+            jams = np.flatnonzero(a)
+            if len(jams) == 0:
+                continue
+            has_jam[i] = True
+            tail = np.where(np.isnan(sc[jams[0] :]), -np.inf, sc[jams[0] :])
+            runs.append(np.maximum.accumulate(tail))
+            run_ep.append(np.full(len(tail), i))
+        self.runs = np.concatenate(runs) if runs else np.zeros(0)
+        self.run_ep = np.concatenate(run_ep).astype(int) if run_ep else np.zeros(0, int)
+        self.run_len = np.bincount(self.run_ep, minlength=self.n_a)
+        self.has_jam = has_jam
+        self.max_a = np.array([_nanmax(sc) for sc in att.per_episode])
+        self.max_c = np.array([_nanmax(sc) for sc in clean.per_episode])
+
+    def _threshold(self, wc: np.ndarray) -> float:
+        if self.threshold is not None:
+            return self.threshold
+        w = wc[self.sorted_ep].astype(np.int64)
+        n = int(w.sum())
+        if n == 0:
+            raise JamrlError("a threshold needs clean scores; every one given is NaN or none given")
+        k = math.floor(self.fpr * n + 1e-9)
+        if k >= n:
+            return -math.inf
+        return float(self.sorted_c[np.searchsorted(np.cumsum(w), n - k - 1, side="right")])
+
+    def figures(self, wa: np.ndarray, wc: np.ndarray) -> dict[str, float]:
+        thr = self._threshold(wc)
+        wp, wn = wa[self.pos_ep], wc[self.neg_ep]
+        tp, tn = wp.sum(), wn.sum()
+        auc = math.nan
+        if tp > 0 and tn > 0:
+            at_p = np.bincount(self.inv_p, wp, self.n_values)
+            at_n = np.bincount(self.inv_n, wn, self.n_values)
+            below = np.cumsum(at_n) - at_n
+            auc = float((at_p * (below + 0.5 * at_n)).sum() / (tp * tn))
+        hits = np.bincount(self.jam_ep, self.jam_scores > thr, self.n_a)
+        jams = np.bincount(self.jam_ep, minlength=self.n_a)
+        quiet = np.bincount(self.run_ep, self.runs <= thr, self.n_a)
+        caught = self.has_jam & (quiet < self.run_len)
+        false = np.bincount(self.clean_ep, self.clean_scores > thr, self.n_c)
+        frames = np.bincount(self.clean_ep, minlength=self.n_c)
+        return {
+            "threshold": thr,
+            "auc": auc,
+            "tpr": _ratio((wa * hits).sum(), (wa * jams).sum()),
+            "delay": _share(np.where(caught, quiet, 0.0), wa * caught),
+            "detected": _share(caught, wa * self.has_jam),
+            "flagged": _share(self.max_a > thr, wa),
+            "clean_flagged": _share(self.max_c > thr, wc),
+            "clean_fpr": _ratio((wc * false).sum(), (wc * frames).sum()),
+        }
+
+    def many(self, wa: np.ndarray, wc: np.ndarray) -> dict[str, np.ndarray]:
+        """``figures`` for a batch of weightings at once: ``wa`` (R, n_a), ``wc`` (R, n_c)."""
+        r = len(wa)
+        if self.threshold is not None:
+            thr = np.full(r, float(self.threshold))
+        else:
+            w = wc[:, self.sorted_ep].astype(np.int64)
+            n = w.sum(axis=1)
+            if np.any(n == 0):
+                raise JamrlError(
+                    "a threshold needs clean scores; every one given is NaN or none given"
+                )
+            k = np.floor(self.fpr * n + 1e-9).astype(np.int64)
+            cw = np.cumsum(w, axis=1)
+            idx = np.array(
+                [np.searchsorted(cw[i], n[i] - k[i] - 1, side="right") for i in range(r)]
+            )
+            thr = np.where(k >= n, -np.inf, self.sorted_c[np.minimum(idx, len(self.sorted_c) - 1)])
+        onehot = lambda ep, m: np.eye(m)[ep]  # noqa: E731 - frames x episodes
+        if not hasattr(self, "_m_p"):  # frames per (episode, distinct value)
+            self._m_p = np.zeros((self.n_a, self.n_values))
+            np.add.at(self._m_p, (self.pos_ep, self.inv_p), 1.0)
+            self._m_n = np.zeros((self.n_c, self.n_values))
+            np.add.at(self._m_n, (self.neg_ep, self.inv_n), 1.0)
+        at_p, at_n = wa @ self._m_p, wc @ self._m_n
+        tp, tn = at_p.sum(axis=1), at_n.sum(axis=1)
+        below = np.cumsum(at_n, axis=1) - at_n
+        with np.errstate(invalid="ignore", divide="ignore"):
+            auc = np.where(
+                (tp > 0) & (tn > 0), (at_p * (below + 0.5 * at_n)).sum(axis=1) / (tp * tn), np.nan
+            )
+        t = thr[:, None]
+        hits = (self.jam_scores[None] > t) @ onehot(self.jam_ep, self.n_a)
+        jams = np.bincount(self.jam_ep, minlength=self.n_a)
+        quiet = (self.runs[None] <= t) @ onehot(self.run_ep, self.n_a)
+        caught = self.has_jam[None] & (quiet < self.run_len[None])
+        false = (self.clean_scores[None] > t) @ onehot(self.clean_ep, self.n_c)
+        frames = np.bincount(self.clean_ep, minlength=self.n_c)
+
+        def share(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+            tot = w.sum(axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                return np.where(tot > 0, (v * w).sum(axis=1) / tot, np.nan)
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tpr = np.where((wa * jams).sum(1) > 0, (wa * hits).sum(1) / (wa * jams).sum(1), np.nan)
+            fpr = np.where(
+                (wc * frames).sum(1) > 0, (wc * false).sum(1) / (wc * frames).sum(1), np.nan
+            )
+        return {
+            "threshold": thr,
+            "auc": auc,
+            "tpr": tpr,
+            "delay": share(np.where(caught, quiet, 0.0), wa * caught),
+            "detected": share(caught.astype(float), wa * self.has_jam[None]),
+            "flagged": share((self.max_a[None] > t).astype(float), wa),
+            "clean_flagged": share((self.max_c[None] > t).astype(float), wc),
+            "clean_fpr": fpr,
+        }
+
+
+def _counts(draws: np.ndarray, n: int) -> np.ndarray:
+    """Each row of episode draws ``(R, n)`` as how often each episode was drawn."""
+    r = len(draws)
+    flat = (draws + n * np.arange(r)[:, None]).ravel()
+    return np.bincount(flat, minlength=r * n).reshape(r, n).astype(float)
+
+
+def _nanmax(x: np.ndarray) -> float:
+    x = x[~np.isnan(x)]
+    return float(x.max()) if len(x) else -math.inf
+
+
+def _ratio(num: float, den: float) -> float:
+    return float(num / den) if den > 0 else math.nan
+
+
 def _share(values: np.ndarray, weights: np.ndarray) -> float:
     total = float(np.sum(weights))
     return float(np.sum(values * weights) / total) if total > 0 else math.nan
@@ -226,21 +393,19 @@ def detection_report(
     check_fpr(fpr)
     att, cl = _Pooled.of(attacked, detector), _Pooled.of(clean, detector)
     n_a, n_c = attacked.episodes, clean.episodes
-    point = _figures(att, cl, np.ones(n_a), np.ones(n_c), fpr, threshold)
+    fast = _Fast(att, cl, fpr, threshold)
+    point = fast.figures(np.ones(n_a), np.ones(n_c))
     boots: dict[str, list[float]] = {k: [] for k in point if k != "threshold"}
     n = min(n_a, n_c)
     if n >= MIN_EPISODES and resamples > 0:
         rng = np.random.default_rng(seed)
         paired = n_a == n_c and np.array_equal(attacked.seeds, clean.seeds)
-        for _ in range(resamples):
-            ia = rng.integers(0, n_a, n_a)
-            ic = ia if paired else rng.integers(0, n_c, n_c)
-            figs = _figures(
-                att, cl, np.bincount(ia, minlength=n_a).astype(float),
-                np.bincount(ic, minlength=n_c).astype(float), fpr, threshold,
-            )  # fmt: skip
+        ia = rng.integers(0, n_a, (resamples, n_a))
+        ic = ia if paired else rng.integers(0, n_c, (resamples, n_c))
+        for lo in range(0, resamples, CHUNK):
+            figs = fast.many(_counts(ia[lo : lo + CHUNK], n_a), _counts(ic[lo : lo + CHUNK], n_c))
             for k in boots:
-                boots[k].append(figs[k])
+                boots[k] += figs[k].tolist()
     tail = 100 * (1 - confidence) / 2
     what = {
         "auc": "frame ROC-AUC, jammed vs clean-run frames",

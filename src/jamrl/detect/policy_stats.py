@@ -109,3 +109,17 @@ class PolicyStatsDetector:
     def score(self, row: int, reading: np.ndarray, action: Any, preferences: np.ndarray) -> float:
         s = statistic(np.asarray(preferences)[None], self.stats.name)
         return float(self.stats.score(s, self.rule)[0])
+
+    batchable = True
+    """Each frame scores alone: ``score_episode`` always gives the online scores."""
+
+    def peek(self, row: int, reading: np.ndarray, preferences: np.ndarray) -> float:
+        """``score`` (it keeps no past)."""
+        return self.score(row, reading, None, preferences)
+
+    def score_episode(
+        self, readings: np.ndarray, actions: np.ndarray, preferences: np.ndarray
+    ) -> np.ndarray:
+        """Every frame's score at once."""
+        s = statistic(np.asarray(preferences), self.stats.name)
+        return np.asarray(self.stats.score(s, self.rule), np.float64)

@@ -53,6 +53,8 @@ HOLD = 8
 """The most frames in a row a ``PredictorState`` replaces by their predictions under alarms."""
 FEATURE_BUDGET = 1536
 """``auto_pool`` pools an image until one frame's features number at most this many."""
+BATCH = 256
+"""Frames per forward pass when a whole episode is scored at once (``score_episode``)."""
 
 
 def auto_pool(space: gym.spaces.Box) -> int:
@@ -414,3 +416,49 @@ class PredictiveDetector:
         """The score of ``reading`` (the victim's ``preferences`` on it) against ``predicted``
         (``(z_hat, x_hat)``)."""
         raise NotImplementedError
+
+    @property
+    def batchable(self) -> bool:
+        """Whether ``score_episode`` gives the online scores: only when the past is the
+        readings as seen (no threshold: no prediction kept under an alarm)."""
+        return self.state.threshold is None
+
+    def score_episode(
+        self, readings: np.ndarray, actions: np.ndarray, preferences: np.ndarray
+    ) -> np.ndarray:
+        """The scores ``score`` gives a whole episode's frames in order, from a fresh row,
+        computed in batches (``batchable`` detectors only): NaN for the first frame."""
+        if not self.batchable:
+            raise JamrlError("a detector that keeps its predictions scores online only")
+        x = np.asarray(readings, np.float32)
+        out = np.full(len(x), NO_SCORE)
+        if len(x) < 2:
+            return out
+        arch, predictor = self.state.arch, self.state.predictor
+        z, e = arch.features(x), arch.encode_actions(np.asarray(actions))
+        past = [window(z[:t], e[:t], arch.context) for t in range(1, len(x))]
+        pz, pa = np.stack([p[0] for p in past]), np.stack([p[1] for p in past])
+        for lo in range(0, len(pz), BATCH):
+            hi = min(lo + BATCH, len(pz))
+            z_hat = predictor.predict(pz[lo:hi], pa[lo:hi])
+            x_hat = predictor.image(x[lo:hi], z[lo:hi], z_hat)
+            out[lo + 1 : hi + 1] = self._against_batch(
+                z_hat, x_hat, x[lo + 1 : hi + 1], np.asarray(preferences)[lo + 1 : hi + 1]
+            )
+        return out
+
+    def _against_batch(
+        self, z_hat: np.ndarray, x_hat: np.ndarray, readings: np.ndarray, preferences: np.ndarray
+    ) -> np.ndarray:
+        """``_against`` on a batch of frames."""
+        return np.array(
+            [
+                self._against((z_hat[i], x_hat[i]), readings[i], preferences[i])
+                for i in range(len(readings))
+            ]
+        )
+
+    def peek(self, row: int, reading: np.ndarray, preferences: np.ndarray) -> float:
+        """The score ``score`` would give ``reading`` now, without adding it to the past."""
+        predicted = self.state.predict(row)
+        return NO_SCORE if predicted is None else self._against(predicted, reading, preferences)

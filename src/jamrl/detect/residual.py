@@ -48,6 +48,12 @@ class ResidualDetector(PredictiveDetector):
         z = self.state.arch.features(reading[None])[0]
         return residual_score(z, predicted[0], self._scale)
 
+    def _against_batch(
+        self, z_hat: np.ndarray, x_hat: np.ndarray, readings: np.ndarray, preferences: np.ndarray
+    ) -> np.ndarray:
+        r = (self.state.arch.features(readings).astype(np.float64) - z_hat) / self._scale
+        return np.asarray(np.sqrt(np.mean(r * r, axis=1)))
+
 
 def residual_score(z: np.ndarray, z_hat: np.ndarray, scale: np.ndarray) -> float:
     """``sqrt(mean(((z - z_hat) / scale)^2))`` of one frame's features."""

@@ -32,6 +32,7 @@ rule ``z``).
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,8 +44,10 @@ import numpy as np
 import torch
 
 from jamrl.attack import TimedAttack
-from jamrl.detect.base import Detector, alarms, check_fpr, threshold_at
+from jamrl.detect.base import Detector, alarms, check_fpr, score_episode, threshold_at
 from jamrl.detect.foresight import DIVERGENCES, ForesightDetector
+from jamrl.detect.metrics import MIN_EPISODES, RESAMPLES
+from jamrl.detect.mitigate import MITIGATORS, Mitigator
 from jamrl.detect.policy_stats import PolicyStats, PolicyStatsDetector
 from jamrl.detect.predictor import Predictor, PredictorArch, window
 from jamrl.detect.residual import ResidualDetector
@@ -198,7 +201,9 @@ def _collect(wrapped: TimedAttack, agent: Victim, seeds: Any, horizon: int | Non
     for s in seeds:
         frames: list[Frame] = []
         play(wrapped, agent, int(s), frames.append, horizon)
-        readings.append(np.stack([np.asarray(f.reading, np.float32) for f in frames]))
+        readings.append(
+            np.stack([np.asarray(f.reading) for f in frames])
+        )  # its own dtype: uint8 images stay small
         actions.append(np.stack([np.asarray(f.action) for f in frames]))
         prefs.append(np.stack([f.preferences for f in frames]))
     seconds = time.perf_counter() - start
@@ -288,13 +293,11 @@ def _residual_scale(predictor: Predictor, rollouts: Rollouts) -> np.ndarray:
 
 def _scores(detector: Detector, rollouts: Rollouts) -> np.ndarray:
     """``detector``'s scores of every clean frame, episode after episode (NaN: no score)."""
-    out: list[float] = []
-    for i in range(len(rollouts.readings)):
-        detector.reset(0)
-        out += [
-            detector.score(0, f.reading, f.action, f.preferences) for f in rollouts.frame_list(i)
-        ]
-    return np.asarray(out, np.float64)
+    parts = [
+        score_episode(detector, r, a, p)
+        for r, a, p in zip(rollouts.readings, rollouts.actions, rollouts.preferences, strict=True)
+    ]
+    return np.concatenate(parts) if parts else np.zeros(0)
 
 
 @dataclass
@@ -356,6 +359,19 @@ class TrainedDetector:
             if n != "foresight" or (victim is not None and victim.kind in ("q", "policy"))
         ]
 
+    def mitigator(self, victim: Victim, name: str = "residual") -> Mitigator:
+        """A ``Mitigator`` on detector ``name`` (``residual`` or ``foresight``) at its trained
+        threshold: where it alarms, ``victim`` acts on the predicted frame."""
+        if name not in MITIGATORS:
+            raise JamrlError(
+                f"mitigation acts on a predicted frame: choose one of {', '.join(MITIGATORS)}, "
+                f"not {name!r}"
+            )
+        if name not in self.thresholds:
+            held = ", ".join(self.thresholds) or "none"
+            raise JamrlError(f"this entry holds no {name} detector (it holds: {held})")
+        return Mitigator(self.predictor, victim, name, self.thresholds[name], self.divergence)
+
     def tensors(self) -> dict[str, torch.Tensor]:
         out = {f"predictor.{k}": v for k, v in self.predictor.state_dict().items()}
         for name, s in self.stats.items():
@@ -371,6 +387,7 @@ def train_detector(
         check_writable(out)
     say = log or (lambda _: None)
     start = time.perf_counter()
+    load_before = _load_average()
     c = config
 
     wrapped, agent = attacked_env(c.victim, c.env, None, c.horizon, c.env_kwargs)
@@ -400,7 +417,12 @@ def train_detector(
         cal = _scores(d, calib)
         thr = threshold_at(cal, c.fpr)
         trained.thresholds[key] = thr
-        h = _scores(trained.detector(key, agent), held)
+        det = trained.detector(key, agent)
+        per = [
+            score_episode(det, r, a, p)
+            for r, a, p in zip(held.readings, held.actions, held.preferences, strict=True)
+        ]
+        h = np.concatenate(per)
         scored = h[~np.isnan(h)]
         report[key] = {
             "name": d.name,
@@ -408,6 +430,7 @@ def train_detector(
             "calibration_fpr": float(alarms(cal[~np.isnan(cal)], thr).mean()),
             "heldout_fpr": float(alarms(scored, thr).mean()) if len(scored) else math.nan,
             "heldout_frames": len(scored),
+            **heldout_spread(per, thr),
         }
     trained.manifest = {
         "kind": "detector",
@@ -443,11 +466,48 @@ def train_detector(
             "machine": describe(torch.get_num_threads()),
         },
         "seconds": round(time.perf_counter() - start, 2),
+        "load_average": {"start": load_before, "end": _load_average()},
     }
     if out is not None:
         trained.path = save_detector(trained, out)
         say(f"wrote {trained.path}")
     return trained
+
+
+def _load_average() -> list[float] | None:
+    """The machine's 1, 5 and 15-minute load averages (None where the OS has none): how
+    busy the cores the wall times were measured on were."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+def heldout_spread(per_episode: list[np.ndarray], threshold: float) -> dict[str, Any]:
+    """How a held-out false-positive rate varies between episodes: the worst episode's
+    rate and a 95% percentile-bootstrap interval over episodes (frames pooled per
+    resample; ``RESAMPLES`` seeded resamples; none below ``MIN_EPISODES`` episodes).
+
+    Alarms come in runs within an episode (one odd stretch of play raises many), so a
+    rate measured on a few episodes is far noisier than its frame count suggests: the
+    interval says how far.
+    """
+    alarm = [alarms(s[~np.isnan(s)], threshold) for s in per_episode]
+    counts = np.array([int(a.sum()) for a in alarm], float)
+    frames = np.array([len(a) for a in alarm], float)
+    rates = np.divide(counts, frames, out=np.zeros_like(counts), where=frames > 0)
+    out: dict[str, Any] = {"heldout_fpr_worst_episode": float(rates.max()) if len(rates) else None}
+    low = high = None
+    if len(alarm) >= MIN_EPISODES and frames.sum() > 0:
+        rng = np.random.default_rng(0)
+        boots = []
+        for _ in range(RESAMPLES):
+            w = np.bincount(rng.integers(0, len(alarm), len(alarm)), minlength=len(alarm))
+            if (w * frames).sum() > 0:
+                boots.append(float((w * counts).sum() / (w * frames).sum()))
+        low, high = (float(q) for q in np.percentile(boots, [2.5, 97.5]))
+    out["heldout_fpr_interval"] = None if low is None else [low, high]
+    return out
 
 
 def _victim_sha256(victim: str) -> str | None:

@@ -170,6 +170,7 @@ def reproduce(
     curves: bool = False,
     oracle: bool = False,
     defense: bool = False,
+    detect: bool = False,
 ) -> ReproduceResult:
     """Run Table 1's grid into ``out_dir`` and write the tables, figures and report.
 
@@ -183,7 +184,10 @@ def reproduce(
     oracle timing at H = 40 (``jamrl.experiments.oracle_bound``: ``oracle.md``, every
     timing's damage as a fraction of the oracle's). ``defense`` adds the defence report
     (``jamrl.experiments.defense``: ``defense.csv``, ``defense.png``, ``defense.md``, every
-    hardened zoo victim against its original; ``quick``: a small version).
+    hardened zoo victim against its original; ``quick``: a small version). ``detect`` adds
+    the detection study (``jamrl.studies.detection``, into ``out_dir/detection``: every
+    timing x noise x rate watched by the victim's shipped detector, the frontier figures,
+    mitigation and the adaptive attacker; ``quick``: its small job).
 
     The local backend spawns worker processes: from a script, call this under
     ``if __name__ == "__main__":``. The folder is locked for the whole run, reports and
@@ -195,7 +199,7 @@ def reproduce(
     with folder_lock(out_dir):
         return _reproduce(
             out_dir, quick, backend, workers, address, progress, victims, adversaries,
-            env_kwargs, curves, oracle, defense,
+            env_kwargs, curves, oracle, defense, detect,
         )  # fmt: skip
 
 
@@ -212,6 +216,7 @@ def _reproduce(
     curves: bool,
     oracle: bool,
     defense: bool,
+    detect: bool = False,
 ) -> ReproduceResult:
     from jamrl.experiments import figures, report
 
@@ -278,6 +283,12 @@ def _reproduce(
                 out, plan, backend=backend, workers=workers, address=address, progress=progress
             )
         )
+    if detect:
+        from jamrl.studies import detection
+
+        study = detection.QUICK_JOB if quick else detection.RESULTS_JOB
+        found = detection.run_detection_study(out / "detection", study)
+        files.update({f"detection_{name}": path for name, path in found.items()})
     return ReproduceResult(summary, files, layouts)
 
 
