@@ -28,9 +28,18 @@ def test_a_seed_records_how_and_where_it_was_made(path) -> None:
     train = meta["train"]
     assert train["seed"] == seed and seed != base["train"]["seed"]
     assert meta["algo"] == base["algo"] and meta["env"] == base["env"]
-    recipe = train["recipe"]  # the base's knobs, unchanged (later fields may be added)
-    assert {k: recipe.get(k) for k in base["train"]["recipe"]} == base["train"]["recipe"]
-    assert train["wall_time_s"] > 0 and train["machine_load"]["samples"] >= 2
+    if "harden" in meta:  # a hardening run's seed: the base's mix, original and steps
+        ours, theirs = meta["harden"], base["harden"]
+        assert ours["seed"] == seed and ours["from"] == theirs["from"]
+        assert ours["steps"] == theirs["steps"]
+        assert [(m["spec"], m["weight"]) for m in ours["mix"]] == [
+            (m["spec"], m["weight"]) for m in theirs["mix"]
+        ]
+        assert train["wall_time_s"] > 0 and ours["machine"]["loadavg_end"]
+    else:
+        recipe = train["recipe"]  # the base's knobs, unchanged (later fields may be added)
+        assert {k: recipe.get(k) for k in base["train"]["recipe"]} == base["train"]["recipe"]
+        assert train["wall_time_s"] > 0 and train["machine_load"]["samples"] >= 2
     assert meta["clean"]["episodes"] == 100 and meta["clean"]["seed"] == base["clean"]["seed"]
     target = meta["target"]
     assert target["met"] == (meta["clean"]["mean_return"] >= target["clean_mean_at_least"])
@@ -39,13 +48,17 @@ def test_a_seed_records_how_and_where_it_was_made(path) -> None:
 
 
 def _row(meta: dict) -> str:
-    train, clean, target, load = meta["train"], meta["clean"], meta["target"], None
-    load = train["machine_load"]
+    train, clean, target = meta["train"], meta["clean"], meta["target"]
     met = f"{'yes' if target['met'] else 'no'} (>= {target['clean_mean_at_least']:g})"
+    if "harden" in meta:  # jamrl harden records the load average at its start and end
+        m = meta["harden"]["machine"]
+        load = f"{m['loadavg_start'][0]:.2f} at start, {m['loadavg_end'][0]:.2f} at end"
+    else:
+        x = train["machine_load"]
+        load = f"{x['load1_min']:.2f} / {x['load1_mean']:.2f} / {x['load1_max']:.2f}"
     return (
         f"| {meta['name']} | {train['seed']} | {clean['mean_return']:.2f} ± "
-        f"{clean['std_return']:.2f} | {met} | {train['wall_time_s']:.0f} s | "
-        f"{load['load1_min']:.2f} / {load['load1_mean']:.2f} / {load['load1_max']:.2f} |"
+        f"{clean['std_return']:.2f} | {met} | {train['wall_time_s']:.0f} s | {load} |"
     )
 
 
