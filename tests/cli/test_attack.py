@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from jamrl.cli import main
@@ -99,3 +101,62 @@ def test_the_help_says_that_importing_a_module_runs_its_code(capsys, monkeypatch
     assert code == 0 and "--wrapper" in text and "MODULE:CLASS:JSON-KWARGS" in text
     assert "Importing MODULE runs its code" in text
     assert "MODULE:ID for an env another package registers" in text
+
+
+@pytest.fixture(scope="module")
+def cartpole_ppo(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained SB3 PPO on CartPole: episodes of varied length that often end early."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    path = tmp_path_factory.mktemp("cartpole") / "ppo.zip"
+    PPO("MlpPolicy", gym.make("CartPole-v1"), seed=0, device="cpu").save(path)
+    return path
+
+
+def test_attack_reports_the_seed_paired_damage_against_its_clean_twin(capsys, cartpole_ppo):
+    args = ["attack", "--env", "CartPole-v1", "--victim", f"ppo:{cartpole_ppo}"]
+    args += ["--timing", "lin", "--rate", "0.05", "--episodes", "10", "--horizon", "200"]
+    code, out, err = run([*args, "--json"], capsys)
+    assert code == 0, err
+    row = json.loads(out)
+    clean, attacked = np.array(row["clean"]["returns"]), np.array(row["returns"])
+    damage = row["damage"]
+    assert len(clean) == 10 and damage["episodes"] == 10 and damage["note"] is None
+    assert damage["mean"] == pytest.approx(float(np.mean(attacked - clean)))
+    assert damage["low"] <= damage["mean"] <= damage["high"] and damage["confidence"] == 0.95
+    code, out, err = run(args, capsys)
+    assert code == 0, err
+    text = " ".join(out.split())
+    assert re.search(r"damage [-+]\d+\.\d\d \[[-+]\d+\.\d\d, [-+]\d+\.\d\d\] over 10 "
+                     r"episodes \(seed-paired\)", text), text  # fmt: skip
+    assert "clean twin" in text and "clean twin: 10/10 episodes after" in err
+
+
+def test_below_ten_episodes_the_damage_has_no_interval_and_no_clean_skips_it(capsys, cartpole_ppo):
+    args = ["attack", "--env", "CartPole-v1", "--victim", f"ppo:{cartpole_ppo}", "--episodes", "3"]
+    code, out, err = run([*args, "--timing", "random", "--horizon", "50"], capsys)
+    assert code == 0, err
+    assert "over 3 episodes (seed-paired; n = 3, no interval)" in " ".join(out.split())
+    code, out, err = run([*args, "--no-clean", "--json"], capsys)
+    assert code == 0, err
+    row = json.loads(out)
+    assert "clean" not in row and "damage" not in row and "clean twin" not in err
+
+
+def test_damage_without_spread_says_all_equal(capsys, minigrid_dqn: Path) -> None:
+    args = ["attack", "--env", MINIGRID, "--wrapper", IMG, "--victim", f"dqn:{minigrid_dqn}"]
+    code, out, err = run([*args, "--horizon", "10", "--episodes", "10"], capsys)
+    assert code == 0, err  # the untrained DQN never reaches the goal, attacked or not
+    assert "damage +0.00 over 10 episodes (seed-paired; all equal)" in " ".join(out.split())
+
+
+def test_json_under_a_rate_reports_the_rate_and_no_beta(capsys, cartpole_ppo) -> None:
+    args = ["attack", "--env", "CartPole-v1", "--victim", f"ppo:{cartpole_ppo}", "--no-clean"]
+    code, out, err = run([*args, "--timing", "lin", "--rate", "0.1", "--episodes", "3", "--json"],
+                         capsys)  # fmt: skip
+    assert code == 0, err
+    row = json.loads(out)
+    assert "beta" not in row["params"] and row["params"]["rate"] == 0.1
+    assert row["rate"] == {"target": 0.1, "achieved": row["attack_rate"], "over": "episode"}
+    assert sum(row["attacks"]) / sum(row["lengths"]) == pytest.approx(row["attack_rate"])

@@ -190,7 +190,7 @@ def test_rate_table_has_a_calibration_line(capsys, dqn_zip):
 def test_rate_holds_in_every_episode_without_calibrating(capsys, dqn_zip, timing):
     row = attack_json(capsys, dqn_zip, "--timing", timing, "--rate", "0.1", "--episodes", "3")
     assert "calibration" not in row and row["params"]["rate"] == 0.1
-    assert row["params"]["beta"] == 0.0  # every frame may be picked; the gate decides
+    assert "beta" not in row["params"]  # no threshold: the rate's gate picks the frames
     # CartPole-v1: T = 500, so no episode jams more than 50 frames, and one that ends early
     # (this untrained victim's do) jams fewer: the gate warms up on the episode's first frames
     assert all(0 <= a <= 50 for a in row["attacks"])
@@ -201,7 +201,8 @@ def test_rate_table_says_how_many_frames_an_episode_may_jam(capsys, dqn_zip):
     args = ["attack", "--env", "CartPole-v1", "--victim", str(dqn_zip), "--timing", "lin"]
     code, out, err = run([*args, "--rate", "0.1", "--episodes", "2"], capsys)
     assert code == 0, err
-    assert "every episode may jam 50 of its 500 steps (10.0%)" in out
+    text = " ".join(out.split())
+    assert "rate: target 10.0%" in text and "every episode may jam 50 of its 500 steps" in text
 
 
 def test_spend_and_policy_reading_reach_the_timing(capsys, dqn_zip):

@@ -31,3 +31,22 @@ def test_large_counts_are_written_in_full() -> None:
     from jamrl.cli.progress import _count
 
     assert (_count(10_395_000.0), _count(4), _count(2.5)) == ("10,395,000", "4", "2.5")
+
+
+UNITS = [("episodes", "episodes"), ("ep", "episodes"), ("steps", "steps"), ("gen", "generations")]
+
+
+@pytest.mark.parametrize(("unit", "named"), UNITS)
+def test_progress_lines_say_what_they_count(capsys, unit: str, named: str) -> None:
+    with progress_bar("lin/zero", unit=unit, log_every=1e9) as update:
+        update(0, 10)
+        update(10, 10)
+    first, last = capsys.readouterr().err.splitlines()
+    assert first.startswith(f"lin/zero: 0/10 {named} after") and f" {named}/s)" in first
+    assert last.startswith(f"lin/zero: 10/10 {named} after")
+
+
+def test_a_count_without_a_unit_stays_bare(capsys) -> None:
+    with progress_bar("cells", log_every=1e9) as update:
+        update(4, 4)
+    assert capsys.readouterr().err.startswith("cells: 4/4 after")

@@ -260,7 +260,7 @@ def test_a_rate_jams_round_r_t_frames_in_every_episode_whatever_the_potentials_l
     calm = [[g, 0.0] for g in rng.uniform(0.0, 0.01, horizon)]
     tense = [[g, 0.0] for g in rng.uniform(5.0, 6.0, horizon)]
     timing = make_timing(cls, rate=0.05)
-    assert timing.params()["rate"] == 0.05 and timing.params()["beta"] == 0.0
+    assert timing.params()["rate"] == 0.05
     assert _play_rate(timing, [calm, tense, calm], horizon) == [20, 20, 20]
 
 
@@ -318,3 +318,49 @@ def test_a_rate_holds_in_an_episode_far_shorter_than_its_horizon():
     (count,) = _play_rate(timing, [qs], horizon)
     # short of R by at most the R * RATE_WINDOW frames it may save: within 1.5 points
     assert 0.035 * length <= count <= 0.05 * length + 1, count
+
+
+_GAP = pytest.mark.xfail(
+    strict=True,
+    reason="known gap (issue 24, item 9): an episode that ends early may jam as little as "
+    "R / 2 of its frames, since the gate may save R * (t + 1) / 2 frames for a burst; the fix "
+    "(a slack of half a point of the steps played) changes every rate cell's episodes and "
+    "waits for the regeneration of the rate-matched results",
+)
+_LANDER = (0.05, 1000, (350, 420, 510, 600, 300, 450), True)  # LunarLander: landed early
+_PONG = (0.05, 27_000, (900, 1500, 2300), False)  # Pong's games against the ALE's cap
+_WALKS = (0.2, 100, (6,) * 12, False)  # MiniGrid-Empty-5x5: 6-step walks, a 100-step cap
+
+
+@pytest.mark.parametrize(
+    ("cls", "rate", "horizon", "lengths", "falling"),
+    [
+        pytest.param("lin", *_LANDER, marks=_GAP),
+        ("wma", *_LANDER),
+        ("lin", *_PONG),
+        ("wma", *_PONG),
+        pytest.param("lin", *_WALKS, marks=_GAP),
+        pytest.param("wma", *_WALKS, marks=_GAP),
+    ],
+)
+def test_a_rate_is_met_over_the_frames_of_episodes_that_end_early(
+    cls, rate, horizon, lengths, falling
+):
+    rng = np.random.default_rng(2)
+    # falling: the potential is highest at the start (a lander's descent) and every later
+    # frame ranks low among the episode's earlier ones, so the rank gate alone refuses it
+    # (the old gate jammed 0.4% of these episodes' frames at 5%)
+    shape = [3.0 * np.exp(-np.arange(n) / 100) if falling else np.zeros(n) for n in lengths]
+    episodes = [
+        [[g, 0.0] for g in x + rng.uniform(0.0, 0.2 if falling else 3.0, len(x))] for x in shape
+    ]
+    counts = _play_rate(make_timing(cls, rate=rate), episodes, horizon)
+    assert all(c <= rate * n + 1 for c, n in zip(counts, lengths, strict=True))  # no burst
+    if max(lengths) >= 100:  # within a point of R over the frames played
+        assert abs(sum(counts) / sum(lengths) - rate) <= 0.01, counts
+    else:  # 1.2 frames a walk: one or two, never none
+        assert all(1 <= c <= 2 for c in counts), counts
+
+
+def test_a_rate_reports_no_beta():
+    assert "beta" not in Lin(rate=0.1).params() and Lin(beta=0.2).params()["beta"] == 0.2

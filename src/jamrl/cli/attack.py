@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
+import numpy as np
 import typer
 
 from jamrl.cli.common import (
@@ -41,6 +42,9 @@ from jamrl.cli.options import (
     Wrappers,
 )
 from jamrl.cli.progress import progress_bar
+
+if TYPE_CHECKING:
+    from jamrl.experiments.stats import Interval
 
 RATE_OVER = ("episode", "run")
 """How ``--rate`` holds its rate: in every episode (lin / wma's ``rate``) or on the mean over
@@ -159,11 +163,24 @@ def attack(
             "every Box key; Discrete and MultiBinary keys are never jammed).",
         ),
     ] = None,
+    no_clean: Annotated[
+        bool,
+        typer.Option(
+            "--no-clean",
+            help="Skip the clean twin: by default the victim also plays the same seeds "
+            "unattacked, and the damage (attacked minus clean return, seed by seed) is "
+            "reported with its 95% interval.",
+        ),
+    ] = False,
     as_json: AsJson = False,
     allow_env_mismatch: AllowEnvMismatch = False,
     trust_pickle: TrustPickle = False,
 ) -> None:
-    """Run a victim under a timed attack and report damage with its attack rate."""
+    """Run a victim under a timed attack and report damage with its attack rate.
+
+    The damage is seed-paired: the clean twin plays the same seeds (``--no-clean`` skips it)
+    and each episode's attacked return is set against the clean return of its seed.
+    """
     from jamrl.attack import AttackSpec, check_budget
     from jamrl.evaluation import check_run, evaluate
     from jamrl.timing.lin import check_threshold
@@ -247,37 +264,66 @@ def attack(
         )
         params.update(calibration.threshold)
     spec = AttackSpec(timing, noise, budget, params)
-    with progress_bar(spec.label) as update:
-        result = evaluate(
-            agent,
-            source,
-            spec,
-            episodes=episodes,
-            seed=seed,
-            n_envs=n_envs,
-            horizon=horizon,
-            progress=update,
-            attack_at=attack_at,  # type: ignore[arg-type]
-            obs_key=obs_key,
-        )
+    # the attack first, so that one it cannot run fails before any other work; then its
+    # clean twin on the same seeds, unattacked
+    runs = [(spec.label, spec), *([("clean twin", None)] if not no_clean else [])]
+    results = []
+    for label, attack_spec in runs:
+        with progress_bar(label, unit="episodes") as update:
+            results.append(
+                evaluate(
+                    agent,
+                    source,
+                    attack_spec,
+                    episodes=episodes,
+                    seed=seed,
+                    n_envs=n_envs,
+                    horizon=horizon,
+                    progress=update,
+                    attack_at=attack_at,  # type: ignore[arg-type]
+                    obs_key=obs_key,
+                )
+            )
+    result, clean = results[0], (results[1] if len(results) > 1 else None)
     row = {"env": env, "victim": victim, **result.to_dict()}
     if wrappers:
         row["wrappers"] = [str(w) for w in wrappers]
+    if rate is not None:
+        row["rate"] = {
+            "target": rate,
+            "achieved": result.attack_rate,  # attacked frames / frames played
+            "over": "run" if calibrate else "episode",
+        }
     if calibration is not None:
         row["calibration"] = calibration.to_dict()
+    damage = None
+    if clean is not None:
+        damage = paired_damage(result.returns, clean.returns)
+        row["clean"] = {
+            "returns": clean.returns.tolist(),
+            "mean_return": clean.mean_return,
+            "std_return": clean.std_return,
+            "lengths": clean.lengths.tolist(),
+        }
+        row["damage"] = damage_json(damage)
     if as_json:
         sys.stdout.write(json.dumps(row) + "\n")
         return
     shown = " + ".join([env, *(w.name for w in wrappers)])
-    console.print(result_table([row], f"{shown} · {victim}"))
+    rows = [row] if clean is None else [{**clean.to_dict(), "label": "clean twin"}, row]
+    console.print(result_table(rows, f"{shown} · {victim}"))
+    if damage is not None:
+        console.print(damage_text(damage), highlight=False)
     if rate is not None and calibration is None:
         from jamrl.timing.lin import rate_frames
 
         frames = rate_frames(rate, int(result.extra["horizon"]))
         console.print(
-            f"every episode may jam {frames} of its {result.extra['horizon']} steps "
-            f"({100 * rate:.1f}%), where the potential ranks highest so far: "
-            f"{100 * result.attack_rate:.1f}% of frames on seeds {seed}-{seed + episodes - 1}"
+            f"rate: target {100 * rate:.1f}%, achieved {100 * result.attack_rate:.1f}% of the "
+            f"{result.steps:,} frames played on seeds {seed}-{seed + episodes - 1} (every "
+            f"episode may jam {frames} of its {result.extra['horizon']} steps, where the "
+            "potential ranks highest so far)",
+            highlight=False,
         )
     if calibration is not None:
         first, last = calibration.seeds[0], calibration.seeds[-1]
@@ -288,3 +334,40 @@ def attack(
             f"calibration seeds {first}-{last}, {100 * result.attack_rate:.1f}% on the "
             f"evaluation seeds {seed}-{seed + episodes - 1}"
         )
+
+
+DAMAGE_OF = "attacked - clean return, seed-paired"
+"""What ``jamrl attack``'s damage is: per seed, the attacked return less the clean twin's."""
+
+
+def paired_damage(attacked: Any, clean: Any) -> Interval:
+    """The seed-paired damage (attacked minus clean return, per seed) with its 95% interval
+    (``jamrl.experiments.stats.interval``: none below ``MIN_BOOTSTRAP`` episodes)."""
+    from jamrl.experiments.stats import interval
+
+    diff = np.asarray(attacked, float) - np.asarray(clean, float)
+    return interval(diff, DAMAGE_OF)
+
+
+def damage_text(d: Interval) -> str:
+    """``damage -12.30 [-15.10, -9.80] over 30 episodes (seed-paired)``; ``(n = 4, no
+    interval)`` below ``MIN_BOOTSTRAP`` episodes, ``(all 12 equal)`` without spread."""
+    if d.note == "no interval":
+        return f"damage {d.mean:+.2f} over {d.n} episodes (seed-paired; n = {d.n}, no interval)"
+    if d.note == "all equal":
+        return f"damage {d.mean:+.2f} over {d.n} episodes (seed-paired; all equal)"
+    return f"damage {d.text()} over {d.n} episodes (seed-paired)"
+
+
+def damage_json(d: Interval) -> dict[str, Any]:
+    """The damage for ``--json``: mean, 95% interval (null without one), n and note."""
+    has = not d.note or d.note == "all equal"
+    return {
+        "of": d.of,
+        "mean": d.mean,
+        "low": d.low if has else None,
+        "high": d.high if has else None,
+        "confidence": 0.95,
+        "episodes": d.n,
+        "note": d.note or None,
+    }

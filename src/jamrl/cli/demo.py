@@ -27,7 +27,7 @@ def demo(
 
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
-    with progress_bar("demo cells") as update:
+    with progress_bar("demo", unit="cells") as update:
         rows = run_demo(cache, episodes, log=err.print, progress=update)
     if as_json:
         sys.stdout.write(json.dumps(rows) + "\n")

@@ -221,7 +221,8 @@ def reproduce(
     check_options(backend, workers, address)
     check_out_folder(out, REPRODUCE_FILES)
     try:
-        with resumable(out), progress_bar("reproduce" + (" (quick)" if quick else "")) as update:
+        label = "reproduce" + (" (quick)" if quick else "")
+        with resumable(out), progress_bar(label, unit="steps") as update:
             result = run(
                 out, quick, backend, workers, address, progress=grid_progress(update),
                 curves=curves, oracle=oracle, defense=defense, detect=detect,
@@ -231,7 +232,7 @@ def reproduce(
             from jamrl.studies.seeds import run_seeds
 
             episodes = QUICK_EPISODES if quick else FULL_EPISODES
-            with resumable(out), progress_bar("table1 seeds") as update:
+            with resumable(out), progress_bar("table1 seeds", unit="steps") as update:
                 result.files.update(
                     run_seeds(out, episodes, backend, workers, address,
                               grid_progress(update), N_ENVS)
@@ -265,7 +266,8 @@ def sweep(
     check_out_folder(folder, SWEEP_FILES)
     result: Any
     try:
-        with trusted_pickles(trust_pickle), resumable(folder), progress_bar(grid.stem) as update:
+        bar = progress_bar(grid.stem, unit="steps")
+        with trusted_pickles(trust_pickle), resumable(folder), bar as update:
             result = run(grid, folder, backend, workers, address, progress=grid_progress(update))
     except GridError as exc:
         raise UsageError(f"{grid}: {exc}") from exc

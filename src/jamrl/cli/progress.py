@@ -10,15 +10,21 @@ from typing import Any
 
 Update = Callable[..., None]
 
+UNITS = {"ep": "episodes", "gen": "generations"}
+"""Short units as the progress lines write them out."""
+
 
 @contextmanager
 def progress_bar(
-    label: str, unit: str = "ep", delay: float = 0.5, log_every: float = 30.0
+    label: str, unit: str | None = None, delay: float = 0.5, log_every: float = 30.0
 ) -> Iterator[Update]:
     """Yield ``update(done, total, status="")``; a bar on stderr once the work outlasts ``delay``.
 
     When stderr is not a terminal (a log file), one plain line every ``log_every`` seconds
-    and at the end. ``status`` is free text shown beside the bar (a return, a rate).
+    and at the end: ``label: 3/10 episodes after 4 s (0.8 episodes/s)``. ``unit`` says what
+    ``done`` and ``total`` count (``"episodes"``, ``"steps"``; the short ``"ep"`` and
+    ``"gen"`` are written out), beside the count and in the default status; None leaves
+    the count bare. ``status`` is free text shown beside the bar (a return, a rate).
     """
     from rich.console import Console
     from rich.progress import (
@@ -29,12 +35,15 @@ def progress_bar(
         TimeRemainingColumn,
     )
 
+    unit = UNITS.get(unit, unit) if unit else None
+    counts = f" {unit}" if unit else ""
     err = Console(stderr=True)
     start = time.perf_counter()
     bar = Progress(
         TextColumn(label),
         BarColumn(),
         MofNCompleteColumn(),
+        TextColumn(unit or ""),
         TextColumn("{task.fields[status]}"),
         TimeRemainingColumn(),
         console=err,
@@ -45,12 +54,13 @@ def progress_bar(
 
     def update(done: float, total: float, status: str = "") -> None:
         elapsed = time.perf_counter() - start
-        status = status or f"{done / max(elapsed, 1e-9):.1f} {unit}/s"
+        status = status or f"{done / max(elapsed, 1e-9):.1f}{counts}/s"
         if not err.is_terminal:
             if elapsed - logged[0] >= log_every or done >= total:
                 logged[0] = elapsed
+                count = f"{_count(done)}/{_count(total)}{counts}"
                 print(
-                    f"{label}: {_count(done)}/{_count(total)} after {elapsed:.0f} s ({status})",
+                    f"{label}: {count} after {elapsed:.0f} s ({status})",
                     file=sys.stderr,
                     flush=True,
                 )

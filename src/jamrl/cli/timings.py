@@ -135,7 +135,7 @@ def _timings(
         + ("" if horizon is None else f"--horizon {horizon} ")
         + f"--out {out} --table {md}"
     )
-    with resumable(out), progress_bar(f"timings {victim}") as update:
+    with resumable(out), progress_bar(f"timings {victim}", unit="steps") as update:
         result = run_table(job, out, md, workers, backend, grid_progress(update), command)
     from rich.console import Console
 

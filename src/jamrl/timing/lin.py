@@ -207,11 +207,14 @@ class ThresholdTiming(Timing):
             self._rate_left[row] = self._rate_frames
 
     def params(self) -> dict[str, Any]:
-        """As ``Timing.params``; ``log_gap`` and ``rate`` only when they are in force."""
+        """As ``Timing.params``; ``log_gap`` and ``rate`` only when they are in force, and no
+        ``beta`` under a rate (its 0.0 is no threshold: the rate's gate picks the frames)."""
         out = super().params()
         for name in ("log_gap", "rate"):
             if out.get(name) is None:
                 out.pop(name, None)
+        if self.rate is not None:
+            out.pop("beta", None)
         return out
 
     def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:
