@@ -281,7 +281,7 @@ def attack(
                     horizon=horizon,
                     progress=update,
                     attack_at=attack_at,  # type: ignore[arg-type]
-                    obs_key=obs_key,
+                    obs_key=obs_key if attack_spec is not None else None,  # nothing to jam
                 )
             )
     result, clean = results[0], (results[1] if len(results) > 1 else None)
