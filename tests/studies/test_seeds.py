@@ -80,3 +80,11 @@ def test_the_study_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     rows = files["seeds_csv"].read_text().splitlines()
     assert len(rows) == 1 + 4 * 3 * 3  # 4 timings x 3 noises: the aggregate and two seeds
     assert s.run_seeds(tmp_path, 1, workers=1, names=names)["seeds"].read_text() == md  # resumed
+
+
+def test_a_damage_says_all_equal_or_no_interval_instead_of_a_degenerate_bracket() -> None:
+    from jamrl.studies.seeds import _iv
+
+    assert _iv(0.0, 0.0, 0.0, 30) == "+0.00 (all equal)"
+    assert _iv(-1.5, None, None, 4) == "-1.50 (n = 4, no interval)"
+    assert _iv(-1.5, -2.0, -1.0, 30) == "-1.50 [-2.00, -1.00]"

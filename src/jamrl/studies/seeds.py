@@ -164,9 +164,13 @@ def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
     return out
 
 
-def _iv(mean: float, low: float | None, high: float | None) -> str:
+def _iv(mean: float, low: float | None, high: float | None, n: int | None = None) -> str:
+    """A damage with its interval; ``no interval`` below 10 episodes, ``all equal`` where
+    every paired difference is the same (a bootstrap of them cannot move)."""
     if low is None or high is None or not np.isfinite(low):
-        return f"{mean:+.2f}"
+        return f"{mean:+.2f}" + (f" (n = {n}, no interval)" if n is not None else "")
+    if low == high == mean:
+        return f"{mean:+.2f} (all equal)"
     return f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]"
 
 
@@ -208,9 +212,10 @@ def markdown(rows: Sequence[SeedRow]) -> str:
     ]
     for r in rows:
         iqm = "" if r.iqm is None else _iv(r.iqm, r.iqm_low, r.iqm_high)
+        damage = _iv(r.damage, r.damage_low, r.damage_high, r.episodes)
         lines.append(
             f"| {r.row} · {r.timing} · {r.noise} | {r.seed} | {r.episodes} | "
-            f"{100 * r.attack_rate:.1f}% | {_iv(r.damage, r.damage_low, r.damage_high)} | {iqm} |"
+            f"{100 * r.attack_rate:.1f}% | {damage} | {iqm} |"
         )
     lines += ["", "Which timing does the most damage, seed by seed:", "",
               "| victim · noise | strongest timing |", "|---|---|", *survivors(rows)]  # fmt: skip
