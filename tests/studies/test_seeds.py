@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,8 +85,9 @@ def test_the_study_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
 
 
 def test_a_damage_says_all_equal_or_no_interval_instead_of_a_degenerate_bracket() -> None:
-    from jamrl.studies.seeds import _iv
-
-    assert _iv(0.0, 0.0, 0.0, 30) == "+0.00 (all equal)"
-    assert _iv(-1.5, None, None, 4) == "-1.50 (n = 4, no interval)"
-    assert _iv(-1.5, -2.0, -1.0, 30) == "-1.50 [-2.00, -1.00]"
+    row = s.SeedRow("banana/dqn", "lin", "zero", "all (0, 1)", 30, 0.0, 0.0, 0.0, 0.0)
+    assert replace(row, note="all equal").damage_text() == "+0.00 (all 30 equal)"
+    few = replace(row, episodes=4, damage=-1.5, damage_low=math.nan, damage_high=math.nan)
+    assert replace(few, note="no interval").damage_text() == "-1.50 (n = 4, no interval)"
+    spread = replace(row, damage=-1.5, damage_low=-2.0, damage_high=-1.0)
+    assert spread.damage_text() == "-1.50 [-2.00, -1.00]"

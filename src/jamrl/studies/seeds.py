@@ -33,7 +33,7 @@ from jamrl.atomic import atomic_path
 from jamrl.experiments.engine import ProgressCallback, check_cells, run_grid
 from jamrl.experiments.grid import Cell, Grid
 from jamrl.experiments.report import Layout
-from jamrl.experiments.stats import interval
+from jamrl.experiments.stats import Interval, interval
 from jamrl.experiments.store import Store
 from jamrl.studies import paper
 from jamrl.studies.reproduce import adversary_spec, mark_layouts, table1_layouts, victim_spec
@@ -103,6 +103,13 @@ class SeedRow:
     iqm: float | None = None
     iqm_low: float | None = None
     iqm_high: float | None = None
+    note: str = ""
+    """``experiments.stats.Interval``'s note on the damage: ``no interval``, ``all equal``."""
+
+    def damage_text(self) -> str:
+        """The damage as the reports write it (``Interval.text``)."""
+        low, high = self.damage_low, self.damage_high
+        return Interval(self.damage, low, high, self.episodes, "damage", self.note).text()
 
 
 def _damages(
@@ -155,22 +162,19 @@ def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
                 seeds = "all (" + ", ".join(str(s) for s, _, _ in per_seed) + ")"
                 out.append(
                     SeedRow(row, column, noise, seeds, scores.size, rate, float(mean),
-                            float(lo), float(hi), float(iqm), float(iqm_lo), float(iqm_hi))
+                            float(lo), float(hi), float(iqm), float(iqm_lo), float(iqm_hi),
+                            "all equal" if np.ptp(scores) == 0 else "")
                 )  # fmt: skip
                 for seed, d, r in per_seed:
                     iv = interval(d, "damage")
                     out.append(SeedRow(row, column, noise, str(seed), len(d), r, iv.mean,
-                                       iv.low, iv.high))  # fmt: skip
+                                       iv.low, iv.high, note=iv.note))  # fmt: skip
     return out
 
 
-def _iv(mean: float, low: float | None, high: float | None, n: int | None = None) -> str:
-    """A damage with its interval; ``no interval`` below 10 episodes, ``all equal`` where
-    every paired difference is the same (a bootstrap of them cannot move)."""
+def _iv(mean: float, low: float | None, high: float | None) -> str:
     if low is None or high is None or not np.isfinite(low):
-        return f"{mean:+.2f}" + (f" (n = {n}, no interval)" if n is not None else "")
-    if low == high == mean:
-        return f"{mean:+.2f} (all equal)"
+        return f"{mean:+.2f}"
     return f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]"
 
 
@@ -212,7 +216,7 @@ def markdown(rows: Sequence[SeedRow]) -> str:
     ]
     for r in rows:
         iqm = "" if r.iqm is None else _iv(r.iqm, r.iqm_low, r.iqm_high)
-        damage = _iv(r.damage, r.damage_low, r.damage_high, r.episodes)
+        damage = r.damage_text()
         lines.append(
             f"| {r.row} · {r.timing} · {r.noise} | {r.seed} | {r.episodes} | "
             f"{100 * r.attack_rate:.1f}% | {damage} | {iqm} |"
