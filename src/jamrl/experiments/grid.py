@@ -169,7 +169,7 @@ class Cell:
             out["wrappers"] = list(self.wrappers)
         if self.param(CALIBRATED_RATE) is not None:
             out["calibration"] = dict(CALIBRATION)
-        revision = _timing_revision(self.timing)
+        revision = _timing_revision(self.timing, dict(self.params))
         if revision:
             out["revision"] = revision
         return out
@@ -384,12 +384,13 @@ def _accepted(names: set[str], params: Mapping[str, Any]) -> dict[str, Any]:
     return kept
 
 
-def _timing_revision(timing: str) -> int:
-    """The timing's ``revision`` (0: unregistered, or never revised)."""
+def _timing_revision(timing: str, params: dict[str, Any]) -> int:
+    """The revision of the timing's decisions under ``params`` (0: unregistered, or never
+    revised; ``Timing.revision_for``)."""
     from jamrl.timing import TIMINGS
 
     cls = TIMINGS.get(timing)
-    return int(getattr(cls, "revision", 0)) if cls is not None else 0
+    return int(cls.revision_for(params)) if cls is not None else 0
 
 
 def _timing_params(timing: str) -> set[str]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import inspect
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
@@ -176,6 +176,12 @@ class Timing(ABC):
     """Bumped when the timing's decisions change for the same parameters: part of a results
     store's cell key when above 0 (``experiments.grid.Cell.config``), so a rerun plays the
     new decisions instead of reusing the old episodes."""
+
+    @classmethod
+    def revision_for(cls, params: Mapping[str, Any]) -> int:
+        """The revision of the decisions these parameters give: ``revision``, unless a
+        subclass revised only some of its parameters' decisions (``lin``'s ``rate``)."""
+        return cls.revision
 
     @classmethod
     def parameter_names(cls) -> tuple[str, ...]:
