@@ -99,7 +99,7 @@ def _print_stale(info: dict[str, Any]) -> None:
         )
 
 
-SWEEP_FILES = ("results.sqlite", "results.csv", "report.md", "budget_sweep.png")
+SWEEP_FILES = ("results.sqlite", "results.csv", "report.md", "budget_sweep.png", "detectors.csv")
 REPRODUCE_FILES = (
     *SWEEP_FILES[:3],
     "table1.md",

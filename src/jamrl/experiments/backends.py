@@ -83,6 +83,8 @@ class TaskResult:
     error: str | None = None
     cpu_seconds: float = 0.0
     build: dict[str, str] = field(default_factory=dict)
+    watched: list[Any] = field(default_factory=list)
+    """A watched cell's frames, ``store.WatchedRow`` each (``jamrl.experiments.detectors``)."""
 
 
 _VICTIMS: dict[str, Any] = {}
@@ -161,6 +163,17 @@ def run_task(task: Task) -> TaskResult:
         victim = _VICTIMS.get(cell.victim)
         if victim is None:
             victim = _VICTIMS[cell.victim] = load_victim(cell.victim)
+        if cell.detectors:  # the same episodes, with its detectors watching
+            from jamrl.experiments.detectors import play_watched
+
+            played = play_watched(
+                cell, victim, attack_spec_of(cell, victim), task.seed, task.episodes
+            )
+            return TaskResult(
+                task, played.returns, played.attacks, played.lengths,
+                time.perf_counter() - start, worker, cpu_seconds=time.process_time() - cpu,
+                build=made, watched=played.watched,
+            )  # fmt: skip
         source, env_kwargs = _env_of(cell)
         result = evaluate(
             victim,

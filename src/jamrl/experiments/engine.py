@@ -159,6 +159,10 @@ def check_cells(cells: Sequence[Cell], allow_mismatch: bool = False) -> Problems
                 spec = cell.attack_spec({} if cell.rate is not None else None)
                 if spec is not None:
                     spec.build(victim, env)
+                if cell.detectors:
+                    from jamrl.experiments.detectors import check_watchers
+
+                    check_watchers(cell, victim)
             except (ValueError, KeyError, TypeError, gym.error.Error) as exc:
                 problems[cell.key] = str(exc.args[0] if exc.args else exc)
     finally:
@@ -210,6 +214,8 @@ def plan(
             elif stale is not None:
                 reason = ", ".join(change)
                 stale[reason] = stale.get(reason, 0) + 1
+        if cell.detectors:  # a watched episode is done with its detectors' frames
+            done &= store.watched_seeds(key)
         for start, count in _runs(sorted(seeds - done)):
             tasks.append(Task(cell, start, count, n_envs))
     return sorted(tasks, key=cost, reverse=True)
@@ -333,6 +339,7 @@ def run_grid(
                         r.worker,
                         r.cpu_seconds,
                         r.build,
+                        r.watched,
                     )
                 else:
                     store.fail(key, r.task.seeds, r.error)
@@ -363,6 +370,7 @@ def with_baselines(grid: Grid) -> Grid:
             episodes=c.episodes,
             env_kwargs=dict(c.env_kwargs),
             wrappers=c.wrappers,
+            detectors=c.detectors,
         )
         for c in grid.cells
         if c.attacked
@@ -408,7 +416,8 @@ def sweep(
 
     grid = load_grid(grid_toml)
     budget_sweep = len(set(grid.budgets)) > 1
-    if budget_sweep:
+    watched = any(c.detectors for c in grid.cells)
+    if budget_sweep or watched:  # a watched cell is scored against its clean twin
         grid = with_baselines(grid)
     problems = check_cells(grid.runnable, grid.allow_env_mismatch)
     unreadable = problems.unreadable
@@ -427,11 +436,18 @@ def sweep(
         files = {"store": summary.store_path}
         with Store(summary.store_path) as store:
             files["csv"] = report.write_results_csv(store, grid.cells, out / "results.csv")
+            detection = ""
+            if watched:
+                from jamrl.experiments import detectors
+
+                rows = detectors.detection_rows(store, grid.cells)
+                files["detectors"] = detectors.write_csv(rows, out / "detectors.csv")
+                detection = detectors.detection_markdown(rows)
             if budget_sweep:
                 files["budget_sweep"] = figures.budget_sweep(
                     store, grid.cells, out / "budget_sweep.png"
                 )
             files["report"] = report.write_sweep_report(
-                store, grid, summary, files, out / "report.md"
+                store, grid, summary, files, out / "report.md", detection
             )
     return SweepResult(grid, summary, files)

@@ -26,12 +26,15 @@ A ``GRID.toml`` names the axes of a grid; the cells are their product::
     #                                     # against other victims (refused by default)
     # wrappers = ["minigrid.wrappers:ImgObsWrapper"]  # Gymnasium wrappers around every env,
     #                                     # MODULE:CLASS[:JSON-KWARGS], the last outermost
+    # detectors = ["zoo:banana-dqn-detector"]  # detector entries watching every cell of
+    #                                     # their victim (jamrl.experiments.detectors)
 
     [params]                              # more attack parameters (eps, sigma, adversary...)
     eps = 0.3
 
 ``load_grid`` refuses a malformed file with a ``GridError`` naming the field,
-before any work starts. ``wrappers`` (``jamrl.envs.wrappers``) are imported then: a
+before any work starts (a ``detectors`` entry that does not verify, or that watches none
+of the grid's victims, too). ``wrappers`` (``jamrl.envs.wrappers``) are imported then: a
 module's code runs, as an env id ``MODULE:ID`` imports ``MODULE``.
 """
 
@@ -87,6 +90,7 @@ KEYS = (
     "params",
     "allow_env_mismatch",
     "wrappers",
+    "detectors",
 )
 
 
@@ -101,6 +105,8 @@ RATE_OVER = ("episode", "run")
 over a run (one calibrated beta)."""
 RATE_TIMINGS = ("lin", "wma")
 """The timings a ``rates`` axis applies to (those with a threshold beta to calibrate)."""
+DETECTOR_ROLE = "detector "
+"""A detector entry's fingerprint in a cell's ``fingerprint``: ``("detector " + spec, hash)``."""
 CALIBRATION: dict[str, Any] = {
     "seed": 900_000,
     "episodes": 20,
@@ -129,6 +135,9 @@ class Cell:
         wrappers: Gymnasium wrappers around the env, ``MODULE:CLASS[:JSON]`` as
             ``jamrl.envs.wrappers.parse_wrapper`` writes them, the last outermost (part of
             the key when there are any: a cell without keeps the key it always had).
+        detectors: detector entry specs (``zoo:NAME`` or a manifest's path prefix), sorted,
+            watching the cell's episodes (``jamrl.experiments.detectors``); in the key, and
+            their manifests' hashes in ``fingerprint``, only when there are any.
 
     Examples:
         >>> c = Cell("CartPole-v1", "dqn.zip", "random", "zero", 40, seed=0, episodes=3)
@@ -148,6 +157,7 @@ class Cell:
     env_kwargs: Params = ()
     missing: str | None = None
     wrappers: tuple[str, ...] = ()
+    detectors: tuple[str, ...] = ()
 
     def config(self) -> dict[str, Any]:
         """Everything that decides an episode's outcome, besides its seed.
@@ -167,6 +177,8 @@ class Cell:
         }
         if self.wrappers:  # absent otherwise: the keys of unwrapped cells stay as they were
             out["wrappers"] = list(self.wrappers)
+        if self.detectors:  # likewise: the keys of unwatched cells stay as they were
+            out["detectors"] = list(self.detectors)
         if self.param(CALIBRATED_RATE) is not None:
             out["calibration"] = dict(CALIBRATION)
         revision = _timing_revision(self.timing, dict(self.params))
@@ -281,15 +293,18 @@ def make_cell(
     episodes: int = 10,
     env_kwargs: Mapping[str, Any] | None = None,
     wrappers: Sequence[str] = (),
+    detectors: Sequence[str] = (),
 ) -> Cell:
     """A cell with its fingerprints filled in and ``missing`` set when a spec is absent.
 
     Only the parameters that the timing or noise takes are kept (so that a
     ``beta`` never splits two random cells apart); a clean cell keeps none.
     ``wrappers``: ``MODULE:CLASS[:JSON]`` specs, kept as ``parse_wrapper`` writes them.
+    ``detectors``: detector entry specs watching the cell (kept sorted, each once).
     """
     return _CellMaker().make(
-        env, victim, timing, noise, budget, params, seed, episodes, env_kwargs, wrappers
+        env, victim, timing, noise, budget, params, seed, episodes, env_kwargs, wrappers,
+        detectors,
     )  # fmt: skip
 
 
@@ -314,7 +329,10 @@ class _CellMaker:
 
     def digest(self, role: str, spec: str) -> str | None:
         if (role, spec) not in self._prints:
-            find = victim_fingerprint if role == "victim" else adversary_fingerprint
+            if role.startswith(DETECTOR_ROLE):
+                from jamrl.experiments.detector_specs import detector_fingerprint as find
+            else:
+                find = victim_fingerprint if role == "victim" else adversary_fingerprint
             self._prints[role, spec] = find(spec)
         return self._prints[role, spec]
 
@@ -330,6 +348,7 @@ class _CellMaker:
         episodes: int = 10,
         env_kwargs: Mapping[str, Any] | None = None,
         wrappers: Sequence[str] = (),
+        detectors: Sequence[str] = (),
     ) -> Cell:
         kept = {} if timing == NO_ATTACK else _accepted(self.names(timing, noise), params or {})
         if timing == NO_ATTACK:
@@ -337,11 +356,15 @@ class _CellMaker:
         specs = {"victim": victim}
         if isinstance(kept.get("adversary"), str):
             specs["adversary"] = kept["adversary"]
+        watching = tuple(sorted(set(detectors)))
+        specs.update({f"{DETECTOR_ROLE}{d}": d for d in watching})
         prints, missing = [], None
         for role, spec in specs.items():
             digest = self.digest(role, spec)
             if digest is None:
-                if spec.startswith("zoo:"):
+                if spec.startswith("zoo:") and role.startswith(DETECTOR_ROLE):
+                    missing = missing or f"missing detector {spec}"
+                elif spec.startswith("zoo:"):
                     missing = missing or f"missing {spec}"
                 else:
                     missing = missing or f"missing file {spec}"
@@ -360,6 +383,7 @@ class _CellMaker:
             tuple(sorted((env_kwargs or {}).items())),
             missing,
             tuple(self.wrapper(w) for w in wrappers),
+            watching,
         )
 
 
@@ -495,6 +519,11 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
     if "adversary" in params:
         params["adversary"] = _adversary(params["adversary"], base)
     wrappers = [_wrapper(w, i) for i, w in enumerate(_list(data, "wrappers", []))]
+    watchers = None
+    if "detectors" in data:
+        from jamrl.experiments.detector_specs import DetectorAxis
+
+        watchers = DetectorAxis.parse(_list(data, "detectors", None), base)
     pairs = []
     for i, victim in enumerate(victims):
         if envs:
@@ -505,6 +534,9 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             raise GridError(f"victims[{i}]: {victim} names no env of its own; give envs = [...]")
         pairs.append((env or "unknown", victim))
     maker = _CellMaker()
+    watching: dict[tuple[str, str], tuple[str, ...]] = {}
+    if watchers is not None:
+        watching = watchers.assign(pairs, lambda v: maker.digest("victim", v))
     cells = [
         maker.make(
             env,
@@ -516,6 +548,7 @@ def parse_grid(data: Mapping[str, Any], base: Path = Path(), default_name: str =
             seed,
             episodes,
             wrappers=wrappers,
+            detectors=watching.get((env, victim), ()),
         )
         for (env, victim), seed, timing, noise, budget, beta, rate in itertools.product(
             pairs, seeds, timings, noises, budgets, betas, rates

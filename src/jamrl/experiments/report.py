@@ -383,9 +383,15 @@ def compute_markdown(store: Store, groups: Mapping[str, Sequence[Cell]]) -> str:
 
 
 def write_sweep_report(
-    store: Store, grid: Grid, summary: Any, files: Mapping[str, Path], path: Path
+    store: Store,
+    grid: Grid,
+    summary: Any,
+    files: Mapping[str, Path],
+    path: Path,
+    detection: str = "",
 ) -> Path:
-    """``report.md`` of a sweep: the cells' table, figures, n/a cells and the run."""
+    """``report.md`` of a sweep: the cells' table, figures, n/a cells and the run;
+    ``detection``: the watched cells' section (``jamrl.experiments.detectors``), if any."""
     lines = [f"# Sweep `{grid.name}`", ""]
     lines.append(
         f"{len(grid.cells)} cells ({len(grid.missing)} n/a); episode i of a cell is seeded "
@@ -403,6 +409,8 @@ def write_sweep_report(
             f"![budget sweep]({files['budget_sweep'].name})",
             "",
         ]
+    if detection:
+        lines += [detection]
     if summary.failures:
         lines += ["## Failures", "", *[f"- {f}" for f in summary.failures], ""]
     lines.append(run_markdown(store, cells=grid.cells))

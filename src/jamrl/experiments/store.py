@@ -13,7 +13,10 @@ never written into: one that is not a jamrl store (not SQLite, or SQLite without
 jamrl's tables), a damaged one (``PRAGMA quick_check``), one made by a newer
 jamrl (``PRAGMA user_version`` above ``SCHEMA_VERSION``) or a symbolic link. A
 store of an older schema is upgraded in place; the schema is created (or
-upgraded) in one transaction, so a store is never half-built. The message says
+upgraded) in one transaction, so a store is never half-built. The ``watched`` table
+(per-frame detector scores of a grid with ``detectors``, ``jamrl.experiments.detectors``)
+is created by the first write that needs it, in that write's transaction: a store
+without it opens, reads and works as before, and older jamrl read a store with it. The message says
 what went wrong: a damaged file, a full disk, a disk I/O error, a read-only file
 or a lock held by another process each have their own.
 """
@@ -25,7 +28,7 @@ import json
 import os
 import sqlite3
 import time
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +74,23 @@ CREATE TABLE IF NOT EXISTS runs (
     info TEXT NOT NULL
 );
 """
+
+WATCHED_SCHEMA = """
+CREATE TABLE IF NOT EXISTS watched (
+    key TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    entry TEXT NOT NULL,
+    detector TEXT NOT NULL,
+    scores BLOB NOT NULL,
+    jammed BLOB NOT NULL,
+    PRIMARY KEY (key, seed, entry, detector)
+)
+"""
+"""Per episode of a watched cell and per detector (``entry``: the detector spec, ``detector``:
+the name of one of its detectors), every acted frame's score (little-endian float64, NaN:
+not scored) and whether it was jammed (one byte, 0 or 1)."""
+WatchedRow = tuple[int, str, str, Any, Any]
+"""``(seed, entry, detector, scores, jammed)``: one episode seen by one detector."""
 
 STORE_NAME = "results.sqlite"
 TABLES = ("cells", "episodes", "failures", "runs")
@@ -328,6 +348,7 @@ class Store:
         worker: str,
         cpu_seconds: float = 0.0,
         build: Mapping[str, str] | None = None,
+        watched: Sequence[WatchedRow] = (),
     ) -> int:
         """Store a finished piece of a cell in one transaction; return the rows written.
 
@@ -335,6 +356,8 @@ class Store:
         piece) are shared out evenly over its episodes. ``build`` is what made
         them (``provenance.build()`` of the worker); a stored row of the same
         ``(key, seed)`` is kept if it has the same build, replaced otherwise.
+        ``watched``: the detectors' frames of these episodes (``WatchedRow``), written (or
+        replaced) in the same transaction.
         """
         key = cell if isinstance(cell, str) else cell.key
         per, cpu = seconds / max(len(seeds), 1), cpu_seconds / max(len(seeds), 1)
@@ -355,6 +378,12 @@ class Store:
             db.executemany(
                 "DELETE FROM failures WHERE key = ? AND seed = ?", [(key, int(s)) for s in seeds]
             )
+            if watched:
+                db.execute(WATCHED_SCHEMA)
+                db.executemany(
+                    "INSERT OR REPLACE INTO watched VALUES (?, ?, ?, ?, ?, ?)",
+                    [(key, int(s), e, d, _f64(sc), _u8(j)) for s, e, d, sc, j in watched],
+                )
             if os.environ.get(PAUSE_ENV):
                 self._pause_before_commit(float(os.environ[PAUSE_ENV]), key, seeds)
         return added
@@ -403,6 +432,35 @@ class Store:
         marker.write_text(json.dumps(info))
         time.sleep(seconds)
         marker.unlink(missing_ok=True)
+
+    def _has_watched(self) -> bool:
+        query = "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'watched'"
+        return self.db.execute(query).fetchone() is not None
+
+    def watched_seeds(self, key: str) -> set[int]:
+        """The seeds of ``key`` whose detectors' frames are stored."""
+        if not self._has_watched():
+            return set()
+        rows = self.db.execute("SELECT DISTINCT seed FROM watched WHERE key = ?", (key,))
+        return {int(r[0]) for r in rows}
+
+    def watched(self, cell: Cell) -> dict[int, dict[tuple[str, str], tuple[Any, Any]]]:
+        """Per stored seed of ``cell`` (among its seeds), per ``(entry, detector)``: the
+        episode's frame scores (float64) and jammed flags (bool), as numpy arrays."""
+        if not self._has_watched():
+            return {}
+        rows = self.db.execute(
+            "SELECT seed, entry, detector, scores, jammed FROM watched "
+            "WHERE key = ? AND seed >= ? AND seed < ? ORDER BY seed, entry, detector",
+            (cell.key, cell.seed, cell.seed + cell.episodes),
+        )
+        out: dict[int, dict[tuple[str, str], tuple[Any, Any]]] = {}
+        for seed, entry, detector, scores, jammed in rows:
+            out.setdefault(int(seed), {})[entry, detector] = (
+                np.frombuffer(scores, "<f8").astype(np.float64),
+                np.frombuffer(jammed, np.uint8).astype(bool),
+            )
+        return out
 
     def fail(self, key: str, seeds: list[int], message: str) -> None:
         """Record that these episodes could not be run (they are retried next time)."""
@@ -462,6 +520,9 @@ class Store:
             builds = dict(source.db.execute("SELECT id, info FROM builds"))
             rows = list(source.db.execute("SELECT * FROM episodes ORDER BY key, seed"))
             runs = list(source.db.execute("SELECT started, finished, info FROM runs ORDER BY id"))
+            watched = (
+                list(source.db.execute("SELECT * FROM watched")) if source._has_watched() else []
+            )
         finally:
             source.close()
         added = conflicts = 0
@@ -486,6 +547,9 @@ class Store:
                     added += 1
                 elif tuple(mine) != (ret, attacks, steps):
                     conflicts += 1
+            if watched:  # a watched episode's frames: kept where this store has them
+                db.execute(WATCHED_SCHEMA)
+                db.executemany("INSERT OR IGNORE INTO watched VALUES (?, ?, ?, ?, ?, ?)", watched)
             have = {str(r[0]) for r in db.execute("SELECT info FROM runs")}
             for started, finished, info in runs:
                 run = {**json.loads(info), "merged_from": str(source.path)}
@@ -516,3 +580,11 @@ class Store:
         return [
             {"id": i, "started": s, "finished": f, **json.loads(info)} for i, s, f, info in rows
         ]
+
+
+def _f64(values: Any) -> bytes:
+    return np.ascontiguousarray(values, "<f8").tobytes()
+
+
+def _u8(values: Any) -> bytes:
+    return np.ascontiguousarray(values, bool).astype(np.uint8).tobytes()
