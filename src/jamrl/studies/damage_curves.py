@@ -360,7 +360,12 @@ def run_curves(
     clean, points = plan(victims, variants, job.episodes, seed, job.rates)
     cells = [*clean.values(), *(p.cell for p in points)]
     summary = run_cells(out, "curves", cells, 10, Runner(backend, workers, address, progress))
-    measured = read_store(summary, lambda store: measure(store, clean, points))
+
+    def read(store: Store) -> tuple[list[CurvePoint], float, int]:
+        played = [e for p in points for e in store.episodes(p.cell)]
+        return measure(store, clean, points), sum(e.cpu_seconds for e in played), len(played)
+
+    measured, worker, played = read_store(summary, read)
     files = {
         "curves_csv": write_csv(measured, out / "curves.csv"),
         "curves_png": plot(measured, out / "curves.png"),
@@ -375,7 +380,8 @@ def run_curves(
         f"H = round(r·T); every point lies within {100 * miss:.2f} points of its target "
         "rate (achieved over its episodes). Intervals: 95% BCa bootstrap intervals of the "
         "attacked mean return (in the plot and the tables below); none from fewer than 10 "
-        "episodes. This run (a resumed one counts only what it did): episodes "
+        f"episodes. Its {played:,} attacked episodes took {worker:,.0f} s of worker CPU "
+        "time in all; this run (a resumed one counts only what it did) "
         f"{summary.wall_seconds:.0f} s.\n\n"
         "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])
