@@ -73,12 +73,30 @@ def test_the_aggregate_pools_seed_by_episode_and_keeps_each_seeds_row(tmp_path: 
     assert "| banana/dqn · zero |" in md
 
 
+def test_a_retrained_adversary_pairs_with_seed_0s_on_the_same_episodes() -> None:
+    names = [*NAMES, "banana-dqn-pepg", "banana-dqn-s1-pepg"]
+    layouts = s.seed_layouts(4, names)
+    (pair,) = s.transfer_pairs(layouts, 4, names)  # seed 3 has no retrained adversary
+    assert (pair.row, pair.seed) == ("banana/dqn", 1)
+    cells = (pair.transferred, pair.retrained, pair.reference)
+    assert [c.victim for c in cells] == ["zoo:banana-dqn-s1", "zoo:banana-dqn-s1", "zoo:banana-dqn"]
+    assert [c.param("adversary") for c in cells] == [
+        "zoo:banana-dqn-pepg", "zoo:banana-dqn-s1-pepg", "zoo:banana-dqn-pepg",
+    ]  # fmt: skip
+    assert {(c.timing, c.noise, c.budget) for c in cells} == {("pepg", "zero", paper.H)}
+    zero = layouts[1].cells[("banana/dqn", "random")][paper.NOISES.index("zero")]
+    assert {(c.seed, c.episodes) for c in cells} == {(zero.seed, zero.episodes)}  # twins
+    assert s.transfer_pairs(layouts, 4, NAMES) == []  # none retrained, no table
+
+
 def test_the_study_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
-    names = ["banana-dqn", "banana-dqn-s1", "banana-dqn-pepg"]
+    names = ["banana-dqn", "banana-dqn-s1", "banana-dqn-pepg", "banana-dqn-s1-pepg"]
     files = s.run_seeds(tmp_path, 1, workers=1, names=names)
     md = files["seeds"].read_text()
     assert "| banana/dqn · random · zero | all (0, 1) | 2 |" in md
     assert "| banana/dqn · pepg · fgsm | 1 | 1 |" in md  # seed 0's adversary, transferred
+    assert "| banana/dqn seed 1 (1 episodes) | " in md  # the transfer table's row
+    assert "transferred or retrained" in md
     rows = files["seeds_csv"].read_text().splitlines()
     assert len(rows) == 1 + 4 * 3 * 3  # 4 timings x 3 noises: the aggregate and two seeds
     assert s.run_seeds(tmp_path, 1, workers=1, names=names)["seeds"].read_text() == md  # resumed

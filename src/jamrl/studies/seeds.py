@@ -16,6 +16,12 @@ mean (IQM) of the damage with 95% stratified-bootstrap intervals (``rliable``:
 episodes resampled within each training seed), beside each seed's own mean damage
 with its interval and attack rate, so the spread between networks shows. A reading
 *survives* when the timing that does the most damage is the same on every seed.
+
+*Transfer* (``transfer_pairs``): where the zoo holds a PEPG adversary retrained on a
+seed K (``NAME-sK-pepg``, seed 0's adversary's recipe: zero-out, H = 40), seed K's victim
+plays Table 1's zero-out episodes at H = 40 under seed 0's adversary (transferred) and
+under its own (retrained), beside seed 0 under its own; each damage against the clean
+twin, and the retrained adversary's extra damage over the transferred one, seed-paired.
 """
 
 from __future__ import annotations
@@ -31,12 +37,18 @@ import numpy as np
 
 from jamrl.atomic import atomic_path
 from jamrl.experiments.engine import ProgressCallback, check_cells, run_grid
-from jamrl.experiments.grid import Cell, Grid
+from jamrl.experiments.grid import Cell, Grid, make_cell
 from jamrl.experiments.report import Layout
 from jamrl.experiments.stats import Interval, interval
 from jamrl.experiments.store import Store
 from jamrl.studies import paper
-from jamrl.studies.reproduce import adversary_spec, mark_layouts, table1_layouts, victim_spec
+from jamrl.studies.reproduce import (
+    adversary_spec,
+    mark_layouts,
+    noise_seed,
+    table1_layouts,
+    victim_spec,
+)
 from jamrl.studies.skeleton import write_text
 
 BOOTSTRAP_REPS = 2000
@@ -193,7 +205,7 @@ def survivors(rows: Sequence[SeedRow]) -> list[str]:
         }
         winners = sorted(set(top.values()))
         verdict = (
-            f"{winners[0]} on all {len(seeds)} seeds"
+            f"{winners[0]} on every seed ({', '.join(seeds)})"
             if len(winners) == 1
             else "differs: " + ", ".join(f"seed {s} {t}" for s, t in top.items())
         )
@@ -223,6 +235,100 @@ def markdown(rows: Sequence[SeedRow]) -> str:
         )
     lines += ["", "Which timing does the most damage, seed by seed:", "",
               "| victim · noise | strongest timing |", "|---|---|", *survivors(rows)]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class TransferPair:
+    """Seed K's victim under seed 0's PEPG adversary and under one retrained on seed K."""
+
+    row: str
+    seed: int
+    clean: Cell
+    """Seed K's baseline (Table 1's), the clean twins."""
+    transferred: Cell
+    retrained: Cell
+    reference: Cell
+    """Seed 0's victim under its own adversary (Table 1's H = 40 cell) and its baseline."""
+    reference_clean: Cell
+
+
+def transfer_pairs(
+    layouts: dict[int, Layout], episodes: int, names: Sequence[str] | None = None
+) -> list[TransferPair]:
+    """One pair per retrained adversary ``NAME-sK-pepg`` whose seed K has a layout, on the
+    zero-out block's episode seeds at H = 40 (as Table 1's second table plays PEPG)."""
+    if names is None:
+        from jamrl.zoo.manifest import names as zoo_names
+
+        names = zoo_names("adversary")
+    out = []
+    for s, a, _ in paper.ROWS:
+        row, base = f"{s}/{a}", f"{s}-{a}"
+        for k in sorted(layouts):
+            if k == 0 or f"{base}-s{k}-pepg" not in names or 0 not in layouts:
+                continue
+            if not any(r == row for r, _ in layouts[k].rows):
+                continue
+            (clean,) = layouts[k].cells[(row, "baseline")]
+            (ref_clean,) = layouts[0].cells[(row, "baseline")]
+            seed, victim = noise_seed(paper.NOISES.index("zero"), episodes), clean.victim
+            theirs = adversary_spec(victim_spec(s, a), "zero")
+
+            def pepg(victim: str, adversary: str, env: str, first: int = seed) -> Cell:
+                adv = {"adversary": adversary}
+                return make_cell(env, victim, "pepg", "zero", paper.H, adv, first, episodes)
+
+            out.append(
+                TransferPair(
+                    row, k, clean, pepg(victim, theirs, clean.env),
+                    pepg(victim, f"zoo:{base}-s{k}-pepg", clean.env),
+                    pepg(ref_clean.victim, theirs, ref_clean.env), ref_clean,
+                )
+            )  # fmt: skip
+    return out
+
+
+def _paired(store: Store, clean: Cell, cell: Cell) -> tuple[dict[int, float], float]:
+    """Per episode seed, clean minus attacked return, and the attack rate."""
+    twins = store.by_seed(clean)
+    eps = [e for e in store.episodes(cell) if e.seed in twins]
+    rate = sum(e.attacks for e in eps) / max(1, sum(e.steps for e in eps))
+    return {e.seed: twins[e.seed].ret - e.ret for e in eps}, rate
+
+
+def transfer_markdown(store: Store, pairs: Sequence[TransferPair]) -> str:
+    """The transfer table: each damage with its 95% BCa interval and rate, and the
+    retrained adversary's damage minus the transferred one's, seed-paired."""
+    if not pairs:
+        return ""
+    lines = [
+        f"## PEPG across training seeds: transferred or retrained (zero-out, H = {paper.H})",
+        "",
+        "Damage = clean − attacked return, paired by episode seed, 95% BCa intervals. "
+        "*Transferred*: seed 0's adversary, run unchanged on seed K's victim; *retrained*: "
+        "an adversary trained on seed K with the same recipe; the last column is the "
+        "retrained damage minus the transferred one on the same episode seeds.",
+        "",
+        "| victim | seed 0 under its own adversary | seed K transferred | "
+        "seed K retrained | retrained − transferred |",
+        "|---|---|---|---|---|",
+    ]
+
+    def text(d: dict[int, float], rate: float) -> str:
+        iv = interval(np.array(list(d.values())), "damage")
+        return f"{iv.text()}, {100 * rate:.1f}%"
+
+    for p in pairs:
+        ref, ref_rate = _paired(store, p.reference_clean, p.reference)
+        moved, moved_rate = _paired(store, p.clean, p.transferred)
+        own, own_rate = _paired(store, p.clean, p.retrained)
+        both = sorted(set(moved) & set(own))
+        gain = interval(np.array([own[e] - moved[e] for e in both]), "damage")
+        lines.append(
+            f"| {p.row} seed {p.seed} ({len(both)} episodes) | {text(ref, ref_rate)} | "
+            f"{text(moved, moved_rate)} | {text(own, own_rate)} | {gain.text()} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -274,16 +380,21 @@ def _run_seeds(
     cells: list[Cell] = [c for lay in layouts.values() for c in lay.all_cells()]
     mark_layouts(layouts.values(), check_cells(cells, allow_mismatch=True))
     cells = [c for lay in layouts.values() for c in lay.all_cells()]
+    pairs = transfer_pairs(layouts, episodes, names)
+    cells += [c for p in pairs for c in (p.transferred, p.retrained, p.reference)]
     grid = Grid(cells, name="table1-seeds", n_envs=n_envs, allow_env_mismatch=True)
     summary = run_grid(grid, out_dir, backend, workers, address, progress)
     out = Path(out_dir)
     with Store(summary.store_path) as store:
         rows = aggregate(store, layouts)
+        transfer = transfer_markdown(store, pairs)
     seeds = ", ".join(str(s) for s in layouts)
     text = (
         f"# Table 1 across training seeds ({seeds})\n\n"
         f"{episodes} episodes a noise per training seed.\n\n" + markdown(rows)
     )
+    if transfer:
+        text += "\n" + transfer
     return {
         "seeds_csv": write_csv(rows, out / "seeds.csv"),
         "seeds": write_text(out / "seeds.md", text),
