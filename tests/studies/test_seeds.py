@@ -99,7 +99,10 @@ def test_the_study_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     assert "transferred or retrained" in md
     rows = files["seeds_csv"].read_text().splitlines()
     assert len(rows) == 1 + 4 * 3 * 3  # 4 timings x 3 noises: the aggregate and two seeds
-    assert s.run_seeds(tmp_path, 1, workers=1, names=names)["seeds"].read_text() == md  # resumed
+    assert "The 17 episodes of the training seeds other than 0" in md  # 3 clean, 12 + 2 attacked
+    again = s.run_seeds(tmp_path, 1, workers=1, names=names)["seeds"].read_text()
+    assert "this run (a resumed one counts only what it did) 0 s" in again  # nothing replayed
+    assert again.split("\n\n", 2)[2] == md.split("\n\n", 2)[2]  # the same tables
 
 
 def test_a_damage_says_all_equal_or_no_interval_instead_of_a_degenerate_bracket() -> None:

@@ -385,13 +385,19 @@ def _run_seeds(
     grid = Grid(cells, name="table1-seeds", n_envs=n_envs, allow_env_mismatch=True)
     summary = run_grid(grid, out_dir, backend, workers, address, progress)
     out = Path(out_dir)
+    others = [c for k, lay in layouts.items() if k != 0 for c in lay.all_cells()]
+    others += [c for p in pairs for c in (p.transferred, p.retrained)]
     with Store(summary.store_path) as store:
         rows = aggregate(store, layouts)
         transfer = transfer_markdown(store, pairs)
+        played = [e for c in others for e in store.episodes(c)]
     seeds = ", ".join(str(s) for s in layouts)
     text = (
         f"# Table 1 across training seeds ({seeds})\n\n"
-        f"{episodes} episodes a noise per training seed.\n\n" + markdown(rows)
+        f"{episodes} episodes a noise per training seed. The {len(played):,} episodes of the "
+        "training seeds other than 0 (the transfer table's included) took "
+        f"{sum(e.cpu_seconds for e in played):,.0f} s of worker CPU time in all; this run (a "
+        f"resumed one counts only what it did) {summary.wall_seconds:.0f} s.\n\n" + markdown(rows)
     )
     if transfer:
         text += "\n" + transfer
