@@ -346,6 +346,51 @@ def recurrent_ppo_pendulum(sb3_dir: Path) -> tuple[Any, Path]:
     return _contrib("recurrentppo", "Pendulum-v1", sb3_dir)
 
 
+XDIST_GROUPS: dict[str, str] = {
+    # every test that starts a local Ray cluster: one at a time (each asks for both cores)
+    "experiments/test_backends.py": "ray",
+    "experiments/test_engine.py": "ray",
+    "experiments/test_kill.py": "ray",
+    # module-scoped fixtures that train or run something for seconds: built once
+    "cli/test_attack.py": "cli-attack",
+    "cli/test_detect.py": "cli-detect",
+    "detect/test_train.py": "detect-train",
+    "envs/test_atari.py": "envs-atari",
+    "envs/test_rlzoo.py": "envs-rlzoo",
+    "evaluation/test_rollout.py": "rollout",
+    "experiments/test_detectors.py": "detectors",
+    "studies/test_detection.py": "study-detection",
+    "studies/test_reproduce.py": "study-reproduce",
+    "studies/test_timing_table.py": "study-timing-table",
+    "train/test_a3c.py": "a3c",
+    "train/test_harden.py": "harden",
+    "victims/test_dict_obs.py": "dict-obs",
+    "victims/test_onnx.py": "onnx",
+    # the longest tests (tens of seconds each): handed out first, so no worker ends on one
+    "test_examples.py": "examples",
+    "timing/test_oracle.py": "oracle",
+    "studies/test_seeds.py": "study-seeds",
+    "cli/test_experiments.py": "cli-experiments",
+    "cli/test_harden.py": "cli-harden",
+    "train/test_run.py": "train-run",
+}
+"""pytest-xdist groups (``-n 2 --dist loadgroup`` in pyproject.toml) by test file, relative
+to ``tests/``: a group's tests run in one worker, one after another, and the scheduler hands
+out the largest groups first; every other test is scheduled on its own."""
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    root = Path(__file__).parent
+    for item in items:
+        try:
+            rel = item.path.relative_to(root).as_posix()
+        except ValueError:
+            continue
+        group = XDIST_GROUPS.get(rel)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+
+
 KILLED_GONE_WITHIN = 8.0
 """Seconds a killed run's processes may take to end (workers poll their parent every 0.5 s)."""
 

@@ -1,8 +1,9 @@
 """Every script under ``examples/`` runs to the end: the docs show exactly these scripts.
 
 Each runs in its own interpreter (this one's, ``sys.executable``) from the repository
-root with ``MUJOCO_GL=egl``, as a reader would run it. ``examples/*.toml`` are grids,
-read by ``tests/experiments/test_grid.py``.
+root with ``MUJOCO_GL=egl``, as a reader would run it, on one thread (``OMP_NUM_THREADS=1``:
+the suite runs on one xdist worker per core, and torch's threads would fight the other's).
+``examples/*.toml`` are grids, read by ``tests/experiments/test_grid.py``.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def test_there_are_examples() -> None:
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_the_example_runs(script: Path) -> None:
-    env = {**os.environ, "MUJOCO_GL": "egl"}
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
     run = subprocess.run(
         [sys.executable, str(script)],
         cwd=ROOT,

@@ -57,7 +57,12 @@ def test_a_victim_without_an_env_or_missing_is_refused(
     assert code == 2 and "trained on jamrl/Banana-v0" in err
 
 
-def test_a_small_table_end_to_end(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_a_small_table_end_to_end(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # rich wraps the printed paths at the console's width (80 when not a terminal); an xdist
+    # worker's tmp_path (.../popen-gw0/...) is longer than that
+    monkeypatch.setenv("COLUMNS", "400")
     out, table = tmp_path / "store", tmp_path / "docs" / "t.md"
     args = ["--victim", "zoo:banana-dqn", "--noise", "zero", "--episodes", "2", "--rate", "0.1",
             "--oracle-episodes", "0", "--n-envs", "2", "--backend", "serial",
