@@ -45,6 +45,7 @@ nav:
       - Results: results.md
       - Report (reproduce): results/report.md
       - Table 1: results/table1.md
+      - "Table 1 across training seeds": results/seeds.md
       - Damage curves: results/curves.md
       - Oracle bound: results/oracle.md
       - Defence report: results/defense.md
