@@ -43,12 +43,11 @@ DEFAULT_BETA = 0.3
 RATE_BURST = 1.0
 """How many frames a ``rate`` may run ahead of its pace ``R * t`` at step t."""
 RATE_WINDOW = 200
-"""A ``rate`` may save at most this many steps' worth of frames (``R * 200``) for a burst."""
-RATE_SLACK = 0.005
-"""...and at most this share of the steps played so far (half a point of them): an episode
-that ends at any step has jammed within about ``RATE_SLACK`` plus one frame of R of the
-frames it played (``rate_revision`` 1: before, it was half the pace in the first 400 steps,
-and an episode ending early jammed as little as R / 2 of its frames)."""
+"""A ``rate`` may fall this many steps' worth of frames (``R * 200``; ``R * (t + 1) / 2``
+in an episode's first 400 steps) behind its pace before its gate loosens: room to save
+frames for a burst. (A cap of half a point of the steps played, which holds R on episodes
+that end early, was tried and reverted: it took the bursts' room and most of lin's damage
+on Donkey and Reacher, ``docs/rates.md``.)"""
 
 
 def rate_frames(rate: float, horizon: int) -> int:
@@ -210,10 +209,10 @@ class ThresholdTiming(Timing):
         if self.rate is not None:
             self._rate_left[row] = self._rate_frames
 
-    rate_revision: ClassVar[int] = 1
-    """Added to ``revision`` for a cell with a ``rate`` only, so that the keys of cells
-    without one stay as they were. 1: the gate keeps pace within ``RATE_SLACK`` of the
-    steps played, so episodes that end early jam R of their frames (before, R / 2)."""
+    rate_revision: ClassVar[int] = 0
+    """Added to ``revision`` for a cell with a ``rate`` only, so that a change to the rate's
+    gate replays rate cells and no other. 0: the gate as first built (1, a cap tried and
+    reverted, is in ``docs/results/curves-rate-gate-1.csv``; do not reuse it)."""
 
     @classmethod
     def revision_for(cls, params: Mapping[str, Any]) -> int:
@@ -264,13 +263,11 @@ class ThresholdTiming(Timing):
         frames to spend (fewer if the attacker's budget has less left), and never more
         than ``RATE_BURST`` frames ahead of ``R * t``: an episode the jamming ends early
         (Donkey off the track) has jammed about R of its frames, not a burst of 40%.
-        The gate may fall behind the pace by the frames of ``slack = min(R * RATE_WINDOW,
-        RATE_SLACK * (t + 1))`` to save them for a burst; by k < 1 frames more its share is
-        at least ``R * (1 + k)``, and half a frame more opens it (the next flagged frame is
-        spent). So an episode that ends at any step t, Pong's games against a 27,000-step cap
-        or MiniGrid's 6-step walks, has jammed R of its frames less at most the slack and
-        half a frame (more at most ``RATE_BURST``), however few potentials the rank gate has
-        seen.
+        Behind the pace by more than the frames of ``W = min(RATE_WINDOW, (t + 1) / 2)``
+        steps, by k frames more, the gate's share is at least ``R * (1 + k)``, so an episode far
+        shorter than T (Pong's games against a 27,000-step cap) still jams about R of its
+        frames, while up to ``R * W`` frames may be saved for a burst; an episode that *ends*
+        early may therefore have jammed as little as R / 2 of its frames.
         """
         if self.rate is not None and view is not None:
             left = self._rate_left[rows]
@@ -279,9 +276,9 @@ class ThresholdTiming(Timing):
             spent = self._rate_frames - left
             pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
             on_pace = spent + 1 <= pace + RATE_BURST
-            slack = np.minimum(self.rate * RATE_WINDOW, RATE_SLACK * (steps + 1))
-            behind = np.maximum(pace - spent - slack, 0.0)  # frames past what it may save
-            share = np.where(behind >= 0.5, 1.0, self.rate * (1.0 + behind))  # open: half behind
+            window = np.minimum(RATE_WINDOW, (steps + 1) / 2)  # steps of frames it may save
+            behind = np.maximum(pace - spent - self.rate * window, 0.0)
+            share = self.rate * (1.0 + behind)  # looser once far behind the pace
             passed = attack & self._spend.gate(rows, steps, score, remaining, share) & on_pace
             self._rate_left[rows[passed]] -= 1
             return passed
