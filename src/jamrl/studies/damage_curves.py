@@ -307,7 +307,8 @@ def rate_table(points: Sequence[CurvePoint], rates: Sequence[float] = (0.05, 0.1
             continue
         compared = compare_holm([d for *_, d in family], [f"{a} - {b}" for _, (a, b), _ in family])
         lines += [
-            "\nSeed-paired difference in return between timings at this rate (negative: the "
+            f"\nSeed-paired difference in return between timings at {100 * rate:g}% of frames "
+            "(negative: the "
             f"first does more damage), with its interval at the Holm-corrected level over "
             f"these {len(family)} comparisons; **bold**: Holm rejects 'no difference'.\n",
             "| victim · noise | " + " | ".join(f"{a} − {b}" for a, b in pairs) + " |",
