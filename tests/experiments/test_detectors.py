@@ -19,7 +19,7 @@ import pytest
 
 from jamrl.experiments import detectors
 from jamrl.experiments.engine import plan, run_grid, sweep, with_baselines
-from jamrl.experiments.grid import Cell, load_grid
+from jamrl.experiments.grid import Cell, clean_twin, load_grid
 from jamrl.experiments.store import SCHEMA_VERSION, STORE_NAME, Store
 
 EXAMPLES = Path(__file__).parents[2] / "examples"
@@ -67,7 +67,7 @@ def cells_of(out: Path) -> tuple[Cell, Cell]:
     """The sweep's attacked cell and its clean twin (``with_baselines`` added it)."""
     grid = with_baselines(load_grid(out.parent / "grid.toml"))
     attacked = next(c for c in grid.cells if c.attacked)
-    return attacked, detectors.twin(attacked)
+    return attacked, clean_twin(attacked)
 
 
 def test_a_watched_cell_plays_the_episodes_of_the_cell_without_detectors(
@@ -239,7 +239,7 @@ def test_a_merge_brings_the_watched_frames(watched: Path, tmp_path: Path) -> Non
 def test_the_clean_twin_is_watched_by_the_same_detectors(tmp_path: Path) -> None:
     grid = load_grid(write(tmp_path, WATCHED))
     (attacked,) = grid.cells
-    twin = detectors.twin(attacked)
+    twin = clean_twin(attacked)
     assert (twin.timing, twin.detectors, twin.wrappers) == ("never", (DETECTOR,), attacked.wrappers)
     assert twin.key in {c.key for c in with_baselines(grid).cells}
     assert twin.key not in {c.key for c in with_baselines(load_grid(write(tmp_path, GRID))).cells}

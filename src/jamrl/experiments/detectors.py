@@ -57,7 +57,6 @@ __all__ = [
     "detection_markdown",
     "detection_rows",
     "play_watched",
-    "twin",
     "write_csv",
 ]
 
@@ -73,22 +72,6 @@ COLUMNS = (
     "interval", "status",
 )  # fmt: skip
 """``detectors.csv``: a row per attacked watched cell and detector."""
-
-
-def twin(cell: Cell) -> Cell:
-    """The clean twin of a watched cell: its env, victim, wrappers, seeds and detectors,
-    no attack."""
-    from jamrl.experiments.grid import make_cell
-
-    return make_cell(
-        cell.env,
-        cell.victim,
-        seed=cell.seed,
-        episodes=cell.episodes,
-        env_kwargs=dict(cell.env_kwargs),
-        wrappers=cell.wrappers,
-        detectors=cell.detectors,
-    )
 
 
 # --- running: in the worker ----------------------------------------------------------------
@@ -247,12 +230,13 @@ def detection_rows(store: Store, cells: Sequence[Cell], fpr: float = FPR) -> lis
     docstring). A cell that cannot run, or has no episode paired with its twin's, gets
     one row saying so."""
     from jamrl.detect.metrics import MIN_EPISODES, detection_report
+    from jamrl.experiments.grid import clean_twin
 
     out: list[dict[str, Any]] = []
     for cell in cells:
         if not cell.detectors or not cell.attacked:
             continue
-        clean = twin(cell)
+        clean = clean_twin(cell)
         base = _base(cell, clean)
         if cell.missing is not None or clean.missing is not None:
             out.append({**base, "status": f"n/a ({cell.missing or clean.missing})"})

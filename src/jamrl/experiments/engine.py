@@ -29,7 +29,7 @@ from typing import Any
 from jamrl.errors import GridError
 from jamrl.experiments import provenance
 from jamrl.experiments.backends import Task, execute
-from jamrl.experiments.grid import Cell, Grid, load_grid, make_cell
+from jamrl.experiments.grid import Cell, Grid, clean_twin, load_grid
 from jamrl.experiments.lock import folder_lock
 from jamrl.experiments.store import STORE_NAME, Store, StoreError
 from jamrl.machine import describe
@@ -362,19 +362,7 @@ def run_grid(
 
 def with_baselines(grid: Grid) -> Grid:
     """The grid plus a clean cell for every (env, victim, seeds) that lacks one."""
-    extra = [
-        make_cell(
-            c.env,
-            c.victim,
-            seed=c.seed,
-            episodes=c.episodes,
-            env_kwargs=dict(c.env_kwargs),
-            wrappers=c.wrappers,
-            detectors=c.detectors,
-        )
-        for c in grid.cells
-        if c.attacked
-    ]
+    extra = [clean_twin(c) for c in grid.cells if c.attacked]
     return Grid(
         [*grid.cells, *extra], grid.name, grid.n_envs, grid.budgets, grid.allow_env_mismatch
     )

@@ -308,6 +308,20 @@ def make_cell(
     )  # fmt: skip
 
 
+def clean_twin(cell: Cell) -> Cell:
+    """The cell's clean twin: its env, victim, seeds, env kwargs, wrappers and detectors,
+    no attack (the episodes an attacked cell's damage pairs with)."""
+    return make_cell(
+        cell.env,
+        cell.victim,
+        seed=cell.seed,
+        episodes=cell.episodes,
+        env_kwargs=dict(cell.env_kwargs),
+        wrappers=cell.wrappers,
+        detectors=cell.detectors,
+    )
+
+
 class _CellMaker:
     """``make_cell`` for many cells: each spec's fingerprint and each (timing, noise)'s
     parameter names are looked up once (a 10^4-cell grid expands in well under a second)."""
