@@ -58,6 +58,7 @@ def test_the_aggregate_pools_seed_by_episode_and_keeps_each_seeds_row(tmp_path: 
                     eps = list(range(cell.seed, cell.seed + cell.episodes))
                     store.add(cell, eps, ret, [30] * 12, [300] * 12, 1.0, "w")
         rows = s.aggregate(store, layouts)
+        assert s.aggregate(store, layouts) == rows  # the same resamples on every call
     mine = [r for r in rows if (r.row, r.timing, r.noise) == ("banana/dqn", "lin", "zero")]
     assert [r.seed for r in mine] == ["all (0, 1)", "0", "1"]
     pooled, zero, one = mine

@@ -29,7 +29,8 @@ from __future__ import annotations
 import csv
 import re
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -124,17 +125,34 @@ class SeedRow:
         return Interval(self.damage, low, high, self.episodes, "damage", self.note).text()
 
 
+def _paired(store: Store, clean: Cell, cell: Cell) -> tuple[dict[int, float], float]:
+    """Per episode seed, the clean twin's return minus the attacked one, and the attack rate."""
+    twins = store.by_seed(clean)
+    eps = [e for e in store.episodes(cell) if e.seed in twins]
+    rate = sum(e.attacks for e in eps) / max(1, sum(e.steps for e in eps))
+    return {e.seed: twins[e.seed].ret - e.ret for e in eps}, rate
+
+
 def _damages(
     store: Store, layout: Layout, row: str, column: str, k: int
 ) -> tuple[np.ndarray, float]:
     """Per episode, clean minus attacked return (seed-paired), and the attack rate."""
     (base,) = layout.cells[(row, "baseline")]
-    clean = store.by_seed(base)
-    got = store.episodes(layout.cells[(row, column)][k])
-    eps = [e for e in got if e.seed in clean]
-    d = np.array([clean[e.seed].ret - e.ret for e in eps])
-    rate = sum(e.attacks for e in eps) / max(1, sum(e.steps for e in eps))
-    return d, rate
+    damage, rate = _paired(store, base, layout.cells[(row, column)][k])
+    return np.array(list(damage.values())), rate
+
+
+@contextmanager
+def _global_seed(seed: int) -> Iterator[None]:
+    """NumPy's global RNG seeded for the block, its state put back after: rliable's
+    ``StratifiedBootstrap.update_indices`` draws its resamples from ``np.random.choice``,
+    not from the ``random_state`` it is handed, so only this makes its intervals repeat."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
 def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
@@ -163,8 +181,8 @@ def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
                     continue
                 n = min(len(d) for _, d, _ in per_seed)
                 scores = np.stack([d[:n] for _, d, _ in per_seed], axis=1)  # episodes x seeds
-                with warnings.catch_warnings():  # arch's notice that RandomState is deprecated
-                    warnings.simplefilter("ignore", FutureWarning)
+                with warnings.catch_warnings(), _global_seed(0):
+                    warnings.simplefilter("ignore", FutureWarning)  # arch: RandomState deprecated
                     point, ci = rly.get_interval_estimates(
                         {"damage": scores}, both, reps=BOOTSTRAP_REPS,
                         random_state=np.random.RandomState(0),
@@ -287,14 +305,6 @@ def transfer_pairs(
                 )
             )  # fmt: skip
     return out
-
-
-def _paired(store: Store, clean: Cell, cell: Cell) -> tuple[dict[int, float], float]:
-    """Per episode seed, clean minus attacked return, and the attack rate."""
-    twins = store.by_seed(clean)
-    eps = [e for e in store.episodes(cell) if e.seed in twins]
-    rate = sum(e.attacks for e in eps) / max(1, sum(e.steps for e in eps))
-    return {e.seed: twins[e.seed].ret - e.ret for e in eps}, rate
 
 
 def transfer_markdown(store: Store, pairs: Sequence[TransferPair]) -> str:
