@@ -208,8 +208,8 @@ def _run(store: Store, cell: Cell, seeds: list[int], label: str) -> Any:
 def _base(cell: Cell, clean: Cell) -> dict[str, Any]:
     from jamrl.experiments.report import in_force
 
-    params = {**({"beta": cell.param("beta")} if cell.param("beta") is not None else {})}
-    params.update(in_force(cell))
+    beta = cell.param("beta")
+    params = {**({} if beta is None else {"beta": beta}), **in_force(cell)}
     return {
         "cell": cell.key,
         "clean_cell": clean.key,
