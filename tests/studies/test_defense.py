@@ -108,6 +108,36 @@ def test_gains_pair_the_hardened_episode_with_the_originals_of_the_same_seed(
     assert png.stat().st_size > 10_000
 
 
+def test_the_oracle_check_names_the_victims_where_an_attack_out_damages_the_oracle(
+    tmp_path: Path, pair: d.DefensePair
+) -> None:
+    job = d.DefenseJob(episodes=3, oracle_episodes=2, rates=(0.1,), noises=("zero",))
+    clean, cells = d.plan([pair], job)
+    keep = [c for c in cells if c.attack in d.STRONGEST_OF]
+    seeds = [d.DEFENSE_SEED + i for i in range(3)]
+    returns = {  # per role: clean, random at H = 40, the PEPG adversaries, the oracle
+        "clean": [10.0, 10.0, 10.0],
+        "random/zero/H=40": [9.0, 9.0, 0.0],  # its 0 is on a seed the oracle did not play
+        d.PEPG_OWN: [5.0, 5.0, 5.0],
+        d.PEPG_ADAPTIVE: [3.0, 4.0, 5.0],
+        d.ORACLE: [4.0, 4.0],
+    }
+    with Store(tmp_path / "s.sqlite") as store:
+        store.register([*clean.values(), *(c.cell for c in keep)])
+        for cell in clean.values():
+            store.add(cell, seeds, returns["clean"], [0] * 3, [500] * 3, 1.0, "w")
+        for c in keep:
+            got = returns[c.attack]
+            store.add(c.cell, seeds[: len(got)], got, [40] * len(got), [500] * len(got), 1.0, "w")
+        text = d.oracle_check(store, clean, keep)
+    # the hardened victim's adaptive PEPG does 6.5 on seeds 0-1 against the oracle's 6
+    assert text == (
+        "On 1 of 2 victims the oracle's mean damage on its seeds is at least every other "
+        f"timing's; where not: {pair.label} (hardened): {d.PEPG_ADAPTIVE} 6.5 against the "
+        "oracle's 6."
+    )
+
+
 def _point(attack: str, robust: float, damage: float = -0.5) -> d.DefensePoint:
     """A hardened row: clean return 2.0, ``damage`` ± 0.4, 12 seed-paired robustness values
     around ``robust`` (spread ± 0.1: Holm decides for any |robust| >= 0.2, never at 0)."""

@@ -12,7 +12,12 @@ from jamrl.experiments.grid import Cell
 from jamrl.experiments.report import Layout
 from jamrl.experiments.stats import damage_fraction
 from jamrl.experiments.store import Store
-from jamrl.studies.strongest import fraction_markdown, oracle_cells
+from jamrl.studies.strongest import (
+    fraction_markdown,
+    oracle_cells,
+    oracle_shortfalls,
+    shortfall_sentence,
+)
 
 CLEAN = Cell("CartPole-v1", "v.zip", seed=0, episodes=8)
 RANDOM = [
@@ -83,3 +88,30 @@ def test_resamples_where_the_oracle_did_nothing_leave_the_interval_finite():
     f = damage_fraction(np.array([10.0, 10, 10]), np.array([9.0, 10, 10]), np.array([10.0, 10, 5]))
     assert f.fraction == pytest.approx(0.2)
     assert math.isfinite(f.low) and math.isfinite(f.high) and f.low <= f.fraction <= f.high
+
+
+def test_the_table_names_the_rows_where_a_timing_out_damages_the_oracle(tmp_path: Path):
+    oracle = [Cell("CartPole-v1", "v.zip", "oracle", "zero", 40, seed=0, episodes=2)]
+    with Store(tmp_path / "results.sqlite") as store:
+        store.add(CLEAN, list(range(8)), [10.0] * 8, [0] * 8, [100] * 8, 1.0, "w", 1.0)
+        store.add(RANDOM[0], [0, 1], [0.0, 8.0], [40] * 2, [100] * 2, 1.0, "w")
+        store.add(LIN[0], [0, 1], [9.0, 9.0], [40] * 2, [100] * 2, 1.0, "w")
+        store.add(oracle[0], [0, 1], [5.0, 5.0], [30, 30], [100, 100], 1.0, "w", 0.5)
+        text = fraction_markdown(store, layout(), ("zero", "fgsm"), oracle, ("random", "lin"))
+    # random's mean damage on seeds 0-1 is (10 + 2) / 2 = 6 against the oracle's 5
+    assert text.rstrip().endswith(
+        "On 0 of 1 rows the oracle's mean damage on its seeds is at least every other "
+        "timing's; where not: CartPole · DQN · zero: random 6 against the oracle's 5."
+    )
+
+
+def test_shortfalls_compare_mean_damage_on_the_oracles_seeds_only():
+    clean = {0: 10.0, 1: 10.0, 2: 10.0}
+    runs = {"oracle": {0: 4.0, 1: 6.0}, "pepg": {0: 5.0, 1: 5.0, 2: 0.0}, "lin": {0: 1.0}}
+    # pepg's seed 2 is not the oracle's; lin did not play seed 1, so it is not compared
+    assert oracle_shortfalls(clean, runs) == []
+    runs["pepg"][1] = 4.0
+    assert oracle_shortfalls(clean, runs) == [("pepg", 5.5, 5.0)]
+    assert shortfall_sentence(3, []) == (
+        "On 3 of 3 rows the oracle's mean damage on its seeds is at least every other timing's."
+    )

@@ -42,6 +42,7 @@ from jamrl.experiments.stats import MIN_BOOTSTRAP, compare_holm, interval, paire
 from jamrl.experiments.store import Store
 from jamrl.studies.skeleton import Runner, run_cells, write_text
 from jamrl.studies.skeleton import measure as read_store
+from jamrl.studies.strongest import oracle_shortfalls, shortfall_sentence
 
 DEFENSE_SEED = 20_000
 """The first evaluation seed of every cell (disjoint from Table 1's and the curves')."""
@@ -315,6 +316,27 @@ def _strongest_rows(
         }
         rows.append(DefenseCell(pair, role, STRONGEST, "strongest", "zero", None, cell))
     return rows
+
+
+def oracle_check(
+    store: Store, clean: Mapping[tuple[str, str], Cell], cells: Sequence[DefenseCell]
+) -> str:
+    """The sentence saying on how many victims the oracle's mean damage at H = 40 is at
+    least that of every other zero-out attack at H = 40 on its seeds (``STRONGEST_OF``)."""
+    rows, short = 0, []
+    for (pair, role), base in clean.items():
+        mine = {c.attack: c.cell for c in cells if (c.pair, c.role) == (pair, role)}
+        if ORACLE not in mine:
+            continue
+        runs = {a: {s: e.ret for s, e in store.by_seed(mine[a]).items()}
+                for a in STRONGEST_OF if a in mine}  # fmt: skip
+        runs["oracle"] = runs.pop(ORACLE)
+        twin = {s: e.ret for s, e in store.by_seed(base).items()}
+        if not any(s in twin for s in runs["oracle"]):
+            continue
+        rows += 1
+        short += [(f"{pair} ({role})", *f) for f in oracle_shortfalls(twin, runs)]
+    return shortfall_sentence(rows, short).replace(" rows ", " victims ", 1)
 
 
 def write_csv(points: Sequence[DefensePoint], path: Path) -> Path:
@@ -661,11 +683,11 @@ def run_defense(
     all_cells = [*clean.values(), *(c.cell for c in cells)]
     summary = run_cells(out, "defense", all_cells, 10, Runner(backend, workers, address, progress))
 
-    def read(store: Store) -> tuple[list[DefensePoint], float]:
+    def read(store: Store) -> tuple[list[DefensePoint], float, str]:
         worker = sum(e.cpu_seconds for c in all_cells for e in store.episodes(c))
-        return measure(store, clean, cells), worker
+        return measure(store, clean, cells), worker, oracle_check(store, clean, cells)
 
-    points, worker = read_store(summary, read)
+    points, worker, checked = read_store(summary, read)
     files = {
         "defense_csv": write_csv(points, out / "defense.csv"),
         "defense_png": plot(points, out / "defense.png"),
@@ -685,6 +707,7 @@ def run_defense(
         "Overview: the hardened victim's return minus the original's on the same seeds "
         "(the adaptive PEPG column: against the original under its own adversary).\n\n"
         + summary_markdown(points, pairs)
+        + (f"\n{checked}\n" if job.oracle else "")
         + "\n![defense](defense.png)\n"
         + markdown(points, pairs, job)
     )

@@ -178,13 +178,14 @@ def reproduce(
     ``table1.md``, ``fig1.png``, ``fig3.png`` and ``report.md``. Cells whose
     victim or adversary is not in the zoo (or cannot be built) are reported as
     n/a with the reason. ``quick`` runs 3 episodes per noise instead of 30.
-    ``curves`` adds the damage-vs-rate curves (``jamrl.experiments.damage_curves``:
+    ``curves`` adds the damage-vs-rate curves (``jamrl.studies.damage_curves``:
     ``curves.csv``, ``curves.png``, ``curves.md``); ``quick`` always writes a small
     version of them (the Banana victims, zero-out, 5% and 10%). ``oracle`` adds the
-    oracle timing at H = 40 (``jamrl.experiments.oracle_bound``: ``oracle.md``, every
-    timing's damage as a fraction of the oracle's). ``defense`` adds the defence report
-    (``jamrl.experiments.defense``: ``defense.csv``, ``defense.png``, ``defense.md``, every
-    hardened zoo victim against its original; ``quick``: a small version). ``detect`` adds
+    oracle timing at H = 40 (``jamrl.studies.strongest``: ``oracle.md``, every
+    timing's damage as a fraction of the strongest attack found). ``defense`` adds the
+    defence report (``jamrl.studies.defense``: ``defense.csv``, ``defense.png``,
+    ``defense.md``, every hardened zoo victim against its original; ``quick``: a small
+    version). ``detect`` adds
     the detection study (``jamrl.studies.detection``, into ``out_dir/detection``: every
     timing x noise x rate watched by the victim's shipped detector, the frontier figures,
     mitigation and the adaptive attacker; ``quick``: its small job).
@@ -251,7 +252,7 @@ def _reproduce(
             from jamrl.studies.strongest import fraction_markdown
 
             oracle_text = (
-                f"## How close each timing comes to the oracle (H = {paper.H})\n\n"
+                f"## Each timing against the strongest attack found (H = {paper.H})\n\n"
                 + fraction_markdown(store, layouts[1], paper.NOISES, bound, ORACLE_TIMINGS)
             )
             files["oracle"] = write_text(out / "oracle.md", oracle_text)

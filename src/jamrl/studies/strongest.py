@@ -16,7 +16,7 @@ seed together); the table says which timing supplied the reference on how many s
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -27,6 +27,30 @@ from jamrl.experiments.store import Store
 
 ORACLE_EPISODES = 10
 """Oracle episodes per victim and noise: its lookahead simulates ahead of every step."""
+
+
+def oracle_shortfalls(
+    clean: Mapping[int, float], runs: Mapping[str, Mapping[int, float]]
+) -> list[tuple[str, float, float]]:
+    """The timings whose mean damage on the oracle's seeds exceeds the oracle's: ``(timing,
+    its damage, the oracle's)`` (issue "a reference attack that nothing beats"). Damage is
+    clean - attacked, paired by seed, over the seeds the oracle and the clean run share.
+
+    Examples:
+        >>> runs = {"oracle": {1: 1.0, 2: 5.0}, "pepg": {1: 2.0, 2: 3.0}}
+        >>> oracle_shortfalls({1: 9.0, 2: 9.0}, runs)
+        [('pepg', 6.5, 6.0)]
+    """
+    seeds = [s for s in runs["oracle"] if s in clean]
+    if not seeds:
+        return []
+
+    def damage(timing: str) -> float:
+        return float(np.mean([clean[s] - runs[timing][s] for s in seeds]))
+
+    mine = damage("oracle")
+    others = [t for t in runs if t != "oracle" and all(s in runs[t] for s in seeds)]
+    return [(t, d, mine) for t in others if (d := damage(t)) > mine + 1e-9]
 
 
 def oracle_cells(
@@ -80,6 +104,7 @@ def fraction_markdown(
         head,
         "|---|---|---|---|---|" + "---|" * len(names),
     ]
+    rows, short = 0, []
     for row, label in layout.rows:
         base = layout.cells[(row, "baseline")][0]
         clean = {e.seed: e.ret for e in store.episodes(base)}
@@ -102,6 +127,8 @@ def fraction_markdown(
                 got = {e.seed: e.ret for e in store.episodes(layout.cells[(row, t)][k])}
                 if all(s in got for s in seeds):
                     runs[t] = got
+            rows += 1
+            short += [(f"{label} · {noise}", *f) for f in oracle_shortfalls(clean, runs)]
             c = np.array([clean[s] for s in seeds])
             ref, supplied = strongest(runs, seeds)
             who = ", ".join(f"{t} {supplied.count(t)}" for t in names if t in supplied)
@@ -122,4 +149,19 @@ def fraction_markdown(
                 + " | ".join(cells_txt)
                 + " |"
             )
+    lines += ["", shortfall_sentence(rows, short)]
     return "\n".join(lines) + "\n"
+
+
+def shortfall_sentence(rows: int, short: Sequence[tuple[str, str, float, float]]) -> str:
+    """Says on how many rows the oracle's mean damage is at least every other timing's,
+    and names the rows where it is not."""
+    worse = sorted({r for r, *_ in short})
+    text = (
+        f"On {rows - len(worse)} of {rows} rows the oracle's mean damage on its seeds is at "
+        "least every other timing's"
+    )
+    if not short:
+        return text + "."
+    named = "; ".join(f"{r}: {t} {d:.3g} against the oracle's {o:.3g}" for r, t, d, o in short)
+    return f"{text}; where not: {named}."
