@@ -114,6 +114,8 @@ REPRODUCE_FILES = (
     "defense.md",
     "seeds.csv",
     "seeds.md",
+    "seeds_curves.csv",
+    "seeds_curves.png",
 )
 """The files each command writes into its folder: none may be a folder."""
 SHOWN_FAILURES = 10
@@ -210,8 +212,9 @@ def reproduce(
             "--seeds",
             help="Also Table 1 on every training seed of the zoo's victims (NAME-sK entries; "
             "PEPG transferred from seed 0): mean and IQM damage over (training seed x "
-            "episode) with stratified-bootstrap 95% intervals, each seed's row; seeds.csv, "
-            "seeds.md.",
+            "episode) with stratified-bootstrap 95% intervals, each seed's row, and the damage "
+            "curves' zero-out points at 5/10/25% on every seed; seeds.csv, seeds.md, "
+            "seeds_curves.csv, seeds_curves.png.",
         ),
     ] = False,
 ) -> None:

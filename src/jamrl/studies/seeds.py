@@ -17,6 +17,9 @@ episodes resampled within each training seed), beside each seed's own mean damag
 with its interval and attack rate, so the spread between networks shows. A reading
 *survives* when the timing that does the most damage is the same on every seed.
 
+The damage curves' zero-out points at 5%, 10% and 25% of frames also play on every
+training seed, aggregated the same way (``studies.seed_curves``).
+
 *Transfer* (``transfer_pairs``): where the zoo holds a PEPG adversary retrained on a
 seed K (``NAME-sK-pepg``, seed 0's adversary's recipe: zero-out, H = 40), seed K's victim
 plays Table 1's zero-out episodes at H = 40 under seed 0's adversary (transferred) and
@@ -31,7 +34,7 @@ import re
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +47,7 @@ from jamrl.experiments.stats import Interval, interval
 from jamrl.experiments.store import Store
 from jamrl.studies import paper
 from jamrl.studies.reproduce import (
+    SEED,
     adversary_spec,
     mark_layouts,
     noise_seed,
@@ -155,15 +159,28 @@ def _global_seed(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
-    """Each (row, timing, noise)'s aggregate row over the training seeds that played it in
-    full, then one row per seed."""
+def rliable_interval(scores: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """The mean and the interquartile mean of ``scores`` (episodes x training seeds) with
+    their 95% stratified-bootstrap intervals (rliable, ``BOOTSTRAP_REPS`` resamples, episodes
+    resampled within each seed): ``(mean, low, high, iqm, iqm_low, iqm_high)``."""
     from rliable import library as rly
     from rliable import metrics
 
     def both(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
 
+    with warnings.catch_warnings(), _global_seed(0):
+        warnings.simplefilter("ignore", FutureWarning)  # arch: RandomState deprecated
+        point, ci = rly.get_interval_estimates(
+            {"damage": scores}, both, reps=BOOTSTRAP_REPS, random_state=np.random.RandomState(0)
+        )
+    (mean, iqm), ((lo, iqm_lo), (hi, iqm_hi)) = point["damage"], ci["damage"]
+    return float(mean), float(lo), float(hi), float(iqm), float(iqm_lo), float(iqm_hi)
+
+
+def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
+    """Each (row, timing, noise)'s aggregate row over the training seeds that played it in
+    full, then one row per seed."""
     out: list[SeedRow] = []
     rows = list(dict.fromkeys(r for layout in layouts.values() for r, _ in layout.rows))
     for row in rows:
@@ -181,19 +198,11 @@ def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
                     continue
                 n = min(len(d) for _, d, _ in per_seed)
                 scores = np.stack([d[:n] for _, d, _ in per_seed], axis=1)  # episodes x seeds
-                with warnings.catch_warnings(), _global_seed(0):
-                    warnings.simplefilter("ignore", FutureWarning)  # arch: RandomState deprecated
-                    point, ci = rly.get_interval_estimates(
-                        {"damage": scores}, both, reps=BOOTSTRAP_REPS,
-                        random_state=np.random.RandomState(0),
-                    )  # fmt: skip
-                (mean, iqm), ((lo, iqm_lo), (hi, iqm_hi)) = point["damage"], ci["damage"]
                 rate = float(np.mean([r for _, _, r in per_seed]))
                 seeds = "all (" + ", ".join(str(s) for s, _, _ in per_seed) + ")"
                 out.append(
-                    SeedRow(row, column, noise, seeds, scores.size, rate, float(mean),
-                            float(lo), float(hi), float(iqm), float(iqm_lo), float(iqm_hi),
-                            "all equal" if np.ptp(scores) == 0 else "")
+                    SeedRow(row, column, noise, seeds, scores.size, rate,
+                            *rliable_interval(scores), "all equal" if np.ptp(scores) == 0 else "")
                 )  # fmt: skip
                 for seed, d, r in per_seed:
                     iv = interval(d, "damage")
@@ -231,6 +240,22 @@ def survivors(rows: Sequence[SeedRow]) -> list[str]:
     return lines
 
 
+def table_lines(rows: Sequence[SeedRow]) -> list[str]:
+    """The table of aggregate and per-seed rows, as ``seeds.md`` and ``seeds_curves.md``
+    write it."""
+    lines = [
+        "| victim · timing · noise | training seed | episodes | rate | damage | IQM |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        iqm = "" if r.iqm is None else _iv(r.iqm, r.iqm_low, r.iqm_high)
+        lines.append(
+            f"| {r.row} · {r.timing} · {r.noise} | {r.seed} | {r.episodes} | "
+            f"{100 * r.attack_rate:.1f}% | {r.damage_text()} | {iqm} |"
+        )
+    return lines
+
+
 def markdown(rows: Sequence[SeedRow]) -> str:
     """The aggregate table with each seed's row under it, and the readings that survive."""
     lines = [
@@ -241,16 +266,8 @@ def markdown(rows: Sequence[SeedRow]) -> str:
         "interval. Rate: attacked frames ÷ frames played. The PEPG column runs seed 0's "
         "adversary on every seed (transfer).",
         "",
-        "| victim · timing · noise | training seed | episodes | rate | damage | IQM |",
-        "|---|---|---|---|---|---|",
+        *table_lines(rows),
     ]
-    for r in rows:
-        iqm = "" if r.iqm is None else _iv(r.iqm, r.iqm_low, r.iqm_high)
-        damage = r.damage_text()
-        lines.append(
-            f"| {r.row} · {r.timing} · {r.noise} | {r.seed} | {r.episodes} | "
-            f"{100 * r.attack_rate:.1f}% | {damage} | {iqm} |"
-        )
     lines += ["", "Which timing does the most damage, seed by seed:", "",
               "| victim · noise | strongest timing |", "|---|---|", *survivors(rows)]  # fmt: skip
     return "\n".join(lines) + "\n"
@@ -392,6 +409,10 @@ def _run_seeds(
     cells = [c for lay in layouts.values() for c in lay.all_cells()]
     pairs = transfer_pairs(layouts, episodes, names)
     cells += [c for p in pairs for c in (p.transferred, p.retrained, p.reference)]
+    from jamrl.studies import seed_curves
+
+    curves = seed_curves.plan(replace(seed_curves.SEED_CURVES, episodes=episodes), SEED, names)
+    cells += seed_curves.cells(curves)
     grid = Grid(cells, name="table1-seeds", n_envs=n_envs, allow_env_mismatch=True)
     summary = run_grid(grid, out_dir, backend, workers, address, progress)
     out = Path(out_dir)
@@ -401,6 +422,7 @@ def _run_seeds(
         rows = aggregate(store, layouts)
         transfer = transfer_markdown(store, pairs)
         played = [e for c in others for e in store.episodes(c)]
+        files, curves_text = seed_curves.write(store, curves, out)
     seeds = ", ".join(str(s) for s in layouts)
     text = (
         f"# Table 1 across training seeds ({seeds})\n\n"
@@ -411,7 +433,9 @@ def _run_seeds(
     )
     if transfer:
         text += "\n" + transfer
+    text += "\n" + curves_text
     return {
+        **files,
         "seeds_csv": write_csv(rows, out / "seeds.csv"),
         "seeds": write_text(out / "seeds.md", text),
     }
