@@ -674,6 +674,8 @@ def run_defense(
     episodes go through the results store, so a run killed midway resumes.
     """
 
+    from jamrl.studies import hardening_seeds
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pairs = list(zoo_pairs() if pairs is None else pairs)
@@ -710,6 +712,7 @@ def run_defense(
         + (f"\n{checked}\n" if job.oracle else "")
         + "\n![defense](defense.png)\n"
         + markdown(points, pairs, job)
+        + hardening_seeds.markdown(points, pairs)
     )
     files["defense_md"] = write_text(out / "defense.md", text)
     if log is not None:
