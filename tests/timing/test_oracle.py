@@ -606,3 +606,34 @@ def test_the_oracles_cells_carry_its_revision_so_a_store_replays_them() -> None:
     lin = make_cell("CartPole-v1", "zoo:x", "lin", "zero", 40, {}, 0, 2)
     assert oracle.config()["revision"] == Oracle.revision >= 2
     assert "revision" not in lin.config()  # every other cell keeps its key
+
+
+def test_plans_ruled_out_by_the_reward_floor_stop_early_and_every_decision_stays(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A whole-episode plan stops once its return so far plus the scenario's floor on the
+    rest (``envs.reward_floor``) can no longer come out below the best found; the episodes
+    are those of the oracle that plays every plan to its end, with fewer simulated steps.
+    (On Donkey the car leaves the road early under the jam, so most plans stop at once.)"""
+    import jamrl.timing.oracle as oracle_module
+    from jamrl.envs.donkey import DonkeyEnv
+
+    steps = {"n": 0}
+    real_step = DonkeyEnv.step
+
+    def counted(self: Any, action: Any) -> Any:
+        steps["n"] += 1
+        return real_step(self, action)
+
+    monkeypatch.setattr(DonkeyEnv, "step", counted)
+    v, kw = load_victim("zoo:donkey-dqn"), {"max_episode_steps": 40}
+    spec = AttackSpec("oracle", "zero", 8, lookahead=2, episode_plans=4)
+    runs, cost = [], []
+    for floor in (oracle_module.rest_floor, lambda env: None):
+        monkeypatch.setattr(oracle_module, "rest_floor", floor)
+        steps["n"] = 0
+        got = evaluate(v, "jamrl/DonkeyDiscrete-v0", spec, 1, seed=2021, env_kwargs=kw)
+        runs.append((got.returns.tolist(), got.attacks.tolist(), got.lengths.tolist()))
+        cost.append(steps["n"])
+    assert runs[0] == runs[1]
+    assert cost[0] < 0.8 * cost[1]

@@ -501,6 +501,12 @@ class DonkeyEnv(gym.Env[NDArray[np.uint8], NDArray[np.float32]]):
         self.cte, self.track_position, self._segment = track.project(self.x, self.y)
         return self._observe(self._camera), self._info()
 
+    @property
+    def rest_reward_floor(self) -> float | None:
+        """The least the rest of an episode can add (``jamrl.envs.reward_floor``): every
+        step's reward is at least 0 but the crash's, -1 x ``reward_scale``, once."""
+        return -self.reward_scale if self.reward_scale >= 0 else None
+
     def step(
         self, action: NDArray[np.float32]
     ) -> tuple[NDArray[np.uint8], float, bool, bool, dict[str, Any]]:

@@ -291,6 +291,12 @@ class ReacherEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         obs[32] = self.goal_speed
         return obs.copy()
 
+    @property
+    def rest_reward_floor(self) -> float | None:
+        """The least the rest of an episode can add (``jamrl.envs.reward_floor``): 0, each
+        step's reward being 0.1 or 0, unless ``distance_shaping`` subtracts (unknown)."""
+        return 0.0 if self.distance_shaping == 0 else None
+
     def _reward(self) -> float:
         s, g = self._sensordata, self._goal
         dx, dy, dz = s[26] - g[0], s[27] - g[1], s[28] - g[2]

@@ -78,7 +78,11 @@ than ``threshold``, and the lookahead otherwise: for deterministic noises
 so on every seed the
 oracle's return is at most the lookahead's and every plan's (``always`` at H
 included). The cost: the lookahead twice, plus 2P + 1 whole episodes of one
-simulated step per step.
+simulated step per step -- less where the scenario states a floor on the reward the
+rest of an episode can add (``jamrl.envs.reward_floor``: Donkey, Reacher): a plan then
+stops once its return so far plus that floor cannot come out below the best found,
+which changes no decision (on Donkey, once one plan drives the car off the road, the
+others stop within a few steps).
 
 Every decision is deterministic given the episode's seed: the environments are
 restored exactly, the victim is greedy, the noise stream is copied, not drawn.
@@ -119,6 +123,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from jamrl.envs.reward_floor import rest_floor
 from jamrl.envs.snapshot import EnvSnapshot, check_snapshotable, restore_env, snapshot_env
 from jamrl.errors import JamrlError
 from jamrl.preferences import PreferenceKind
@@ -394,10 +399,12 @@ class Oracle(Timing):
                 env, obs, lambda t, x, h, a: self._decide_row(row, t, x, a, h)[0], left
             )
             best: _Opening | None = None
+            floor = rest_floor(env)
             starts = sorted({k * length // self.episode_plans for k in range(self.episode_plans)})
             for plan in [_Opening(t0, span) for t0 in starts for span in (left, None)]:
                 restore_env(env, here)
-                got, _ = self._simulate(env, obs, self._follows(row, plan), left)
+                bar = None if floor is None else (top - self.threshold, floor)
+                got, _ = self._simulate(env, obs, self._follows(row, plan), left, bar)
                 if top - got > self.threshold:  # as a frame's loss must be, to jam it
                     best, top = plan, got
         finally:
@@ -417,10 +424,13 @@ class Oracle(Timing):
         obs: np.ndarray,
         jam: Callable[[int, np.ndarray, int, Any], bool],
         left: int = 0,
+        bar: tuple[float, float] | None = None,
     ) -> tuple[float, int]:
         """Play the episode from ``obs`` (its step 0) to its end or the horizon, with
         ``jam(step, obs, budget left, last action)`` deciding each frame; its return and
-        length."""
+        length. ``bar = (b, floor)``: stop, returning ``inf``, once the return so far plus
+        ``floor`` (the least the rest can add: ``envs.reward_floor``) is above ``b``, so
+        the return cannot come out below ``b`` (a plan that can no longer be chosen)."""
         assert self._access is not None
         player = self._access.player
         total, x, steps, action = 0.0, obs, 0, None
@@ -432,6 +442,8 @@ class Oracle(Timing):
             total, steps = total + float(reward), t + 1
             if terminated or truncated:
                 break
+            if bar is not None and total + bar[1] - bar[0] > 1e-9 * (1.0 + abs(bar[0])):
+                return math.inf, steps  # ruled out: the rest cannot bring it below the bar
             x = np.asarray(x)
         return total, steps
 
