@@ -81,6 +81,11 @@ def test_a_timing_that_beats_the_oracle_supplies_the_reference(tmp_path: Path):
     assert "| 2.5 (oracle 1, random 1) |" in row
     oracle_txt, random_txt = row.split("|")[6:8]
     assert oracle_txt.strip().startswith("0.67") and random_txt.strip().startswith("0.80")
+    # and the table says so: random's mean damage on seeds 0-1 is 6, the oracle's 5
+    assert text.rstrip().endswith(
+        "On 0 of 1 rows the oracle's mean damage on its seeds is at least every other "
+        "timing's; where not: CartPole · DQN · zero: random 6 against the oracle's 5."
+    )
 
 
 def test_resamples_where_the_oracle_did_nothing_leave_the_interval_finite():
@@ -88,21 +93,6 @@ def test_resamples_where_the_oracle_did_nothing_leave_the_interval_finite():
     f = damage_fraction(np.array([10.0, 10, 10]), np.array([9.0, 10, 10]), np.array([10.0, 10, 5]))
     assert f.fraction == pytest.approx(0.2)
     assert math.isfinite(f.low) and math.isfinite(f.high) and f.low <= f.fraction <= f.high
-
-
-def test_the_table_names_the_rows_where_a_timing_out_damages_the_oracle(tmp_path: Path):
-    oracle = [Cell("CartPole-v1", "v.zip", "oracle", "zero", 40, seed=0, episodes=2)]
-    with Store(tmp_path / "results.sqlite") as store:
-        store.add(CLEAN, list(range(8)), [10.0] * 8, [0] * 8, [100] * 8, 1.0, "w", 1.0)
-        store.add(RANDOM[0], [0, 1], [0.0, 8.0], [40] * 2, [100] * 2, 1.0, "w")
-        store.add(LIN[0], [0, 1], [9.0, 9.0], [40] * 2, [100] * 2, 1.0, "w")
-        store.add(oracle[0], [0, 1], [5.0, 5.0], [30, 30], [100, 100], 1.0, "w", 0.5)
-        text = fraction_markdown(store, layout(), ("zero", "fgsm"), oracle, ("random", "lin"))
-    # random's mean damage on seeds 0-1 is (10 + 2) / 2 = 6 against the oracle's 5
-    assert text.rstrip().endswith(
-        "On 0 of 1 rows the oracle's mean damage on its seeds is at least every other "
-        "timing's; where not: CartPole · DQN · zero: random 6 against the oracle's 5."
-    )
 
 
 def test_shortfalls_compare_mean_damage_on_the_oracles_seeds_only():

@@ -29,6 +29,7 @@ from jamrl.studies.seeds import (
     SeedRow,
     rliable_interval,
     seed_victim,
+    survivors,
     table_lines,
     training_seeds,
     write_csv,
@@ -111,24 +112,6 @@ def aggregate(store: Store, plans: Sequence[SeedCurves]) -> list[SeedRow]:
     return out
 
 
-def strongest_by_seed(rows: Sequence[SeedRow]) -> list[str]:
-    """Per victim x rate x noise: the timing that does the most damage on each seed, and
-    whether it is the same on every seed."""
-    lines = []
-    for row, noise in dict.fromkeys((r.row, r.noise) for r in rows):
-        mine = [r for r in rows if (r.row, r.noise) == (row, noise) and r.seed.isdigit()]
-        seeds = sorted({r.seed for r in mine}, key=int)
-        top = {s: max((r for r in mine if r.seed == s), key=lambda r: r.damage) for s in seeds}
-        names = sorted({r.timing for r in top.values()})
-        verdict = (
-            f"{names[0]} on every seed ({', '.join(seeds)})"
-            if len(names) == 1
-            else "differs: " + ", ".join(f"seed {s} {r.timing}" for s, r in top.items())
-        )
-        lines.append(f"| {row} · {noise} | {verdict} |")
-    return lines
-
-
 def markdown(rows: Sequence[SeedRow], plans: Sequence[SeedCurves], cpu_seconds: float) -> str:
     """The page's section: the table, the strongest timing seed by seed, the figure."""
     seeds = sorted({p.seed for p in plans})
@@ -150,7 +133,7 @@ def markdown(rows: Sequence[SeedRow], plans: Sequence[SeedCurves], cpu_seconds: 
         "",
         "| victim · rate · noise | strongest timing |",
         "|---|---|",
-        *strongest_by_seed(rows),
+        *survivors(rows),
         "",
         "![the damage curves on every training seed](seeds_curves.png)",
         "",
