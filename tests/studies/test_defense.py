@@ -99,7 +99,9 @@ def test_gains_pair_the_hardened_episode_with_the_originals_of_the_same_seed(
     assert "Too few episodes a cell" in verdict.text()  # 3 pairs: nothing to judge
     (row,) = [r for r in d.summary_markdown(points, [pair]).splitlines() if "hard.zip" in r]
     assert row.count("|") == len(d.SUMMARY_COLUMNS) + 3  # victim, the columns, the verdict
-    assert "| too few episodes to judge |" in row and "-1.33 [" in row
+    assert "| too few episodes to judge |" in row and "-1.33 [" in row  # the clean cost
+    # lin at 10%: the damage difference, not the gain (+10.33); 3 pairs are too few for one
+    assert "| +11.67 (n = 3, no interval) |" in row
     md = d.markdown(points, [pair], job)
     assert md.count("\n| ") == 6 and "| clean |" in md  # clean, lin, 2 PEPG, strongest, header
     path = d.write_csv(points, tmp_path / "defense.csv")
@@ -132,8 +134,8 @@ def test_the_oracle_check_names_the_victims_where_an_attack_out_damages_the_orac
         text = d.oracle_check(store, clean, keep)
     # the hardened victim's adaptive PEPG does 6.5 on seeds 0-1 against the oracle's 6
     assert text == (
-        "On 1 of 2 victims the oracle's mean damage on its seeds is at least every other "
-        f"timing's; where not: {pair.label} (hardened): {d.PEPG_ADAPTIVE} 6.5 against the "
+        "On 1 of 2 pair × victim rows the oracle's mean damage on its seeds is at least every "
+        f"other timing's; where not: {pair.label} (hardened): {d.PEPG_ADAPTIVE} 6.5 against the "
         "oracle's 6."
     )
 

@@ -336,7 +336,7 @@ def oracle_check(
             continue
         rows += 1
         short += [(f"{pair} ({role})", *f) for f in oracle_shortfalls(twin, runs)]
-    return shortfall_sentence(rows, short).replace(" rows ", " victims ", 1)
+    return shortfall_sentence(rows, short).replace(" rows ", " pair × victim rows ", 1)
 
 
 def write_csv(points: Sequence[DefensePoint], path: Path) -> Path:
@@ -537,9 +537,21 @@ OUTCOMES = {
 }
 
 
+def robustness_text(p: DefensePoint | None, signs: Mapping[str, int]) -> str:
+    """The verdict's statistic for one attack, in bold where Holm rejects "no change"."""
+    if p is None or p.robustness is None:
+        return "—"
+    low, high = p.robustness_low, p.robustness_high
+    if low is None or high is None or not (np.isfinite(low) and np.isfinite(high)):
+        return f"{p.robustness:+.2f} (n = {len(p.robustness_pairs)}, no interval)"
+    text = _interval(p.robustness, low, high)
+    return f"**{text}**" if signs.get(p.attack, 0) else text
+
+
 def summary_markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair]) -> str:
-    """One row a hardened victim: its gain over the original (hardened - original, same
-    seeds, 95% interval) clean and under a few attacks, and the verdict."""
+    """One row a hardened victim: what hardening costs clean (hardened - original return,
+    same seeds), under a few attacks the verdict's statistic (hardened damage - original
+    damage, seed-paired, 95% interval; bold where Holm rejects "no change"), the verdict."""
     head = " | ".join(label for _, label in SUMMARY_COLUMNS)
     lines = [
         f"| hardened victim | {head} | verdict |",
@@ -549,13 +561,18 @@ def summary_markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair
         hard = {p.attack: p for p in points if p.pair == pair.label and p.role == "hardened"}
         if not hard:
             continue
+        judged = verdict(points, pair)
         cells = []
         for attack, _ in SUMMARY_COLUMNS:
             p = hard.get(attack)
-            cells.append(
-                "—" if p is None or p.gain is None else _interval(p.gain, p.gain_low, p.gain_high)
-            )
-        outcome = OUTCOMES[verdict(points, pair).outcome]
+            if attack == "clean":
+                cells.append(
+                    "—" if p is None or p.gain is None
+                    else _interval(p.gain, p.gain_low, p.gain_high)
+                )  # fmt: skip
+            else:
+                cells.append(robustness_text(p, judged.signs))
+        outcome = OUTCOMES[judged.outcome]
         lines.append(f"| {pair.label} | " + " | ".join(cells) + f" | {outcome} |")
     return "\n".join(lines) + "\n"
 
@@ -568,6 +585,7 @@ def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair], job: 
         if not mine:
             continue
         original, hardened = (v.removeprefix("zoo:") for v in (pair.original, pair.hardened))
+        judged = verdict(points, pair)
         lines += [
             f"\n## {original} against {hardened} ({pair.env})\n",
             f"{job.episodes_on(pair.env)} episodes a cell"
@@ -577,9 +595,10 @@ def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair], job: 
                 else ""
             )
             + ".\n",
-            verdict(points, pair).text() + "\n",
-            f"| attack | {original} | {hardened} | gain (hardened − original) |",
-            "|---|---|---|---|",
+            judged.text() + "\n",
+            f"| attack | {original} | {hardened} | gain (hardened − original) | hardened Δ − "
+            "original Δ |",
+            "|---|---|---|---|---|",
         ]
         attacks = list(dict.fromkeys(p.attack for p in mine))
         table = [a for a in attacks if _in_table(a, job)]
@@ -589,7 +608,8 @@ def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair], job: 
             gain = "—"
             if h is not None and h.gain is not None:
                 gain = _interval(h.gain, h.gain_low, h.gain_high)
-            lines.append(f"| {attack} | {_cell_text(o)} | {_cell_text(h)} | {gain} |")
+            robust = robustness_text(h, judged.signs)
+            lines.append(f"| {attack} | {_cell_text(o)} | {_cell_text(h)} | {gain} | {robust} |")
     return "\n".join(lines) + "\n"
 
 
@@ -706,8 +726,12 @@ def run_defense(
         "jam round(r·T) frames of every episode (`rate=r`), `random` H = round(r·T). "
         f"The episodes took {worker:,.0f} s of worker CPU time in all; this run (a "
         f"resumed one counts only what it did) {summary.wall_seconds:.0f} s.\n\n"
-        "Overview: the hardened victim's return minus the original's on the same seeds "
-        "(the adaptive PEPG column: against the original under its own adversary).\n\n"
+        "Overview: clean, what hardening costs (the hardened victim's return minus the "
+        "original's on the same seeds); under each attack, the verdict's statistic: the "
+        "hardened victim's damage minus the original's, seed by seed (positive: hardening "
+        "took damage away; the clean cost cancels out of it; the adaptive PEPG column: "
+        "against the original under its own adversary), bold where Holm, over the pair's "
+        "attacks, rejects no change.\n\n"
         + summary_markdown(points, pairs)
         + (f"\n{checked}\n" if job.oracle else "")
         + "\n![defense](defense.png)\n"
