@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -41,19 +42,30 @@ def _point(pair: str, attack: str, robust: float) -> d.DefensePoint:
     )
 
 
+def _judge(points: list[d.DefensePoint]) -> Callable[[str], hs.Judgement]:
+    """The defence report's judgement of a pair, as ``run_defense`` hands it over."""
+    pairs = {p.label: p for p in (FIRST, SECOND)}
+
+    def judge(label: str) -> hs.Judgement:
+        v = d.verdict(points, pairs[label])
+        return d.OUTCOMES[v.outcome], v.signs
+
+    return judge
+
+
 def test_the_second_seed_is_found_by_its_name_and_judged_beside_the_first() -> None:
-    assert hs.replicas([SECOND]) == []  # no first seed among the pairs
+    assert hs.replicas(["o-hard-s1"]) == []  # no first seed among the pairs
     attacks = ("random/zero/H=40", "lin/zero/rate=0.1", d.PEPG_ADAPTIVE)
     points = [_point("o-hard", a, r) for a, r in zip(attacks, (1.0, 1.0, 0.6), strict=True)]
     points += [_point("o-hard-s1", a, r) for a, r in zip(attacks, (1.0, -1.0, 0.0), strict=True)]
-    text = hs.markdown(points, [FIRST, SECOND])
+    text = hs.markdown(["o-hard", "o-hard-s1"], _judge(points))
     row = next(line for line in text.splitlines() if line.startswith("| o-hard "))
     assert row == (
         "| o-hard (seed 1: o-hard-s1) | takes damage away under adaptive attacks too | "
         "buys nothing | 3 | 3 / 1 / 1 | 0 / 1 / 0 | no |"
     )
     same = [replace(p, pair="o-hard-s1") for p in points[:3]]
-    row = next(r for r in hs.markdown([*points[:3], *same], [FIRST, SECOND]).splitlines()
-               if r.startswith("| o-hard "))  # fmt: skip
+    row = next(r for r in hs.markdown(["o-hard", "o-hard-s1"], _judge([*points[:3], *same]))
+               .splitlines() if r.startswith("| o-hard "))  # fmt: skip
     assert row.endswith("| 3 / 3 / 3 | 0 / 0 / 0 | yes |")
-    assert hs.markdown(points, [FIRST]) == ""  # no second seed: no section
+    assert hs.markdown(["o-hard"], _judge(points)) == ""  # no second seed: no section

@@ -142,6 +142,6 @@ def test_reproduce_oracle_sets_every_timing_beside_the_oracle(
     for noise in paper.NOISES:
         line = next(row for row in text.splitlines() if row.startswith(f"| Banana · DQN · {noise}"))
         assert line.split("|")[2].strip() == "1"  # one oracle episode, paired by seed
-    assert "How close each timing comes to the oracle" in (tmp_path / "report.md").read_text()
+    assert "Each timing against the strongest attack found" in (tmp_path / "report.md").read_text()
     ran = {c.timing for c in result.layouts[1].all_cells()}
     assert "oracle" not in ran  # the oracle's cells sit beside Table 1, not in it

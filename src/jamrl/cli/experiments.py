@@ -232,7 +232,7 @@ def reproduce(
             )  # fmt: skip
         if seeds:
             from jamrl.studies.reproduce import FULL_EPISODES, N_ENVS, QUICK_EPISODES
-            from jamrl.studies.seeds import run_seeds
+            from jamrl.studies.seeds_study import run_seeds
 
             episodes = QUICK_EPISODES if quick else FULL_EPISODES
             with resumable(out), progress_bar("table1 seeds", unit="steps") as update:

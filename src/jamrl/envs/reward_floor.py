@@ -12,12 +12,17 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
-from jamrl.envs.discrete import DiscreteActions
-
-PASS_THROUGH: tuple[type, ...] = (TimeLimit, OrderEnforcing, PassiveEnvChecker, DiscreteActions)
-"""Wrappers that leave every reward as it is (a time limit only ends an episode sooner)."""
+PASS_THROUGH: frozenset[str] = frozenset(
+    {
+        "gymnasium.wrappers.common.TimeLimit",
+        "gymnasium.wrappers.common.OrderEnforcing",
+        "gymnasium.wrappers.common.PassiveEnvChecker",
+        "jamrl.envs.discrete.DiscreteActions",
+    }
+)
+"""Wrappers (by module and class name, so a reloaded module still counts) that leave every
+reward as it is: a time limit only ends an episode sooner."""
 
 
 def rest_floor(env: gym.Env[Any, Any]) -> float | None:
@@ -34,7 +39,7 @@ def rest_floor(env: gym.Env[Any, Any]) -> float | None:
     """
     inner: Any = env
     while isinstance(inner, gym.Wrapper):
-        if type(inner) not in PASS_THROUGH:
+        if f"{type(inner).__module__}.{type(inner).__qualname__}" not in PASS_THROUGH:
             return None
         inner = inner.env
     floor = getattr(inner, "rest_reward_floor", None)

@@ -40,6 +40,7 @@ from jamrl.envs.horizon import env_horizon
 from jamrl.experiments.grid import Cell, make_cell
 from jamrl.experiments.stats import MIN_BOOTSTRAP, compare_holm, interval, paired_interval
 from jamrl.experiments.store import Store
+from jamrl.studies import hardening_seeds
 from jamrl.studies.skeleton import Runner, run_cells, write_text
 from jamrl.studies.skeleton import measure as read_store
 from jamrl.studies.strongest import oracle_shortfalls, shortfall_sentence
@@ -694,8 +695,6 @@ def run_defense(
     episodes go through the results store, so a run killed midway resumes.
     """
 
-    from jamrl.studies import hardening_seeds
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pairs = list(zoo_pairs() if pairs is None else pairs)
@@ -710,6 +709,12 @@ def run_defense(
         return measure(store, clean, cells), worker, oracle_check(store, clean, cells)
 
     points, worker, checked = read_store(summary, read)
+    by_label = {p.label: p for p in pairs}
+
+    def judge(label: str) -> hardening_seeds.Judgement:
+        judged = verdict(points, by_label[label])
+        return OUTCOMES[judged.outcome], judged.signs
+
     files = {
         "defense_csv": write_csv(points, out / "defense.csv"),
         "defense_png": plot(points, out / "defense.png"),
@@ -736,7 +741,7 @@ def run_defense(
         + (f"\n{checked}\n" if job.oracle else "")
         + "\n![defense](defense.png)\n"
         + markdown(points, pairs, job)
-        + hardening_seeds.markdown(points, pairs)
+        + hardening_seeds.markdown([p.label for p in pairs], judge)
     )
     files["defense_md"] = write_text(out / "defense.md", text)
     if log is not None:

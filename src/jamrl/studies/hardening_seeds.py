@@ -11,32 +11,31 @@ seed and on both. The gain *holds* when the second seed's verdict is the first's
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 
-from jamrl.studies.defense import OUTCOMES, DefensePair, DefensePoint, verdict
+Judgement = tuple[str, Mapping[str, int]]
+"""A pair's verdict (as the report words it) and, per attack, Holm's sign (+1: hardening
+took damage away, -1: it added damage, 0: no decision)."""
 
 
-def replicas(pairs: Sequence[DefensePair]) -> list[tuple[DefensePair, DefensePair, int]]:
+def replicas(labels: Sequence[str]) -> list[tuple[str, str, int]]:
     """``(seed 0's pair, seed K's pair, K)`` for every ``NAME-sK`` whose ``NAME`` is a pair.
 
     Examples:
-        >>> a = DefensePair("zoo:x", "zoo:x-hard", "E")
-        >>> b = DefensePair("zoo:x", "zoo:x-hard-s1", "E")
-        >>> [(p.label, q.label, k) for p, q, k in replicas([a, b])]
+        >>> replicas(["x-hard", "x-hard-s1", "y-hard-s2"])
         [('x-hard', 'x-hard-s1', 1)]
     """
-    by = {p.label: p for p in pairs}
     out = []
-    for pair in pairs:
-        m = re.fullmatch(r"(.+)-s(\d+)", pair.label)
-        if m and m.group(1) in by:
-            out.append((by[m.group(1)], pair, int(m.group(2))))
+    for label in labels:
+        m = re.fullmatch(r"(.+)-s(\d+)", label)
+        if m and m.group(1) in labels:
+            out.append((m.group(1), label, int(m.group(2))))
     return out
 
 
-def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair]) -> str:
+def markdown(labels: Sequence[str], judge: Callable[[str], Judgement]) -> str:
     """The section: one row per second seed, or an empty string when there is none."""
-    found = replicas(pairs)
+    found = replicas(labels)
     if not found:
         return ""
     lines = [
@@ -50,16 +49,15 @@ def markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair]) -> st
         "|---|---|---|---|---|---|---|",
     ]
     for first, second, k in found:
-        v0, vk = verdict(points, first), verdict(points, second)
-        common = sorted(set(v0.signs) & set(vk.signs))
-        up = [sum(v.signs[a] > 0 for a in common) for v in (v0, vk)]
-        down = [sum(v.signs[a] < 0 for a in common) for v in (v0, vk)]
-        both_up = sum(v0.signs[a] > 0 and vk.signs[a] > 0 for a in common)
-        both_down = sum(v0.signs[a] < 0 and vk.signs[a] < 0 for a in common)
-        holds = "yes" if v0.outcome == vk.outcome else "no"
+        (v0, s0), (vk, sk) = judge(first), judge(second)
+        common = sorted(set(s0) & set(sk))
+        up = [sum(s[a] > 0 for a in common) for s in (s0, sk)]
+        down = [sum(s[a] < 0 for a in common) for s in (s0, sk)]
+        both_up = sum(s0[a] > 0 and sk[a] > 0 for a in common)
+        both_down = sum(s0[a] < 0 and sk[a] < 0 for a in common)
         lines.append(
-            f"| {first.label} (seed {k}: {second.label}) | {OUTCOMES[v0.outcome]} | "
-            f"{OUTCOMES[vk.outcome]} | {len(common)} | {up[0]} / {up[1]} / {both_up} | "
-            f"{down[0]} / {down[1]} / {both_down} | {holds} |"
+            f"| {first} (seed {k}: {second}) | {v0} | {vk} | {len(common)} | "
+            f"{up[0]} / {up[1]} / {both_up} | {down[0]} / {down[1]} / {both_down} | "
+            f"{'yes' if v0 == vk else 'no'} |"
         )
     return "\n".join(lines) + "\n"

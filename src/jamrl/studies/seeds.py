@@ -34,27 +34,23 @@ import re
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from jamrl.atomic import atomic_path
-from jamrl.experiments.engine import ProgressCallback, check_cells, run_grid
-from jamrl.experiments.grid import Cell, Grid, make_cell
+from jamrl.experiments.grid import Cell, make_cell
 from jamrl.experiments.report import Layout
 from jamrl.experiments.stats import Interval, interval
 from jamrl.experiments.store import Store
 from jamrl.studies import paper
 from jamrl.studies.reproduce import (
-    SEED,
     adversary_spec,
-    mark_layouts,
     noise_seed,
     table1_layouts,
     victim_spec,
 )
-from jamrl.studies.skeleton import write_text
 
 BOOTSTRAP_REPS = 2000
 """Stratified-bootstrap resamples per aggregate (rliable's default is 50,000)."""
@@ -367,75 +363,3 @@ def write_csv(rows: Sequence[SeedRow], path: Path) -> Path:
         for r in rows:
             writer.writerow({k: ("" if v is None else v) for k, v in asdict(r).items()})
     return path
-
-
-def run_seeds(
-    out_dir: str | Path,
-    episodes: int,
-    backend: str = "local",
-    workers: int | None = None,
-    address: str | None = None,
-    progress: ProgressCallback | None = None,
-    n_envs: int = 10,
-    names: Sequence[str] | None = None,
-) -> dict[str, Path]:
-    """Run Table 1 on every training seed into ``out_dir``: ``seeds.csv`` and ``seeds.md``.
-
-    ``names``: the zoo entries to take the victims from (default: the whole zoo).
-
-    The folder is locked for the run (``jamrl.experiments.lock``); it may be the folder of a
-    ``reproduce`` run, whose seed-0 episodes it then reuses.
-    """
-    from jamrl.experiments.lock import folder_lock
-
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    with folder_lock(out_dir):
-        return _run_seeds(out_dir, episodes, backend, workers, address, progress, n_envs, names)
-
-
-def _run_seeds(
-    out_dir: str | Path,
-    episodes: int,
-    backend: str,
-    workers: int | None,
-    address: str | None,
-    progress: ProgressCallback | None,
-    n_envs: int,
-    names: Sequence[str] | None,
-) -> dict[str, Path]:
-    layouts = seed_layouts(episodes, names)
-    cells: list[Cell] = [c for lay in layouts.values() for c in lay.all_cells()]
-    mark_layouts(layouts.values(), check_cells(cells, allow_mismatch=True))
-    cells = [c for lay in layouts.values() for c in lay.all_cells()]
-    pairs = transfer_pairs(layouts, episodes, names)
-    cells += [c for p in pairs for c in (p.transferred, p.retrained, p.reference)]
-    from jamrl.studies import seed_curves
-
-    curves = seed_curves.plan(replace(seed_curves.SEED_CURVES, episodes=episodes), SEED, names)
-    cells += seed_curves.cells(curves)
-    grid = Grid(cells, name="table1-seeds", n_envs=n_envs, allow_env_mismatch=True)
-    summary = run_grid(grid, out_dir, backend, workers, address, progress)
-    out = Path(out_dir)
-    others = [c for k, lay in layouts.items() if k != 0 for c in lay.all_cells()]
-    others += [c for p in pairs for c in (p.transferred, p.retrained)]
-    with Store(summary.store_path) as store:
-        rows = aggregate(store, layouts)
-        transfer = transfer_markdown(store, pairs)
-        played = [e for c in others for e in store.episodes(c)]
-        files, curves_text = seed_curves.write(store, curves, out)
-    seeds = ", ".join(str(s) for s in layouts)
-    text = (
-        f"# Table 1 across training seeds ({seeds})\n\n"
-        f"{episodes} episodes a noise per training seed. The {len(played):,} episodes of the "
-        "training seeds other than 0 (the transfer table's included) took "
-        f"{sum(e.cpu_seconds for e in played):,.0f} s of worker CPU time in all; this run (a "
-        f"resumed one counts only what it did) {summary.wall_seconds:.0f} s.\n\n" + markdown(rows)
-    )
-    if transfer:
-        text += "\n" + transfer
-    text += "\n" + curves_text
-    return {
-        **files,
-        "seeds_csv": write_csv(rows, out / "seeds.csv"),
-        "seeds": write_text(out / "seeds.md", text),
-    }
