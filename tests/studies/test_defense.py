@@ -99,7 +99,8 @@ def test_gains_pair_the_hardened_episode_with_the_originals_of_the_same_seed(
     assert "Too few episodes a cell" in verdict.text()  # 3 pairs: nothing to judge
     (row,) = [r for r in d.summary_markdown(points, [pair]).splitlines() if "hard.zip" in r]
     assert row.count("|") == len(d.SUMMARY_COLUMNS) + 3  # victim, the columns, the verdict
-    assert "| too few episodes to judge |" in row and "-1.33 [" in row  # the clean cost
+    assert "| too few episodes to judge (damage taken away under 0 of 2 fixed and 0 of 2 " in row
+    assert "-1.33 [" in row  # the clean cost
     # lin at 10%: the damage difference, not the gain (+10.33); 3 pairs are too few for one
     assert "| +11.67 (n = 3, no interval) |" in row
     md = d.markdown(points, [pair], job)

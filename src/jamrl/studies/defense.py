@@ -573,7 +573,13 @@ def summary_markdown(points: Sequence[DefensePoint], pairs: Sequence[DefensePair
                 )  # fmt: skip
             else:
                 cells.append(robustness_text(p, judged.signs))
-        outcome = OUTCOMES[judged.outcome]
+        fixed = [*judged.trained, *judged.fixed]
+        counts = (
+            f"damage taken away under {_counts(fixed, judged.signs)[0]} of {len(fixed)} fixed "
+            f"and {_counts(judged.adaptive, judged.signs)[0]} of {len(judged.adaptive)} "
+            "adaptive attacks"
+        )
+        outcome = f"{OUTCOMES[judged.outcome]} ({counts})"
         lines.append(f"| {pair.label} | " + " | ".join(cells) + f" | {outcome} |")
     return "\n".join(lines) + "\n"
 
