@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -105,3 +106,49 @@ def test_shortfalls_compare_mean_damage_on_the_oracles_seeds_only():
     assert shortfall_sentence(3, []) == (
         "On 3 of 3 rows the oracle's mean damage on its seeds is at least every other timing's."
     )
+
+
+def test_in_the_committed_runs_no_timing_does_more_damage_than_the_oracle(tmp_path: Path):
+    """The reference's criterion, on the committed store: at H = 40 with zero-out, on
+    Table 1's first 10 seeds of each zoo victim and on the defence report's 10 oracle seeds
+    of both victims of every hardened pair, the oracle's mean damage is at least every other
+    timing's (Table 1's random, lin, wma and PEPG; the report's random and PEPG adversaries);
+    ``oracle.md`` and ``defense.md`` say so."""
+    import sqlite3
+
+    from jamrl.studies import defense, paper
+    from jamrl.studies.reproduce import ORACLE_TIMINGS, table1_layouts
+
+    results = Path(__file__).resolve().parents[2] / "docs" / "results"
+    copy = tmp_path / "results.sqlite"
+    src, dst = sqlite3.connect(f"file:{results / 'results.sqlite'}?mode=ro", uri=True), None
+    try:
+        dst = sqlite3.connect(copy)
+        src.backup(dst)
+    finally:
+        src.close()
+        if dst is not None:
+            dst.close()
+    layout = table1_layouts()[1]
+    cells_all = oracle_cells(layout, paper.NOISES)
+    pairs = defense.zoo_pairs()
+    clean, cells = defense.plan(pairs, defense.DefenseJob())
+    with Store(copy) as store:
+        table = fraction_markdown(store, layout, paper.NOISES, cells_all, ORACLE_TIMINGS)
+        checked = defense.oracle_check(store, clean, cells)
+    last = table.rstrip().splitlines()[-1]  # every row the oracle has played
+    played = re.fullmatch(
+        r"On (\d+) of (\d+) rows the oracle's mean damage on its seeds is at least every "
+        r"other timing's\.",
+        last,
+    )
+    assert played and played[1] == played[2] and int(played[2]) >= len(paper.ROWS), last
+    for row in ("Reacher · DQN", "Reacher · A3C", "Banana · DQN", "Banana · A3C", "Donkey · DQN",
+                "Donkey · A3C"):  # fmt: skip
+        assert f"| {row} · zero | 10 |" in table  # each zoo victim, zero-out, 10 seeds
+    assert checked == (
+        f"On {2 * len(pairs)} of {2 * len(pairs)} pair × victim rows the oracle's mean damage "
+        "on its seeds is at least every other timing's."
+    )
+    assert checked in (results / "defense.md").read_text()
+    assert last in (results / "oracle.md").read_text()
