@@ -19,10 +19,12 @@ PASS_THROUGH: frozenset[str] = frozenset(
         "gymnasium.wrappers.common.OrderEnforcing",
         "gymnasium.wrappers.common.PassiveEnvChecker",
         "jamrl.envs.discrete.DiscreteActions",
+        "rl_zoo3.gym_patches.PatchedTimeLimit",
     }
 )
 """Wrappers (by module and class name, so a reloaded module still counts) that leave every
-reward as it is: a time limit only ends an episode sooner."""
+reward as it is: a time limit only ends an episode sooner (rl-zoo3, once imported, puts
+its own TimeLimit in Gymnasium's place; it changes only ``info``)."""
 
 
 def rest_floor(env: gym.Env[Any, Any]) -> float | None:
