@@ -7,7 +7,7 @@ noises of ``SEED_CURVES`` and on the curves' episode seeds, so seed 0's points a
 committed curves' own cells. Per victim x timing x rate the damage of an episode is its
 clean twin's return minus its attacked return (same training seed, same episode seed);
 the aggregate over (training seed x episode) is the mean and the interquartile mean with
-95% stratified-bootstrap intervals (``seeds.rliable_interval``), beside each seed's own
+95% stratified-bootstrap intervals (``seeds.seed_rows``), beside each seed's own
 mean damage, its interval and its achieved attack rate. ``seeds_curves.png`` draws each
 seed's curve and the aggregate's interval.
 """
@@ -22,12 +22,12 @@ import numpy as np
 
 from jamrl.atomic import atomic_path
 from jamrl.experiments.grid import Cell
-from jamrl.experiments.stats import interval
 from jamrl.experiments.store import Store
 from jamrl.studies import damage_curves, paper
 from jamrl.studies.seeds import (
     SeedRow,
-    rliable_interval,
+    paired_damage,
+    seed_rows,
     seed_victim,
     survivors,
     table_lines,
@@ -77,38 +77,19 @@ def cells(plans: Sequence[SeedCurves]) -> list[Cell]:
     return [c for p in plans for c in (p.clean, *(q.cell for q in p.points))]
 
 
-def _damage(store: Store, clean: Cell, cell: Cell) -> tuple[np.ndarray, float]:
-    """Per episode, the clean twin's return minus the attacked one, and the attack rate."""
-    twins = store.by_seed(clean)
-    eps = [e for e in store.episodes(cell) if e.seed in twins]
-    rate = sum(e.attacks for e in eps) / max(1, sum(e.steps for e in eps))
-    return np.array([twins[e.seed].ret - e.ret for e in eps]), rate
-
-
 def aggregate(store: Store, plans: Sequence[SeedCurves]) -> list[SeedRow]:
     """Per victim x noise x timing x rate: the aggregate row over the training seeds that
     played it, then one row per seed (``SeedRow``; ``row`` is ``victim · rate``)."""
     groups: dict[tuple[str, str, str, float], list[tuple[int, np.ndarray, float]]] = {}
     for p in plans:
         for q in p.points:
-            d, rate = _damage(store, p.clean, q.cell)
-            if len(d):
+            damage, rate = paired_damage(store, p.clean, q.cell)
+            if damage:
                 key = (p.label, q.noise, q.timing, q.target_rate)
-                groups.setdefault(key, []).append((p.seed, d, rate))
-    out = []
+                groups.setdefault(key, []).append((p.seed, np.array(list(damage.values())), rate))
+    out: list[SeedRow] = []
     for (label, noise, timing, target), per_seed in groups.items():
-        row = f"{label} · {100 * target:g}%"
-        n = min(len(d) for _, d, _ in per_seed)
-        scores = np.stack([d[:n] for _, d, _ in per_seed], axis=1)  # episodes x seeds
-        agg = rliable_interval(scores)
-        seeds = "all (" + ", ".join(str(s) for s, _, _ in per_seed) + ")"
-        rate = float(np.mean([r for _, _, r in per_seed]))
-        out.append(SeedRow(row, timing, noise, seeds, scores.size, rate, *agg,
-                           note="all equal" if np.ptp(scores) == 0 else ""))  # fmt: skip
-        for seed, d, r in per_seed:
-            iv = interval(d, "damage")
-            out.append(SeedRow(row, timing, noise, str(seed), len(d), r, iv.mean, iv.low,
-                               iv.high, note=iv.note))  # fmt: skip
+        out += seed_rows(f"{label} · {100 * target:g}%", timing, noise, per_seed)
     return out
 
 

@@ -125,7 +125,7 @@ class SeedRow:
         return Interval(self.damage, low, high, self.episodes, "damage", self.note).text()
 
 
-def _paired(store: Store, clean: Cell, cell: Cell) -> tuple[dict[int, float], float]:
+def paired_damage(store: Store, clean: Cell, cell: Cell) -> tuple[dict[int, float], float]:
     """Per episode seed, the clean twin's return minus the attacked one, and the attack rate."""
     twins = store.by_seed(clean)
     eps = [e for e in store.episodes(cell) if e.seed in twins]
@@ -138,7 +138,7 @@ def _damages(
 ) -> tuple[np.ndarray, float]:
     """Per episode, clean minus attacked return (seed-paired), and the attack rate."""
     (base,) = layout.cells[(row, "baseline")]
-    damage, rate = _paired(store, base, layout.cells[(row, column)][k])
+    damage, rate = paired_damage(store, base, layout.cells[(row, column)][k])
     return np.array(list(damage.values())), rate
 
 
@@ -174,6 +174,27 @@ def rliable_interval(scores: np.ndarray) -> tuple[float, float, float, float, fl
     return float(mean), float(lo), float(hi), float(iqm), float(iqm_lo), float(iqm_hi)
 
 
+def seed_rows(
+    row: str, timing: str, noise: str, per_seed: Sequence[tuple[int, np.ndarray, float]]
+) -> list[SeedRow]:
+    """One (row, timing, noise)'s rows from each training seed's ``(seed, damages, rate)``:
+    the aggregate over (seed x episode), each seed cut to the fewest episodes any played
+    (``rliable_interval``), then each seed's own mean damage with its interval."""
+    n = min(len(d) for _, d, _ in per_seed)
+    scores = np.stack([d[:n] for _, d, _ in per_seed], axis=1)  # episodes x seeds
+    rate = float(np.mean([r for _, _, r in per_seed]))
+    seeds = "all (" + ", ".join(str(s) for s, _, _ in per_seed) + ")"
+    out = [
+        SeedRow(row, timing, noise, seeds, scores.size, rate, *rliable_interval(scores),
+                "all equal" if np.ptp(scores) == 0 else "")
+    ]  # fmt: skip
+    for seed, d, r in per_seed:
+        iv = interval(d, "damage")
+        out.append(SeedRow(row, timing, noise, str(seed), len(d), r, iv.mean, iv.low, iv.high,
+                           note=iv.note))  # fmt: skip
+    return out
+
+
 def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
     """Each (row, timing, noise)'s aggregate row over the training seeds that played it in
     full, then one row per seed."""
@@ -192,18 +213,7 @@ def aggregate(store: Store, layouts: dict[int, Layout]) -> list[SeedRow]:
                         per_seed.append((seed, d, rate))
                 if not per_seed:
                     continue
-                n = min(len(d) for _, d, _ in per_seed)
-                scores = np.stack([d[:n] for _, d, _ in per_seed], axis=1)  # episodes x seeds
-                rate = float(np.mean([r for _, _, r in per_seed]))
-                seeds = "all (" + ", ".join(str(s) for s, _, _ in per_seed) + ")"
-                out.append(
-                    SeedRow(row, column, noise, seeds, scores.size, rate,
-                            *rliable_interval(scores), "all equal" if np.ptp(scores) == 0 else "")
-                )  # fmt: skip
-                for seed, d, r in per_seed:
-                    iv = interval(d, "damage")
-                    out.append(SeedRow(row, column, noise, str(seed), len(d), r, iv.mean,
-                                       iv.low, iv.high, note=iv.note))  # fmt: skip
+                out += seed_rows(row, column, noise, per_seed)
     return out
 
 
@@ -343,9 +353,9 @@ def transfer_markdown(store: Store, pairs: Sequence[TransferPair]) -> str:
         return f"{iv.text()}, {100 * rate:.1f}%"
 
     for p in pairs:
-        ref, ref_rate = _paired(store, p.reference_clean, p.reference)
-        moved, moved_rate = _paired(store, p.clean, p.transferred)
-        own, own_rate = _paired(store, p.clean, p.retrained)
+        ref, ref_rate = paired_damage(store, p.reference_clean, p.reference)
+        moved, moved_rate = paired_damage(store, p.clean, p.transferred)
+        own, own_rate = paired_damage(store, p.clean, p.retrained)
         both = sorted(set(moved) & set(own))
         gain = interval(np.array([own[e] - moved[e] for e in both]), "damage")
         lines.append(

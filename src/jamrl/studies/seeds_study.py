@@ -38,7 +38,8 @@ def run_seeds(
     n_envs: int = 10,
     names: Sequence[str] | None = None,
 ) -> dict[str, Path]:
-    """Run Table 1 on every training seed into ``out_dir``: ``seeds.csv`` and ``seeds.md``.
+    """Run Table 1 and the curves' points on every training seed into ``out_dir``: ``seeds.md``,
+    ``seeds.csv``, ``seeds_curves.csv`` and ``seeds_curves.png``.
 
     ``names``: the zoo entries to take the victims from (default: the whole zoo).
 
