@@ -157,6 +157,11 @@ def test_json_under_a_rate_reports_the_rate_and_no_beta(capsys, cartpole_ppo) ->
                          capsys)  # fmt: skip
     assert code == 0, err
     row = json.loads(out)
-    assert "beta" not in row["params"] and row["params"]["rate"] == 0.1
-    assert row["rate"] == {"target": 0.1, "achieved": row["attack_rate"], "over": "episode"}
+    rate = row["rate"]
+    assert "beta" not in row["params"] and rate["target"] == 0.1 and rate["over"] == "episode"
+    assert rate["achieved"] == row["attack_rate"] and abs(row["attack_rate"] - 0.1) <= 0.01
+    # the episodes end early, so it was landed: every try is reported, the kept one played
+    tries = rate["landing"]["tries"]
+    assert tries[0]["rate"] == 0.1 and len(tries) > 1
+    assert row["params"]["rate"] == rate["landing"]["episode_rate"] != 0.1
     assert sum(row["attacks"]) / sum(row["lengths"]) == pytest.approx(row["attack_rate"])

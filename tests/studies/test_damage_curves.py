@@ -66,7 +66,7 @@ def _point(timing: str, returns: np.ndarray, seed0: int = 0) -> dc.CurvePoint:
     return dc.CurvePoint(
         "v", "E", "zero", timing, 0.05, 0.05, 0.05, None, n, 10.0, float(returns.mean()),
         float(returns.min()), float(returns.max()), note, float(returns.mean() - 10), 0.0, 0.0,
-        note, tuple((seed0 + i, float(r)) for i, r in enumerate(returns)),
+        note, by_seed=tuple((seed0 + i, float(r)) for i, r in enumerate(returns)),
     )  # fmt: skip
 
 

@@ -44,6 +44,7 @@ from jamrl.cli.options import (
 from jamrl.cli.progress import progress_bar
 
 if TYPE_CHECKING:
+    from jamrl.evaluation import EvalResult
     from jamrl.experiments.stats import Interval
 
 RATE_OVER = ("episode", "run")
@@ -268,22 +269,31 @@ def attack(
     # clean twin on the same seeds, unattacked
     runs = [(spec.label, spec), *([("clean twin", None)] if not no_clean else [])]
     results = []
+    landing = None
     for label, attack_spec in runs:
-        with progress_bar(label, unit="episodes") as update:
-            results.append(
-                evaluate(
+
+        def play(one: AttackSpec | None, label: str = label) -> EvalResult:
+            with progress_bar(label, unit="episodes") as update:
+                return evaluate(
                     agent,
                     source,
-                    attack_spec,
+                    one,
                     episodes=episodes,
                     seed=seed,
                     n_envs=n_envs,
                     horizon=horizon,
                     progress=update,
                     attack_at=attack_at,  # type: ignore[arg-type]
-                    obs_key=obs_key if attack_spec is not None else None,  # nothing to jam
+                    obs_key=obs_key if one is not None else None,  # nothing to jam
                 )
-            )
+
+        if attack_spec is not None and rate is not None and not calibrate:
+            from jamrl.evaluation.landing import evaluate_landed
+
+            landed, landing = evaluate_landed(agent, source, attack_spec, play=play)
+            results.append(landed)
+        else:
+            results.append(play(attack_spec))
     result, clean = results[0], (results[1] if len(results) > 1 else None)
     row = {"env": env, "victim": victim, **result.to_dict()}
     if wrappers:
@@ -293,6 +303,7 @@ def attack(
             "target": rate,
             "achieved": result.attack_rate,  # attacked frames / frames played
             "over": "run" if calibrate else "episode",
+            **({"landing": landing.to_dict()} if landing is not None else {}),
         }
     if calibration is not None:
         row["calibration"] = calibration.to_dict()
@@ -317,7 +328,8 @@ def attack(
     if rate is not None and calibration is None:
         from jamrl.timing.lin import rate_frames
 
-        frames = rate_frames(rate, int(result.extra["horizon"]))
+        per_episode = rate if landing is None else landing.episode_rate
+        frames = rate_frames(per_episode, int(result.extra["horizon"]))
         console.print(
             f"rate: target {100 * rate:.1f}%, achieved {100 * result.attack_rate:.1f}% of the "
             f"{result.steps:,} frames played on seeds {seed}-{seed + episodes - 1} (every "
@@ -325,6 +337,15 @@ def attack(
             "potential ranks highest so far)",
             highlight=False,
         )
+        if landing is not None and len(landing.tries) > 1:
+            first_share = landing.tries[0].share
+            console.print(
+                f"landed: at a per-episode rate of {100 * rate:.1f}% the episodes jammed "
+                f"{100 * first_share:.1f}% of the frames they played, so the attack was "
+                f"played again on the same seeds at {len(landing.tries) - 1} other rate(s); "
+                f"kept: {100 * landing.episode_rate:.2f}%",
+                highlight=False,
+            )
     if calibration is not None:
         first, last = calibration.seeds[0], calibration.seeds[-1]
         target, achieved = calibration.target_rate, calibration.achieved_rate

@@ -10,6 +10,11 @@ fixed beta compares 0% of frames against 100%. Here each timing is held to the s
   far, so each point lands on its target in every full-length episode;
 * ``always`` is the 100% end point.
 
+A lin / wma point whose episodes jam a share of the frames they played more than a
+point off its target (an episode the jamming ends early leaves saved frames unspent)
+is played again at the per-episode rate that lands it (``rate_landing``; the csv's
+``episode_rate``).
+
 Each point is plotted at the rate its episodes achieved. FGSM's eps is an axis
 (``FGSM_EPS``): at eps = 0.3 it flips most actions on any frame, so timing matters
 only at smaller eps. Every point plays the clean baseline's episodes (the same seeds),
@@ -24,7 +29,7 @@ from __future__ import annotations
 
 import csv
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +40,7 @@ from jamrl.envs.horizon import env_horizon
 from jamrl.experiments.grid import Cell, make_cell
 from jamrl.experiments.stats import compare_holm, interval
 from jamrl.experiments.store import Store
+from jamrl.studies import rate_landing
 from jamrl.studies.skeleton import Runner, run_cells, write_text
 from jamrl.studies.skeleton import measure as read_store
 
@@ -45,6 +51,8 @@ CURVE_TIMINGS: tuple[str, ...] = ("random", "lin", "wma")
 NOISES: tuple[str, ...] = ("zero", "gaussian", "fgsm")
 FGSM_EPS: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3)
 """FGSM's l-inf sizes on the curves: one set of curves each."""
+LANDED: tuple[str, ...] = ("lin", "wma")
+"""The timings held to a per-episode rate, whose points ``land_rated`` lands."""
 COMPARED: tuple[tuple[str, str], ...] = (("lin", "random"), ("wma", "random"), ("lin", "wma"))
 """The timing pairs compared seed by seed at each rate (first minus second)."""
 
@@ -108,6 +116,8 @@ class CurvePoint:
     itself; ``damage_low`` / ``damage_high``: that of the seed-paired damage (attacked -
     clean). A ``*_note`` says ``no interval`` (fewer than 10 episodes) or ``all equal``.
     ``worst_episode_rate``: the episode whose rate lies farthest from the target.
+    ``episode_rate``: a lin / wma point's per-episode ``rate`` (the target, or the rate
+    ``rate_landing`` found to land the share of frames played on it); None otherwise.
     """
 
     victim: str
@@ -128,6 +138,7 @@ class CurvePoint:
     damage_low: float
     damage_high: float
     damage_note: str
+    episode_rate: float | None = None
     by_seed: tuple[tuple[int, float], ...] = field(default=(), repr=False)
 
 
@@ -210,10 +221,38 @@ def measure(
                 damage_low=damage.low,
                 damage_high=damage.high,
                 damage_note=damage.note,
+                episode_rate=p.cell.param("rate"),
                 by_seed=tuple((e.seed, e.ret) for e in eps),
             )
         )
     return out
+
+
+def played_share(store: Store, cell: Cell) -> float | None:
+    """The cell's attacked frames / frames played over its stored episodes (None: none)."""
+    eps = store.episodes(cell)
+    return sum(e.attacks for e in eps) / max(sum(e.steps for e in eps), 1) if eps else None
+
+
+def land_rated(
+    store_path: Path,
+    points: Sequence[CurveCell],
+    play: Callable[[Sequence[Cell]], object],
+    log: Callable[[str], None] | None = None,
+) -> list[CurveCell]:
+    """``points`` with each lin / wma cell replaced by the one ``rate_landing.land`` picks
+    (the played cell itself when it lies within a point of its target)."""
+    rated = [p for p in points if p.timing in LANDED]
+
+    def shares(cells: Sequence[Cell]) -> list[float | None]:
+        with Store(store_path) as store:
+            return [played_share(store, c) for c in cells]
+
+    landed = rate_landing.land(
+        [(p.cell, p.target_rate) for p in rated], shares, play, env_horizon, log
+    )
+    swap = {id(p): c for p, c in zip(rated, landed, strict=True)}
+    return [replace(p, cell=swap[id(p)]) if id(p) in swap else p for p in points]
 
 
 def write_csv(points: Sequence[CurvePoint], path: Path) -> Path:
@@ -268,6 +307,27 @@ def plot(points: Sequence[CurvePoint], path: Path) -> Path:
     from jamrl.experiments.figures import save_with_top_legend
 
     return save_with_top_legend(fig, axes[0][0], path, 2 * len(noises) + 1)
+
+
+def landing_table(points: Sequence[CurvePoint], episodes: int, cpu_seconds: float) -> str:
+    """Markdown: the points played at a per-episode rate other than their target, with the
+    share each lands on; empty when there are none."""
+    moved = [p for p in points if p.episode_rate is not None and p.episode_rate != p.target_rate]
+    if not moved:
+        return ""
+    lines = [
+        f"{len(moved)} lin / wma points play at another per-episode rate to land on their "
+        "target (the search's tries, the landed ones included: "
+        f"{episodes:,} episodes, {cpu_seconds:,.0f} s of worker CPU time):\n",
+        "| victim · noise | timing | target | per-episode rate | share of frames played |",
+        "|---|---|---|---|---|",
+    ]
+    for p in moved:
+        lines.append(
+            f"| {p.victim} · {p.noise} | {p.timing} | {100 * p.target_rate:g}% | "
+            f"{100 * (p.episode_rate or 0.0):.2f}% | {100 * p.achieved_rate:.2f}% |"
+        )
+    return "\n".join(lines) + "\n\n"
 
 
 def _cell(p: CurvePoint) -> str:
@@ -360,13 +420,25 @@ def run_curves(
     variants = noise_variants(job.noises, job.eps)
     clean, points = plan(victims, variants, job.episodes, seed, job.rates)
     cells = [*clean.values(), *(p.cell for p in points)]
-    summary = run_cells(out, "curves", cells, 10, Runner(backend, workers, address, progress))
+    runner = Runner(backend, workers, address, progress)
+    summary = run_cells(out, "curves", cells, 10, runner)
+    searched: list[Cell] = []
 
-    def read(store: Store) -> tuple[list[CurvePoint], float, int]:
+    def play(more: Sequence[Cell]) -> object:
+        searched.extend(more)
+        return run_cells(out, "curves-landing", more, 10, runner)
+
+    points = land_rated(summary.store_path, points, play, log)
+
+    def read(store: Store) -> tuple[list[CurvePoint], float, int, float, int]:
         played = [e for p in points for e in store.episodes(p.cell)]
-        return measure(store, clean, points), sum(e.cpu_seconds for e in played), len(played)
+        tries = [e for c in searched for e in store.episodes(c)]
+        return (
+            measure(store, clean, points), sum(e.cpu_seconds for e in played), len(played),
+            sum(e.cpu_seconds for e in tries), len(tries),
+        )  # fmt: skip
 
-    measured, worker, played = read_store(summary, read)
+    measured, worker, played, search_cpu, search_played = read_store(summary, read)
     files = {
         "curves_csv": write_csv(measured, out / "curves.csv"),
         "curves_png": plot(measured, out / "curves.png"),
@@ -379,12 +451,16 @@ def run_curves(
         f"{seed + job.episodes - 1}, so every episode has a clean twin). `lin` and `wma` "
         "jam round(r·T) frames of every episode (`rate=r`, held per episode), `random` "
         f"H = round(r·T); every point lies within {100 * miss:.2f} points of its target "
-        "rate (achieved over its episodes). Intervals: 95% BCa bootstrap intervals of the "
+        "rate (achieved over its episodes: attacked frames ÷ frames played). A lin / wma "
+        "point more than a point off (an episode the jamming ends early leaves saved frames "
+        "unspent) is played at the per-episode rate that lands it, searched on its own seeds "
+        "(`curves.csv`'s `episode_rate`). Intervals: 95% BCa bootstrap intervals of the "
         "attacked mean return (in the plot and the tables below); none from fewer than 10 "
         f"episodes. Its {played:,} attacked episodes took {worker:,.0f} s of worker CPU "
         "time in all; this run (a resumed one counts only what it did) "
         f"{summary.wall_seconds:.0f} s.\n\n"
-        "![curves](curves.png)\n"
+        + landing_table(measured, search_played, search_cpu)
+        + "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])
     )
     files["curves_md"] = write_text(out / "curves.md", text)

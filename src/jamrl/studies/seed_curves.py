@@ -14,8 +14,8 @@ seed's curve and the aggregate's interval.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +71,19 @@ def plan(
             rated = tuple(p for p in points if p.timing != "always")
             out.append(SeedCurves(label, k, clean[label], rated))
     return out
+
+
+def land(
+    store_path: Path,
+    plans: Sequence[SeedCurves],
+    play: Callable[[Sequence[Cell]], object],
+    log: Callable[[str], None] | None = None,
+) -> list[SeedCurves]:
+    """``plans`` with every lin / wma point landed on its target share of the frames played
+    (``damage_curves.land_rated``: all seeds' points search together)."""
+    flat = [q for p in plans for q in p.points]
+    landed = iter(damage_curves.land_rated(store_path, flat, play, log))
+    return [replace(p, points=tuple(next(landed) for _ in p.points)) for p in plans]
 
 
 def cells(plans: Sequence[SeedCurves]) -> list[Cell]:

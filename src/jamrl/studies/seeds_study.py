@@ -73,6 +73,12 @@ def _run_seeds(
     cells += seed_curves.cells(curves)
     grid = Grid(cells, name="table1-seeds", n_envs=n_envs, allow_env_mismatch=True)
     summary = run_grid(grid, out_dir, backend, workers, address, progress)
+
+    def play(more: Sequence[Cell]) -> object:
+        extra = Grid(list(more), name="seeds-landing", n_envs=n_envs, allow_env_mismatch=True)
+        return run_grid(extra, out_dir, backend, workers, address, progress)
+
+    curves = seed_curves.land(summary.store_path, curves, play)
     out = Path(out_dir)
     others = [c for k, lay in layouts.items() if k != 0 for c in lay.all_cells()]
     others += [c for p in pairs for c in (p.transferred, p.retrained)]

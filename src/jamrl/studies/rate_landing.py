@@ -1,0 +1,66 @@
+"""Land the curves' rated cells on their target share of the frames played.
+
+``jamrl.timing.rate_search`` searches the per-episode rate; here each try is a cell of
+the store (the same seeds, another ``rate``), played through a resumable grid run, so a
+rerun replays nothing and every try stays on record.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+from jamrl.experiments.grid import Cell, make_cell
+from jamrl.timing.rate_search import land_many, landed
+
+
+def with_rate(cell: Cell, rate: float) -> Cell:
+    """``cell`` with its per-episode ``rate`` parameter replaced (same seeds, same all else)."""
+    params = {**dict(cell.params), "rate": rate}
+    return make_cell(
+        cell.env, cell.victim, cell.timing, cell.noise, cell.budget, params, cell.seed,
+        cell.episodes, dict(cell.env_kwargs), cell.wrappers, cell.detectors,
+    )  # fmt: skip
+
+
+def _played(cell: Cell, share: float | None) -> float:
+    if share is None or not math.isfinite(share):
+        raise ValueError(f"cell {cell.key} has not been played")
+    return share
+
+
+def land(
+    cells: Sequence[tuple[Cell, float]],
+    shares: Callable[[Sequence[Cell]], list[float | None]],
+    play: Callable[[Sequence[Cell]], object],
+    horizon: Callable[[str], int],
+    log: Callable[[str], None] | None = None,
+) -> list[Cell]:
+    """Each (cell, target) as played, or at the per-episode rate that lands its share.
+
+    Args:
+        cells: rated cells (a ``rate`` parameter) already played, with their targets.
+        shares: played cells' attacked frames / frames played (None: not played).
+        play: plays cells (a store-backed grid run: a rerun resumes).
+        horizon: an env id's episode length T.
+        log: told of each round.
+
+    The cells still off their target search together, one ``play`` call a round.
+    """
+    first = shares([c for c, _ in cells])
+    starts = [
+        (float(c.param("rate")), _played(c, g), target, horizon(c.env))
+        for (c, target), g in zip(cells, first, strict=True)
+    ]
+
+    def measure(rates: dict[int, float]) -> dict[int, float]:
+        tries = {i: with_rate(cells[i][0], r) for i, r in rates.items()}
+        play(list(tries.values()))
+        got = shares(list(tries.values()))
+        return {i: _played(c, g) for (i, c), g in zip(tries.items(), got, strict=True)}
+
+    out = []
+    for (cell, target), tried in zip(cells, land_many(starts, measure, log), strict=True):
+        pick = landed(target, tried)
+        out.append(cell if pick is tried[0] else with_rate(cell, pick.rate))
+    return out
