@@ -6,8 +6,9 @@ Run by hand (not part of the test suite):
 
 The victim is an untrained SB3 PPO on LunarLander-v3 (``seed=0``: it crashes after 89-300
 steps, far short of the 1000-step cap), jammed with zero-out by lin and wma at ``--rate``;
-it prints the frames played, the frames jammed and the rate over the frames played, which
-the gate must hold within a point of R (``jamrl.timing.lin.ThresholdTiming._spent``).
+it prints the frames played, the frames jammed and the rate over the frames played, as the
+gate leaves them (``jamrl.timing.lin.ThresholdTiming._spent``) and once landed within a
+point of R (``jamrl.evaluation.landing.evaluate_landed``, what ``jamrl attack --rate`` does).
 Run it on an older checkout (``PYTHONPATH=OLD/src``) to set the gates side by side.
 """
 
@@ -18,6 +19,7 @@ import argparse
 from stable_baselines3 import PPO
 
 from jamrl import AttackSpec, evaluate
+from jamrl.evaluation.landing import evaluate_landed
 
 
 def main() -> None:
@@ -29,12 +31,20 @@ def main() -> None:
     for timing in ("lin", "wma"):
         spec = AttackSpec(timing, "zero", rate=args.rate)
         run = evaluate(model, "LunarLander-v3", spec, episodes=args.episodes, seed=0)
-        played, jammed = int(run.lengths.sum()), int(run.attacks.sum())
-        print(
-            f"{timing}: {played} frames played, {jammed} jammed, {100 * jammed / played:.2f}% "
-            f"(target {100 * args.rate:.2f}%), episodes of {int(run.lengths.min())}-"
-            f"{int(run.lengths.max())} steps"
+        landed, landing = evaluate_landed(
+            model, "LunarLander-v3", spec, episodes=args.episodes, seed=0
         )
+        for what, r in (
+            ("the gate", run),
+            (f"landed at {100 * landing.episode_rate:.2f}%", landed),
+        ):
+            played, jammed = int(r.lengths.sum()), int(r.attacks.sum())
+            print(
+                f"{timing}, {what}: {played} frames played, {jammed} jammed, "
+                f"{100 * jammed / played:.2f}% (target {100 * args.rate:.2f}%), episodes of "
+                f"{int(r.lengths.min())}-{int(r.lengths.max())} steps, mean return "
+                f"{r.mean_return:.1f}"
+            )
 
 
 if __name__ == "__main__":

@@ -117,7 +117,9 @@ def markdown(rows: Sequence[SeedRow], plans: Sequence[SeedCurves], cpu_seconds: 
         f"Zero-out at {', '.join(f'{100 * r:g}%' for r in rates)} of frames on "
         f"every training seed ({', '.join(map(str, seeds))}), {'/'.join(map(str, episodes))} "
         "episodes a point on the curves' episode seeds: random at H = round(r·T), lin and "
-        "wma at `rate = r` in every episode. The attacked episodes of the seeds other than 0 "
+        "wma at `rate = r` in every episode, a point more than a point off r over the frames "
+        "its episodes played landed on it (played again at the per-episode rate that lands "
+        "it, as the curves are). The attacked episodes of the seeds other than 0 "
         f"took {cpu_seconds:,.0f} s of worker CPU time. Rows: victim · target rate; the rate "
         "column is the one achieved (attacked frames ÷ frames played).",
         "",
