@@ -299,9 +299,11 @@ def plot(points: Sequence[CurvePoint], path: Path) -> Path:
                 ax.errorbar(x, y, yerr=err, fmt=style, ms=3, capsize=2, lw=1,
                             color=colours.get(timing), label=timing)  # fmt: skip
             ax.set_xscale("log")
-            ax.set_title(f"{v} · {n}", fontsize=9)
+            ax.set_title(f"{v} · {n} · {mine[0].episodes} episodes", fontsize=8)
             if i == len(victims) - 1:
-                ax.set_xlabel("attacked frames (achieved share)")
+                seeds = [s for s, _ in mine[0].by_seed]
+                where = f", seeds {min(seeds)}-{max(seeds)}" if seeds else ""
+                ax.set_xlabel(f"attacked frames (achieved share){where}", fontsize=8)
             if j == 0:
                 ax.set_ylabel("mean return (95% interval)")
     from jamrl.experiments.figures import save_with_top_legend

@@ -169,7 +169,14 @@ def plot(rows: Sequence[SeedRow], path: Path) -> Path:
                 else:
                     ax.plot(x, y, color=colour, lw=0.8, alpha=0.6, marker=".")
         ax.axhline(0, color="black", lw=0.5)
-        ax.set_title(victim, fontsize=9)
+        seeds = sorted({r.seed for r in mine if not r.seed.startswith("all")}, key=int)
+        each = sorted({r.episodes for r in mine if not r.seed.startswith("all")})
+        noises = ", ".join(dict.fromkeys(r.noise for r in mine))
+        ax.set_title(
+            f"{victim} · {noises} · seeds {', '.join(seeds)} · "
+            f"{'/'.join(map(str, each))} episodes each",
+            fontsize=8,
+        )
         ax.set_xlabel("frames jammed (%)", fontsize=8)
         ax.set_ylabel("damage (clean − attacked)", fontsize=8)
         ax.tick_params(labelsize=7)
@@ -178,8 +185,9 @@ def plot(rows: Sequence[SeedRow], path: Path) -> Path:
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8)
     fig.suptitle(
-        "Damage against attack rate on every training seed: thin, one seed; thick, the "
-        "mean over (seed × episode) with its 95% stratified-bootstrap interval",
+        "Damage against the attack rate achieved (attacked frames ÷ frames played) on every "
+        "training seed:\nthin, one seed; thick, the mean over (seed × episode) with its 95% "
+        "stratified-bootstrap interval",
         fontsize=9,
     )
     fig.tight_layout(rect=(0, 0.05, 1, 0.95))
