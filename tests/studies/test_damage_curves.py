@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import csv
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from jamrl.experiments.grid import Cell
 from jamrl.experiments.store import Store
 from jamrl.studies import damage_curves as dc
 
@@ -98,3 +100,57 @@ def test_a_quick_run_lands_every_point_on_its_rate(tmp_path: Path) -> None:
         assert abs(float(r["worst_episode_rate"]) - 0.05) <= 0.01, r
     md = files["curves_md"].read_text()
     assert "Holm" in md and "interval of the attacked mean return" in md
+
+
+def test_land_rated_replays_a_point_off_its_rate_and_keeps_one_on_it(
+    tmp_path: Path, victim_zip: Path
+) -> None:
+    victims = {"cp": (str(victim_zip), "CartPole-v1")}  # T = 500 steps
+    _, points = dc.plan(victims, dc.noise_variants(["zero"], []), 10, 0, rates=(0.1,))
+    lin = next(p for p in points if p.timing == "lin")
+    wma = next(p for p in points if p.timing == "wma")
+    seeds, path = list(range(10)), tmp_path / "s.sqlite"
+
+    def add(cells: Sequence[Cell]) -> None:  # lin jams 80% of its rate over the frames played
+        with Store(path) as store:
+            for c in cells:
+                store.register([c])
+                share = 0.8 * c.param("rate") if c.timing == "lin" else c.param("rate")
+                store.add(c, seeds, [1.0] * 10, [round(share * 100)] * 10, [100] * 10, 1.0, "w")
+
+    add([lin.cell, wma.cell])
+    searched: list[Cell] = []
+
+    def play(more: Sequence[Cell]) -> None:
+        searched.extend(more)
+        add(more)
+
+    landed = dc.land_rated(path, points, play)
+    by = {p.timing: p for p in landed}
+    rnd = next(p for p in points if p.timing == "random")
+    assert by["wma"] == wma and by["random"] == rnd  # on their rate, or not rated: untouched
+    rate = by["lin"].cell.param("rate")
+    assert 0.12 < rate < 0.13 and by["lin"].cell.seeds == seeds
+    with Store(path) as store:
+        assert dc.played_share(store, by["lin"].cell) == pytest.approx(0.1)
+        tried = dc.landing_tries(store, searched)
+        (m,) = dc.measure(store, {"cp": lin.cell}, [by["lin"]])  # any cell as the twin
+    text = dc.landing_table([m], [by["lin"].cell], tried, 10, 1.0)
+    assert f"| cp · zero | lin | 10% | {100 * rate:.2f}% | 10.00% | 2 |" in text
+    assert "does not land" not in text
+
+
+def test_the_landing_table_says_which_point_does_not_land(victim_zip: Path) -> None:
+    _, points = dc.plan({"cp": (str(victim_zip), "CartPole-v1")}, dc.noise_variants(["zero"], []),
+                        10, 0, rates=(0.5,))  # fmt: skip
+    lin = next(p for p in points if p.timing == "lin")
+    cell = dc.rate_landing.with_rate(lin.cell, 0.51)
+    point = dc.replace(_point("lin", np.ones(10)), target_rate=0.5, achieved_rate=0.4855,
+                       episode_rate=0.51)  # fmt: skip
+    tried = {dc._unrated(cell): [(0.51, 0.4855), (0.512, 0.5214)]}
+    text = dc.landing_table([point], [cell], tried, 20, 2.0)
+    assert "| v · zero | lin | 50% | 51.00% | 48.55% | 3 |" in text
+    assert (
+        "v · zero · lin at 50% does not land: at a per-episode rate of 51.00% it jams 48.55%; "
+        "at a per-episode rate of 51.20% it jams 52.14%." in text
+    )

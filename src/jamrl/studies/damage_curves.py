@@ -28,6 +28,7 @@ compared with each other at each rate, seed-paired, Holm-corrected over the whol
 from __future__ import annotations
 
 import csv
+import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -43,6 +44,7 @@ from jamrl.experiments.store import Store
 from jamrl.studies import rate_landing
 from jamrl.studies.skeleton import Runner, run_cells, write_text
 from jamrl.studies.skeleton import measure as read_store
+from jamrl.timing import rate_search
 
 RATES: tuple[float, ...] = (0.01, 0.025, 0.05, 0.10, 0.25, 0.50)
 """The target attack rates of every curve (the always-attack point is added)."""
@@ -311,25 +313,65 @@ def plot(points: Sequence[CurvePoint], path: Path) -> Path:
     return save_with_top_legend(fig, axes[0][0], path, 2 * len(noises) + 1)
 
 
-def landing_table(points: Sequence[CurvePoint], episodes: int, cpu_seconds: float) -> str:
+def _unrated(cell: Cell) -> str:
+    """A rated cell's identity but for its ``rate``: which point a landing try belongs to."""
+    config = cell.config()
+    config["params"] = {k: v for k, v in config["params"].items() if k != "rate"}
+    config.pop("revision", None)
+    return json.dumps(config, sort_keys=True, default=str)
+
+
+def landing_tries(store: Store, searched: Sequence[Cell]) -> dict[str, list[tuple[float, float]]]:
+    """Per landed point (``_unrated`` of its cell): every (per-episode rate, share) tried."""
+    out: dict[str, list[tuple[float, float]]] = {}
+    for c in searched:
+        share = played_share(store, c)
+        if share is not None:
+            out.setdefault(_unrated(c), []).append((float(c.param("rate")), share))
+    return {k: sorted(set(v)) for k, v in out.items()}
+
+
+def landing_table(
+    points: Sequence[CurvePoint],
+    cells: Sequence[Cell],
+    tries: Mapping[str, Sequence[tuple[float, float]]],
+    episodes: int,
+    cpu_seconds: float,
+) -> str:
     """Markdown: the points played at a per-episode rate other than their target, with the
-    share each lands on; empty when there are none."""
-    moved = [p for p in points if p.episode_rate is not None and p.episode_rate != p.target_rate]
+    share each lands on and its tries, and a line on any left off its target; empty when
+    there are none. ``cells`` are the points' cells, in order."""
+    moved = [
+        (p, c) for p, c in zip(points, cells, strict=True)
+        if p.episode_rate is not None and p.episode_rate != p.target_rate
+    ]  # fmt: skip
     if not moved:
         return ""
     lines = [
         f"{len(moved)} lin / wma points play at another per-episode rate to land on their "
         "target (the search's tries, the landed ones included: "
         f"{episodes:,} episodes, {cpu_seconds:,.0f} s of worker CPU time):\n",
-        "| victim · noise | timing | target | per-episode rate | share of frames played |",
-        "|---|---|---|---|---|",
+        "| victim · noise | timing | target | per-episode rate | share of frames played | "
+        "rates tried |",
+        "|---|---|---|---|---|---|",
     ]
-    for p in moved:
+    off = []
+    for p, c in moved:
+        tried = tries.get(_unrated(c), [])
         lines.append(
             f"| {p.victim} · {p.noise} | {p.timing} | {100 * p.target_rate:g}% | "
-            f"{100 * (p.episode_rate or 0.0):.2f}% | {100 * p.achieved_rate:.2f}% |"
+            f"{100 * (p.episode_rate or 0.0):.2f}% | {100 * p.achieved_rate:.2f}% | "
+            f"{len(tried) + 1} |"
         )
-    return "\n".join(lines) + "\n\n"
+        if abs(p.achieved_rate - p.target_rate) > rate_search.TOLERANCE:
+            below = max((t for t in tried if t[1] < p.target_rate), default=None)
+            above = min((t for t in tried if t[1] > p.target_rate), default=None)
+            near = [f"{100 * t[0]:.2f}% it jams {100 * t[1]:.2f}%" for t in (below, above) if t]
+            off.append(
+                f"{p.victim} · {p.noise} · {p.timing} at {100 * p.target_rate:g}% does not land: "
+                + ("; ".join(f"at a per-episode rate of {t}" for t in near) or "no rate tried")
+            )
+    return "\n".join(lines) + "\n\n" + "".join(f"{line}.\n\n" for line in off)
 
 
 def _cell(p: CurvePoint) -> str:
@@ -432,15 +474,15 @@ def run_curves(
 
     points = land_rated(summary.store_path, points, play, log)
 
-    def read(store: Store) -> tuple[list[CurvePoint], float, int, float, int]:
+    def read(store: Store) -> tuple[list[CurvePoint], float, int, float, int, dict]:
         played = [e for p in points for e in store.episodes(p.cell)]
         tries = [e for c in searched for e in store.episodes(c)]
         return (
             measure(store, clean, points), sum(e.cpu_seconds for e in played), len(played),
-            sum(e.cpu_seconds for e in tries), len(tries),
+            sum(e.cpu_seconds for e in tries), len(tries), landing_tries(store, searched),
         )  # fmt: skip
 
-    measured, worker, played, search_cpu, search_played = read_store(summary, read)
+    measured, worker, played, search_cpu, search_played, tried = read_store(summary, read)
     files = {
         "curves_csv": write_csv(measured, out / "curves.csv"),
         "curves_png": plot(measured, out / "curves.png"),
@@ -461,7 +503,7 @@ def run_curves(
         f"episodes. Its {played:,} attacked episodes took {worker:,.0f} s of worker CPU "
         "time in all; this run (a resumed one counts only what it did) "
         f"{summary.wall_seconds:.0f} s.\n\n"
-        + landing_table(measured, search_played, search_cpu)
+        + landing_table(measured, [p.cell for p in points], tried, search_played, search_cpu)
         + "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])
     )
