@@ -131,26 +131,29 @@ def test_land_rated_replays_a_point_off_its_rate_and_keeps_one_on_it(
     assert by["wma"] == wma and by["random"] == rnd  # on their rate, or not rated: untouched
     rate = by["lin"].cell.param("rate")
     assert 0.12 < rate < 0.13 and by["lin"].cell.seeds == seeds
+    assert by["lin"].tried == tuple(searched) and by["lin"].cell in searched
     with Store(path) as store:
         assert dc.played_share(store, by["lin"].cell) == pytest.approx(0.1)
-        tried = dc.landing_tries(store, searched)
         (m,) = dc.measure(store, {"cp": lin.cell}, [by["lin"]])  # any cell as the twin
-    text = dc.landing_table([m], [by["lin"].cell], tried, 10, 1.0)
-    assert f"| cp · zero | lin | 10% | {100 * rate:.2f}% | 10.00% | 2 |" in text
+    assert m.rates_tried == len(searched) and m.tries[-1][0] == rate
+    text = dc.landing_table([m], 10, 1.0)
+    assert f"| cp · zero | lin | 10% | {100 * rate:.2f}% | 1 (default) | 10.00% |" in text
     assert "does not land" not in text
 
 
-def test_the_landing_table_says_which_point_does_not_land(victim_zip: Path) -> None:
-    _, points = dc.plan({"cp": (str(victim_zip), "CartPole-v1")}, dc.noise_variants(["zero"], []),
-                        10, 0, rates=(0.5,))  # fmt: skip
-    lin = next(p for p in points if p.timing == "lin")
-    cell = dc.rate_landing.with_rate(lin.cell, 0.51)
+def test_the_landing_table_says_which_point_does_not_land() -> None:
     point = dc.replace(_point("lin", np.ones(10)), target_rate=0.5, achieved_rate=0.4855,
-                       episode_rate=0.51)  # fmt: skip
-    tried = {dc._unrated(cell): [(0.51, 0.4855), (0.512, 0.5214)]}
-    text = dc.landing_table([point], [cell], tried, 20, 2.0)
-    assert "| v · zero | lin | 50% | 51.00% | 48.55% | 3 |" in text
+                       episode_rate=0.51, rates_tried=2,
+                       tries=((0.51, 0.4855), (0.512, 0.5214)))  # fmt: skip
+    text = dc.landing_table([point], 20, 2.0)
+    assert "| v · zero | lin | 50% | 51.00% | 1 (default) | 48.55% | 3 |" in text
     assert (
-        "v · zero · lin at 50% does not land: at a per-episode rate of 51.00% it jams 48.55%; "
-        "at a per-episode rate of 51.20% it jams 52.14%." in text
+        "v · zero · lin at 50% does not land (per-episode rates either side: at 51.00% it "
+        "jams 48.55%; at 51.20% it jams 52.14%)." in text
+    )
+    led = dc.replace(point, achieved_rate=0.5067, lead=0.5)
+    assert (
+        "v · zero · lin at 50%: no per-episode rate lands it (at 51.00% it jams 48.55%; at "
+        "51.20% it jams 52.14%); with the gate's lead at 0.5 frame it jams 50.67%."
+        in dc.landing_table([led], 20, 2.0)
     )

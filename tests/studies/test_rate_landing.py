@@ -46,17 +46,17 @@ def test_a_point_that_ends_its_episodes_early_lands_within_the_aim(victim_zip: P
     # an attack that leaves 13% of its frames unspent, as donkey-dqn's lin at 50% does
     cells = [(_cell(victim_zip, 0.5), 0.5), (_cell(victim_zip, 0.1, "wma"), 0.1)]
     fake = Fake({"lin": lambda r: 0.87 * r, "wma": lambda r: r}, cells)
-    landed = rl.land(cells, fake.shares, fake.play, lambda env: 500)
-    assert abs(fake.share(landed[0]) - 0.5) <= rs.TOLERANCE
-    assert landed[0].param("rate") > 0.5 and landed[0].seeds == cells[0][0].seeds
-    assert landed[1] is cells[1][0]  # on target: not replayed
+    (first, tried), (second, none) = rl.land(cells, fake.shares, fake.play, lambda env: 500)
+    assert abs(fake.share(first) - 0.5) <= rs.TOLERANCE and first in tried
+    assert first.param("rate") > 0.5 and first.seeds == cells[0][0].seeds
+    assert second is cells[1][0] and none == ()  # on target: not replayed
     assert all(c.timing == "lin" for c in fake.played[2:]) and fake.rounds <= rs.ROUNDS
 
 
 def test_a_point_that_overshoots_is_lowered(victim_zip: Path) -> None:
     cells = [(_cell(victim_zip, 0.5), 0.5)]
     fake = Fake({"lin": lambda r: min(1.0, r + 0.03), "wma": lambda r: r}, cells)
-    (landed,) = rl.land(cells, fake.shares, fake.play, lambda e: 500)
+    ((landed, _),) = rl.land(cells, fake.shares, fake.play, lambda e: 500)
     assert landed.param("rate") < 0.5 and abs(fake.share(landed) - 0.5) <= rs.TOLERANCE
 
 
@@ -64,8 +64,9 @@ def test_a_point_that_cannot_land_keeps_its_closest_try(victim_zip: Path) -> Non
     # whatever the rate, the episodes jam 30% of their frames
     cells = [(_cell(victim_zip, 0.5), 0.5)]
     fake = Fake({"lin": lambda r: 0.3, "wma": lambda r: r}, cells)
-    (landed,) = rl.land(cells, fake.shares, fake.play, lambda e: 500)
-    assert landed is cells[0][0] and 1 <= fake.rounds <= rs.ROUNDS  # the first of equals
+    ((landed, tried),) = rl.land(cells, fake.shares, fake.play, lambda e: 500)
+    assert any(c.param("lead") is not None for c in tried)  # the gate's lead tried too
+    assert landed is cells[0][0] and fake.rounds <= rs.ROUNDS + len(rs.LEADS)  # first of equals
 
 
 def test_an_unplayed_cell_is_an_error(victim_zip: Path) -> None:

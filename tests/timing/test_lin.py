@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from jamrl.errors import JamrlError
 from jamrl.timing import BlackBoxView, Lin, lin_potential, make_timing
 from jamrl.timing.lin import QuantileSpend
 
@@ -376,3 +377,16 @@ def test_a_revised_rate_gate_replays_rate_cells_and_no_other(monkeypatch):
 
 def test_a_rate_reports_no_beta():
     assert "beta" not in Lin(rate=0.1).params() and Lin(beta=0.2).params()["beta"] == 0.2
+
+
+def test_the_gates_lead_is_a_rate_parameter_in_frames_ahead_of_the_pace():
+    assert "lead" not in Lin(rate=0.1).params() and Lin(rate=0.1, lead=0.5).params()["lead"] == 0.5
+    with pytest.raises(JamrlError, match="only with a rate"):
+        Lin(beta=0.3, lead=0.5)
+    with pytest.raises(JamrlError, match="finite number of frames >= 0"):
+        Lin(rate=0.1, lead=-1.0)
+    # a potential that always ranks first: the lead alone decides how far ahead it runs
+    episodes = [[[1.0 + t, 0.0] for t in range(40)]]
+    (ahead,) = _play_rate(make_timing("lin", rate=0.5), episodes, 100)
+    (held,) = _play_rate(make_timing("lin", rate=0.5, lead=0.0), episodes, 100)
+    assert held <= 0.5 * 40 < ahead

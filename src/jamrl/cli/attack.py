@@ -343,7 +343,12 @@ def attack(
                 f"landed: at a per-episode rate of {100 * rate:.1f}% the episodes jammed "
                 f"{100 * first_share:.1f}% of the frames they played, so the attack was "
                 f"played again on the same seeds at {len(landing.tries) - 1} other rate(s); "
-                f"kept: {100 * landing.episode_rate:.2f}%",
+                f"kept: {100 * landing.episode_rate:.2f}%"
+                + (
+                    ""
+                    if landing.lead is None
+                    else f", the gate at most {landing.lead:g} frame ahead of its pace"
+                ),
                 highlight=False,
             )
     if calibration is not None:

@@ -22,18 +22,18 @@ from jamrl.timing.rate_search import Try, land_many, landed
 
 @dataclass(frozen=True)
 class Landing:
-    """How a rated run was landed: its target, the per-episode rate kept, every try."""
+    """How a rated run was landed: its target, the per-episode rate (and the gate's lead,
+    None: the default) kept, every try."""
 
     target: float
     episode_rate: float
     tries: tuple[Try, ...]
+    lead: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "target": self.target,
-            "episode_rate": self.episode_rate,
-            "tries": [{"rate": t.rate, "share": t.share} for t in self.tries],
-        }
+        tries = [{"rate": t.rate, "share": t.share, "lead": t.lead} for t in self.tries]
+        return {"target": self.target, "episode_rate": self.episode_rate, "lead": self.lead,
+                "tries": tries}  # fmt: skip
 
 
 def evaluate_landed(
@@ -64,19 +64,23 @@ def evaluate_landed(
             return play(spec, label)
         return evaluate(victim, env, spec, **kwargs)
 
-    def at(rate: float) -> AttackSpec:
+    def at(rate: float, lead: float | None) -> AttackSpec:
         params = {**dict(attack.params), "rate": rate}
+        if lead is not None:
+            params["lead"] = lead
         return AttackSpec(attack.timing, attack.noise, attack.budget, params)
 
     first = run(attack, attack.label)
-    results = {float(target): first}
+    results: dict[tuple[float, float | None], EvalResult] = {(float(target), None): first}
     horizon = int(first.extra["horizon"])
 
-    def measure(rates: dict[int, float]) -> dict[int, float]:
-        (rate,) = rates.values()
-        results[rate] = run(at(rate), f"landing the rate: per-episode rate {100 * rate:.2f}%")
-        return {0: results[rate].attack_rate}
+    def measure(rates: dict[int, tuple[float, float | None]]) -> dict[int, float]:
+        ((rate, lead),) = rates.values()
+        how = f"per-episode rate {100 * rate:.2f}%" + ("" if lead is None else f", lead {lead:g}")
+        results[(rate, lead)] = run(at(rate, lead), f"landing the rate: {how}")
+        return {0: results[(rate, lead)].attack_rate}
 
     (tried,) = land_many([(float(target), first.attack_rate, float(target), horizon)], measure, log)
     pick = landed(float(target), tried)
-    return results[pick.rate], Landing(float(target), pick.rate, tuple(tried))
+    kept = results[(pick.rate, pick.lead)]
+    return kept, Landing(float(target), pick.rate, tuple(tried), pick.lead)

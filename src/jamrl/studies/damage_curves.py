@@ -28,7 +28,6 @@ compared with each other at each rate, seed-paired, Holm-corrected over the whol
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -108,6 +107,9 @@ class CurveCell:
     timing: str
     target_rate: float
     cell: Cell
+    tried: tuple[Cell, ...] = ()
+    """The cells ``land_rated`` played in search of the rate (``cell`` among them when the
+    point was landed)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +122,9 @@ class CurvePoint:
     ``worst_episode_rate``: the episode whose rate lies farthest from the target.
     ``episode_rate``: a lin / wma point's per-episode ``rate`` (the target, or the rate
     ``rate_landing`` found to land the share of frames played on it); None otherwise.
+    ``lead``: the gate's lead the search set (``Lin``'s ``lead``), None for the default.
+    ``rates_tried``: the landing search's tries (0: on its target as first played);
+    ``tries``: those at the default lead, as (per-episode rate, share of frames played).
     """
 
     victim: str
@@ -141,11 +146,15 @@ class CurvePoint:
     damage_high: float
     damage_note: str
     episode_rate: float | None = None
+    lead: float | None = None
+    rates_tried: int = 0
     by_seed: tuple[tuple[int, float], ...] = field(default=(), repr=False)
+    tries: tuple[tuple[float, float], ...] = field(default=(), repr=False)
 
 
-CSV_COLUMNS = tuple(f.name for f in fields(CurvePoint) if f.name != "by_seed")
-"""``curves.csv``'s columns: every field of ``CurvePoint`` but the per-seed returns."""
+CSV_COLUMNS = tuple(f.name for f in fields(CurvePoint) if f.name not in ("by_seed", "tries"))
+"""``curves.csv``'s columns: every field of ``CurvePoint`` but the per-seed returns and the
+landing's tries."""
 
 
 def plan(
@@ -224,7 +233,10 @@ def measure(
                 damage_high=damage.high,
                 damage_note=damage.note,
                 episode_rate=p.cell.param("rate"),
+                lead=p.cell.param("lead"),
+                rates_tried=len(p.tried),
                 by_seed=tuple((e.seed, e.ret) for e in eps),
+                tries=tuple(landing_tries(store, p.tried)),
             )
         )
     return out
@@ -254,7 +266,10 @@ def land_rated(
         [(p.cell, p.target_rate) for p in rated], shares, play, env_horizon, log
     )
     swap = {id(p): c for p, c in zip(rated, landed, strict=True)}
-    return [replace(p, cell=swap[id(p)]) if id(p) in swap else p for p in points]
+    return [
+        replace(p, cell=swap[id(p)][0], tried=swap[id(p)][1]) if id(p) in swap else p
+        for p in points
+    ]
 
 
 def write_csv(points: Sequence[CurvePoint], path: Path) -> Path:
@@ -313,64 +328,54 @@ def plot(points: Sequence[CurvePoint], path: Path) -> Path:
     return save_with_top_legend(fig, axes[0][0], path, 2 * len(noises) + 1)
 
 
-def _unrated(cell: Cell) -> str:
-    """A rated cell's identity but for its ``rate``: which point a landing try belongs to."""
-    config = cell.config()
-    config["params"] = {k: v for k, v in config["params"].items() if k != "rate"}
-    config.pop("revision", None)
-    return json.dumps(config, sort_keys=True, default=str)
-
-
-def landing_tries(store: Store, searched: Sequence[Cell]) -> dict[str, list[tuple[float, float]]]:
-    """Per landed point (``_unrated`` of its cell): every (per-episode rate, share) tried."""
-    out: dict[str, list[tuple[float, float]]] = {}
-    for c in searched:
+def landing_tries(store: Store, tried: Sequence[Cell]) -> list[tuple[float, float]]:
+    """A point's landing tries as (per-episode rate, share of frames played), at the gate's
+    default lead (a lead's tries are counted, not listed)."""
+    out = []
+    for c in tried:
         share = played_share(store, c)
-        if share is not None:
-            out.setdefault(_unrated(c), []).append((float(c.param("rate")), share))
-    return {k: sorted(set(v)) for k, v in out.items()}
+        if share is not None and c.param("lead") is None:
+            out.append((float(c.param("rate")), share))
+    return sorted(out)
 
 
-def landing_table(
-    points: Sequence[CurvePoint],
-    cells: Sequence[Cell],
-    tries: Mapping[str, Sequence[tuple[float, float]]],
-    episodes: int,
-    cpu_seconds: float,
-) -> str:
+def landing_table(points: Sequence[CurvePoint], episodes: int, cpu_seconds: float) -> str:
     """Markdown: the points played at a per-episode rate other than their target, with the
-    share each lands on and its tries, and a line on any left off its target; empty when
-    there are none. ``cells`` are the points' cells, in order."""
-    moved = [
-        (p, c) for p, c in zip(points, cells, strict=True)
-        if p.episode_rate is not None and p.episode_rate != p.target_rate
-    ]  # fmt: skip
+    share each lands on and how many rates it tried, and a line on any left off its target
+    with its closest tries; empty when there are none."""
+    moved = [p for p in points if p.episode_rate is not None and p.episode_rate != p.target_rate]
     if not moved:
         return ""
     lines = [
         f"{len(moved)} lin / wma points play at another per-episode rate to land on their "
         "target (the search's tries, the landed ones included: "
         f"{episodes:,} episodes, {cpu_seconds:,.0f} s of worker CPU time):\n",
-        "| victim · noise | timing | target | per-episode rate | share of frames played | "
-        "rates tried |",
-        "|---|---|---|---|---|---|",
+        "| victim · noise | timing | target | per-episode rate | gate's lead | "
+        "share of frames played | rates tried |",
+        "|---|---|---|---|---|---|---|",
     ]
     off = []
-    for p, c in moved:
-        tried = tries.get(_unrated(c), [])
+    for p in moved:
         lines.append(
             f"| {p.victim} · {p.noise} | {p.timing} | {100 * p.target_rate:g}% | "
-            f"{100 * (p.episode_rate or 0.0):.2f}% | {100 * p.achieved_rate:.2f}% | "
-            f"{len(tried) + 1} |"
+            f"{100 * (p.episode_rate or 0.0):.2f}% | "
+            f"{'1 (default)' if p.lead is None else f'{p.lead:g}'} | "
+            f"{100 * p.achieved_rate:.2f}% | {p.rates_tried + 1} |"
         )
-        if abs(p.achieved_rate - p.target_rate) > rate_search.TOLERANCE:
-            below = max((t for t in tried if t[1] < p.target_rate), default=None)
-            above = min((t for t in tried if t[1] > p.target_rate), default=None)
-            near = [f"{100 * t[0]:.2f}% it jams {100 * t[1]:.2f}%" for t in (below, above) if t]
-            off.append(
-                f"{p.victim} · {p.noise} · {p.timing} at {100 * p.target_rate:g}% does not land: "
-                + ("; ".join(f"at a per-episode rate of {t}" for t in near) or "no rate tried")
-            )
+        missed = abs(p.achieved_rate - p.target_rate) > rate_search.TOLERANCE
+        if missed or p.lead is not None:
+            below = max((t for t in p.tries if t[1] < p.target_rate), default=None)
+            above = min((t for t in p.tries if t[1] > p.target_rate), default=None)
+            near = [f"at {100 * t[0]:.2f}% it jams {100 * t[1]:.2f}%" for t in (below, above) if t]
+            head = f"{p.victim} · {p.noise} · {p.timing} at {100 * p.target_rate:g}%"
+            found = "; ".join(near) or "no rate tried"
+            if missed:
+                off.append(f"{head} does not land (per-episode rates either side: {found})")
+            else:
+                off.append(
+                    f"{head}: no per-episode rate lands it ({found}); with the gate's lead at "
+                    f"{p.lead:g} frame it jams {100 * p.achieved_rate:.2f}%"
+                )
     return "\n".join(lines) + "\n\n" + "".join(f"{line}.\n\n" for line in off)
 
 
@@ -466,23 +471,21 @@ def run_curves(
     cells = [*clean.values(), *(p.cell for p in points)]
     runner = Runner(backend, workers, address, progress)
     summary = run_cells(out, "curves", cells, 10, runner)
-    searched: list[Cell] = []
 
     def play(more: Sequence[Cell]) -> object:
-        searched.extend(more)
         return run_cells(out, "curves-landing", more, 10, runner)
 
     points = land_rated(summary.store_path, points, play, log)
 
-    def read(store: Store) -> tuple[list[CurvePoint], float, int, float, int, dict]:
+    def read(store: Store) -> tuple[list[CurvePoint], float, int, float, int]:
         played = [e for p in points for e in store.episodes(p.cell)]
-        tries = [e for c in searched for e in store.episodes(c)]
+        tries = [e for p in points for c in p.tried for e in store.episodes(c)]
         return (
             measure(store, clean, points), sum(e.cpu_seconds for e in played), len(played),
-            sum(e.cpu_seconds for e in tries), len(tries), landing_tries(store, searched),
+            sum(e.cpu_seconds for e in tries), len(tries),
         )  # fmt: skip
 
-    measured, worker, played, search_cpu, search_played, tried = read_store(summary, read)
+    measured, worker, played, search_cpu, search_played = read_store(summary, read)
     files = {
         "curves_csv": write_csv(measured, out / "curves.csv"),
         "curves_png": plot(measured, out / "curves.png"),
@@ -503,7 +506,7 @@ def run_curves(
         f"episodes. Its {played:,} attacked episodes took {worker:,.0f} s of worker CPU "
         "time in all; this run (a resumed one counts only what it did) "
         f"{summary.wall_seconds:.0f} s.\n\n"
-        + landing_table(measured, [p.cell for p in points], tried, search_played, search_cpu)
+        + landing_table(measured, search_played, search_cpu)
         + "![curves](curves.png)\n"
         + rate_table(measured, [r for r in (0.05, 0.10) if r in job.rates])
     )

@@ -14,9 +14,13 @@ from jamrl.experiments.grid import Cell, make_cell
 from jamrl.timing.rate_search import land_many, landed
 
 
-def with_rate(cell: Cell, rate: float) -> Cell:
-    """``cell`` with its per-episode ``rate`` parameter replaced (same seeds, same all else)."""
-    params = {**dict(cell.params), "rate": rate}
+def with_rate(cell: Cell, rate: float, lead: float | None = None) -> Cell:
+    """``cell`` with its per-episode ``rate`` (and the gate's ``lead``, when given)
+    replaced: the same seeds, the same all else."""
+    params = {k: v for k, v in cell.params if k != "lead"}
+    params["rate"] = rate
+    if lead is not None:
+        params["lead"] = lead
     return make_cell(
         cell.env, cell.victim, cell.timing, cell.noise, cell.budget, params, cell.seed,
         cell.episodes, dict(cell.env_kwargs), cell.wrappers, cell.detectors,
@@ -35,8 +39,9 @@ def land(
     play: Callable[[Sequence[Cell]], object],
     horizon: Callable[[str], int],
     log: Callable[[str], None] | None = None,
-) -> list[Cell]:
-    """Each (cell, target) as played, or at the per-episode rate that lands its share.
+) -> list[tuple[Cell, tuple[Cell, ...]]]:
+    """Each (cell, target) as played, or at the per-episode rate that lands its share, with
+    the cells its search played (none for a cell on its target).
 
     Args:
         cells: rated cells (a ``rate`` parameter) already played, with their targets.
@@ -53,14 +58,20 @@ def land(
         for (c, target), g in zip(cells, first, strict=True)
     ]
 
-    def measure(rates: dict[int, float]) -> dict[int, float]:
-        tries = {i: with_rate(cells[i][0], r) for i, r in rates.items()}
+    played: list[list[Cell]] = [[] for _ in cells]
+
+    def measure(rates: dict[int, tuple[float, float | None]]) -> dict[int, float]:
+        tries = {i: with_rate(cells[i][0], r, lead) for i, (r, lead) in rates.items()}
+        for i, c in tries.items():
+            played[i].append(c)
         play(list(tries.values()))
         got = shares(list(tries.values()))
         return {i: _played(c, g) for (i, c), g in zip(tries.items(), got, strict=True)}
 
     out = []
-    for (cell, target), tried in zip(cells, land_many(starts, measure, log), strict=True):
+    searched = land_many(starts, measure, log)
+    for (cell, target), tried, cs in zip(cells, searched, played, strict=True):
         pick = landed(target, tried)
-        out.append(cell if pick is tried[0] else with_rate(cell, pick.rate))
+        kept = cell if pick is tried[0] else with_rate(cell, pick.rate, pick.lead)
+        out.append((kept, tuple(cs)))
     return out

@@ -132,6 +132,18 @@ THRESHOLD_NAMES = {"beta": "beta", "log_gap": "log_gap", "rate": "rate"}
 """How ``check_threshold`` names the parameters; the CLI passes its flags instead."""
 
 
+def check_lead(lead: Any, rate: Any) -> None:
+    """``lead``: how many frames a ``rate`` may run ahead of its pace, finite and >= 0, and
+    only with a rate. ``JamrlError`` otherwise."""
+    if lead is None:
+        return
+    if rate is None:
+        raise JamrlError("lead applies only with a rate")
+    ok = isinstance(lead, (int, float)) and not isinstance(lead, bool) and math.isfinite(lead)
+    if not (ok and lead >= 0):
+        raise JamrlError(f"lead must be a finite number of frames >= 0, got {lead!r}")
+
+
 def check_threshold(
     beta: Any = None,
     log_gap: Any = None,
@@ -177,8 +189,10 @@ class ThresholdTiming(Timing):
         spend: Spend,
         log_gap: float | None = None,
         rate: float | None = None,
+        lead: float | None = None,
     ) -> None:
         check_threshold(beta, log_gap, rate)
+        check_lead(lead, rate)
         if rate is not None:
             beta = 0.0  # every frame may be picked; the episode's own quantile decides
         elif beta is None:
@@ -188,6 +202,7 @@ class ThresholdTiming(Timing):
         check_spend(spend)
         self.beta, self.spend, self.log_gap = beta, spend, log_gap
         self.rate = None if rate is None else float(rate)
+        self.lead = None if lead is None else float(lead)
         self.record_gaps = False  # keep each decide's log-gaps in last_gaps (calibration)
         self.last_gaps: np.ndarray | None = None
         # the gate reads the remaining budget (a budget H, or the rate's frames)
@@ -221,10 +236,10 @@ class ThresholdTiming(Timing):
         return cls.revision + (cls.rate_revision if rated else 0)
 
     def params(self) -> dict[str, Any]:
-        """As ``Timing.params``; ``log_gap`` and ``rate`` only when they are in force, and no
+        """As ``Timing.params``; ``log_gap``, ``rate`` and ``lead`` only when in force, and no
         ``beta`` under a rate (its 0.0 is no threshold: the rate's gate picks the frames)."""
         out = super().params()
-        for name in ("log_gap", "rate"):
+        for name in ("log_gap", "rate", "lead"):
             if out.get(name) is None:
                 out.pop(name, None)
         if self.rate is not None:
@@ -261,8 +276,9 @@ class ThresholdTiming(Timing):
         With a rate R the gate ranks frames by the score ``-log(1 - c)`` (exact where c
         rounds to 1.0) against this episode's earlier scores, with ``round(R * T)``
         frames to spend (fewer if the attacker's budget has less left), and never more
-        than ``RATE_BURST`` frames ahead of ``R * t``: an episode the jamming ends early
-        (Donkey off the track) has jammed about R of its frames, not a burst of 40%.
+        than ``lead`` (default ``RATE_BURST``) frames ahead of ``R * t``: an episode the
+        jamming ends early (Donkey off the track) has jammed about R of its frames, not a
+        burst of 40%.
         Behind the pace by more than the frames of ``W = min(RATE_WINDOW, (t + 1) / 2)``
         steps, by k frames more, the gate's share is at least ``R * (1 + k)``, so an episode far
         shorter than T (Pong's games against a 27,000-step cap) still jams about R of its
@@ -275,7 +291,8 @@ class ThresholdTiming(Timing):
             score = -self.last_gaps if self.last_gaps is not None else c
             spent = self._rate_frames - left
             pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
-            on_pace = spent + 1 <= pace + RATE_BURST
+            lead = RATE_BURST if self.lead is None else self.lead
+            on_pace = spent + 1 <= pace + lead
             window = np.minimum(RATE_WINDOW, (steps + 1) / 2)  # steps of frames it may save
             behind = np.maximum(pace - spent - self.rate * window, 0.0)
             share = self.rate * (1.0 + behind)  # looser once far behind the pace
@@ -303,6 +320,9 @@ class Lin(ThresholdTiming):
         rate: a share R of frames in place of a threshold: every episode jams about
             ``round(R * T)`` frames, those whose c ranks in the top of the episode's
             potentials so far (``QuantileSpend``); no calibration needed.
+        lead: with a rate, how many frames it may run ahead of its pace ``R * t``
+            (default ``RATE_BURST``, 1); ``jamrl.timing.rate_search`` sets it when no
+            per-episode rate lands a run on R.
 
     Examples:
         >>> import numpy as np
@@ -321,10 +341,11 @@ class Lin(ThresholdTiming):
         spend: Spend = "first",
         log_gap: float | None = None,
         rate: float | None = None,
+        lead: float | None = None,
     ) -> None:
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        self._init_threshold(beta, spend, log_gap, rate)
+        self._init_threshold(beta, spend, log_gap, rate, lead)
         self.temperature = temperature
 
     def log_gaps(self, rows: np.ndarray, prefs: np.ndarray) -> np.ndarray:

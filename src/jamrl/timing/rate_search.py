@@ -30,17 +30,29 @@ class Try:
 
     rate: float
     share: float
+    lead: float | None = None
+    """The gate's lead (``Lin``'s ``lead``) when the search set one; None: the default."""
+
+
+LEADS: tuple[float, ...] = (0.5, 0.75, 0.25, 1.5, 2.0)
+"""The gate's leads tried in turn, at the closest rate found, when no per-episode rate
+lands a run: episodes that end alike within a few dozen steps move their share in jumps
+of about a frame each as the rate crosses a step, and the lead moves it between them."""
 
 
 def quantize(rate: float, horizon: int) -> float:
-    """``rate`` as a whole number of frames of the T-step episode (at least 1, at most T).
+    """``rate`` as a whole number of frames of the T-step episode (at least 1, fewer than T:
+    a rate lies in (0, 1)).
 
     Examples:
-        >>> quantize(0.5774, 1250)
-        0.5776
+        >>> quantize(0.5774, 1250), quantize(1.2, 100)
+        (0.5776, 0.99)
     """
-    frames = min(max(1, round(rate * horizon)), horizon)
-    return frames / horizon
+    return _frames(rate, horizon) / horizon
+
+
+def _frames(rate: float, horizon: int) -> int:
+    return min(max(1, round(rate * horizon)), horizon - 1)
 
 
 def propose(target: float, tried: Sequence[Try], horizon: int) -> float | None:
@@ -59,48 +71,66 @@ def propose(target: float, tried: Sequence[Try], horizon: int) -> float | None:
         >>> propose(0.5, [Try(0.5, 0.498)], 1250) is None
         True
     """
+    tried = [t for t in tried if t.lead is None]  # the rate's search, at the default lead
     if not tried or any(abs(t.share - target) <= TOLERANCE for t in tried):
         return None
     below = [round(t.rate * horizon) for t in tried if t.share < target]
     above = [round(t.rate * horizon) for t in tried if t.share > target]
-    lo, hi = max(below, default=0), min(above, default=horizon + 1)  # in frames
+    lo, hi = max(below, default=0), min(above, default=horizon)  # in frames
     best = min(tried, key=lambda t: abs(t.share - target))
     guess = best.rate * target / best.share if best.share > 0 else 2.0 * best.rate
-    frames = min(max(1, round(guess * horizon)), horizon)
+    frames = _frames(guess, horizon)
     done = {round(t.rate * horizon) for t in tried}
     if frames in done or (lo < hi and not lo < frames < hi):
         frames = (lo + hi) // 2  # bisect the bracket, in whole frames
-        if frames in done or not (lo < frames < hi and 1 <= frames <= horizon):
+        if frames in done or not (lo < frames < hi and 1 <= frames < horizon):
             return None
     return frames / horizon
 
 
 def land_many(
     starts: Sequence[tuple[float, float, float, int]],
-    measure: Callable[[dict[int, float]], dict[int, float]],
+    measure: Callable[[dict[int, tuple[float, float | None]]], dict[int, float]],
     log: Callable[[str], None] | None = None,
 ) -> list[list[Try]]:
     """Search each (rate played, its share, target, horizon T) that lies more than
     ``TOLERANCE`` off its target; returns every item's tries, the played one first.
 
-    ``measure`` plays {item: per-episode rate} (one round, all items together) and
+    First the per-episode rate (``propose``, up to ``ROUNDS`` rounds); then, for an item
+    still off, the gate's lead (``LEADS``) at the closest rate found. ``measure`` plays
+    {item: (per-episode rate, lead or None)}, one round of all items together, and
     returns each one's share of frames played. Pick with ``landed``.
     """
     tried = [[Try(rate, share)] for rate, share, _, _ in starts]
+
+    def off(i: int) -> bool:
+        return all(abs(t.share - starts[i][2]) > TOLERANCE for t in tried[i])
+
+    def play(what: str, proposals: dict[int, tuple[float, float | None]]) -> None:
+        if log is not None:
+            log(f"rate landing: {what}, {len(proposals)} off their target")
+        got = measure(proposals)
+        for i, (rate, lead) in proposals.items():
+            tried[i].append(Try(rate, got[i], lead))
+
     for round_no in range(1, ROUNDS + 1):
-        proposals: dict[int, float] = {}
+        proposals: dict[int, tuple[float, float | None]] = {}
         for i, (_, share, target, horizon) in enumerate(starts):
             if abs(share - target) > TOLERANCE:
                 rate = propose(target, tried[i], horizon)
                 if rate is not None:
-                    proposals[i] = rate
+                    proposals[i] = (rate, None)
         if not proposals:
             break
-        if log is not None:
-            log(f"rate landing: round {round_no}, {len(proposals)} off their target")
-        got = measure(proposals)
-        for i, rate in proposals.items():
-            tried[i].append(Try(rate, got[i]))
+        play(f"round {round_no}", proposals)
+    at = {i: landed(starts[i][2], tried[i]).rate for i in range(len(starts)) if off(i)}
+    for lead in LEADS:
+        leads: dict[int, tuple[float, float | None]] = {
+            i: (rate, lead) for i, rate in at.items() if off(i)
+        }
+        if not leads:
+            break
+        play(f"lead {lead:g}", leads)
     return tried
 
 

@@ -109,6 +109,7 @@ class WMA(ThresholdTiming):
             in ``jamrl.timing.lin``). Without a budget the two are the same.
         log_gap: the threshold as ``log(1 - beta)``, in place of beta (``ThresholdTiming``).
         rate: a share R of frames in place of a threshold, as ``Lin``'s.
+        lead: with a rate, the frames it may run ahead of its pace, as ``Lin``'s.
 
     Examples:
         >>> import numpy as np
@@ -129,13 +130,14 @@ class WMA(ThresholdTiming):
         spend: Spend = "first",
         log_gap: float | None = None,
         rate: float | None = None,
+        lead: float | None = None,
     ) -> None:
         if policy_reading not in POLICY_READINGS:
             raise ValueError(
                 f"policy_reading must be one of {', '.join(POLICY_READINGS)}, "
                 f"got {policy_reading!r}"
             )
-        self._init_threshold(beta, spend, log_gap, rate)
+        self._init_threshold(beta, spend, log_gap, rate, lead)
         self.carry_weights, self.policy_reading = carry_weights, policy_reading
 
     def start(self, n_envs: int, n_actions: int | None, kind: PreferenceKind, horizon: int) -> None:
