@@ -139,17 +139,18 @@ QUICK_JOB = DetectionJob(
 """A few seconds' version for tests: one victim, short episodes, two oracle episodes."""
 
 RESULTS_JOB = DetectionJob(
-    horizon=100,
-    noises_by_victim=(("donkey-dqn", ("zero",)), ("donkey-a3c", ("zero",))),
-    oracle_episodes=2, oracle_victims=("banana-dqn",),
+    horizon=None,
+    noises_by_victim=(("donkey-dqn", ("zero", "fgsm")), ("donkey-a3c", ("zero", "fgsm"))),
+    oracle_episodes=2,
     adaptive=("lin",), adaptive_noises=("zero", "fgsm"), adaptive_rates=(0.10,),
     mitigate_rates=(0.10,), mitigate_noises=("zero", "fgsm"),
 )  # fmt: skip
-"""The size ``docs/results/detection/`` was run at, to fit 20 minutes on one loaded core:
-T = 100, 10 episodes a cell; every timing x noise x rate on Banana and Reacher, zero-out
-only on Donkey (its camera frames cost about four times as much); the oracle on
-banana-dqn alone (2 episodes); defended twins at 10% (zero-out and FGSM), for PEPG and
-for the adaptive attacker (lin at 10%, zero-out and FGSM)."""
+"""The size ``docs/results/detection/`` was run at: whole episodes (each env's step limit:
+Banana 300 steps, Reacher 1000, Donkey 1250), 10 episodes a cell; every timing x noise x
+rate on Banana and Reacher, zero-out and FGSM on Donkey (its camera frames and CNN cost
+several times as much); PEPG and the oracle at H = 40 on every victim (the oracle on 2
+episodes); defended twins at 10% (zero-out and FGSM), for PEPG, the oracle and the
+adaptive attacker (lin at 10%, zero-out and FGSM)."""
 
 
 @dataclass(frozen=True)
