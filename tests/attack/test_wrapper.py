@@ -144,7 +144,7 @@ def test_an_unknown_keyword_is_a_type_error_naming_it_and_the_valid_ones() -> No
     v = TorchVictim(torch.nn.Linear(4, 2), "q", env.observation_space, env.action_space)
     with pytest.raises(TypeError, match=r"beat; it takes: beta, temperature"):
         TimedAttack(env, v, timing="lin", noise="zero", beat=0.99)
-    takes = r"eps; it takes: beta, temperature, spend, log_gap, rate, sigma"
+    takes = r"eps; it takes: beta, temperature, spend, log_gap, rate, lead, sigma"
     with pytest.raises(TypeError, match=takes):
         AttackSpec("lin", "gaussian", eps=0.1)
     with pytest.raises(TypeError, match="budget=H"):

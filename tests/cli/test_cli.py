@@ -189,7 +189,13 @@ def test_rate_table_has_a_calibration_line(capsys, dqn_zip):
 @pytest.mark.parametrize("timing", ["lin", "wma"])
 def test_rate_holds_in_every_episode_without_calibrating(capsys, dqn_zip, timing):
     row = attack_json(capsys, dqn_zip, "--timing", timing, "--rate", "0.1", "--episodes", "3")
-    assert "calibration" not in row and row["params"]["rate"] == 0.1
+    assert "calibration" not in row and row["rate"]["target"] == 0.1
+    # landed: the per-episode rate it kept is the one it played, the try closest to 10% of
+    # the frames played (3 episodes of about 9 steps: 3 frames of 27, 11.1%, is closest)
+    landing = row["rate"]["landing"]
+    assert row["params"]["rate"] == landing["episode_rate"]
+    closest = min(abs(t["share"] - 0.1) for t in landing["tries"])
+    assert abs(row["attack_rate"] - 0.1) == closest
     assert "beta" not in row["params"]  # no threshold: the rate's gate picks the frames
     # CartPole-v1: T = 500, so no episode jams more than 50 frames, and one that ends early
     # (this untrained victim's do) jams fewer: the gate warms up on the episode's first frames

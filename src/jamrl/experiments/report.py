@@ -52,7 +52,7 @@ def in_force(cell: Cell) -> dict[str, Any]:
     except KeyError:  # a timing or noise this install does not have: what was given
         params = dict(cell.params)
     params = {k: v for k, v in params.items() if k not in ("beta", "adversary")}
-    for name in ("log_gap", "rate"):  # not in force: the threshold is beta (its own column)
+    for name in ("log_gap", "rate", "lead"):  # not in force: the threshold is beta (own column)
         if name in params and params[name] is None:
             del params[name]
     return params
