@@ -114,7 +114,9 @@ def attack(
         float | None,
         typer.Option(
             help="lin / wma: an attack rate in (0, 1) instead of --beta: every episode "
-            "jams round(R*T) frames, where the potential ranks highest so far (see "
+            "jams round(R*T) frames, where the potential ranks highest so far; a run more "
+            "than a point off R over the frames played (episodes that end early) is played "
+            "again on the same seeds at the per-episode rate that lands it (see "
             "--rate-over)."
         ),
     ] = None,
