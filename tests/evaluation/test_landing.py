@@ -80,3 +80,24 @@ def test_a_run_on_its_rate_is_played_once(victim: Any) -> None:
 def test_a_spec_without_a_rate_is_an_error(victim: Any) -> None:
     with pytest.raises(ValueError, match="sets no rate"):
         evaluate_landed(victim, make_env, AttackSpec("lin", "zero", beta=0.3))
+
+
+class Walk(Descent):
+    """MiniGrid Empty-5x5's walk for an agent that solves it: 6 steps every episode (the
+    readings differ from walk to walk by their jitter)."""
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[np.ndarray, dict]:
+        obs, info = super().reset(seed=seed)
+        self.length = 6
+        return obs, info
+
+
+def test_six_step_walks_are_landed_where_the_gate_alone_jams_almost_none(victim: Any) -> None:
+    spec = AttackSpec("lin", "zero", rate=0.2)
+    first = evaluate(victim, Walk, spec, episodes=12, seed=0, horizon=100)
+    # the gate saves for a burst the 6 steps never reach: 2 frames of 72 (docs/rates.md)
+    assert first.attack_rate == pytest.approx(2 / 72)
+    result, _ = evaluate_landed(victim, Walk, spec, episodes=12, seed=0, horizon=100)
+    assert result.attack_rate == pytest.approx(15 / 72) and set(result.lengths.tolist()) == {6}
+    assert abs(result.attack_rate - 0.2) <= TOLERANCE  # 20.8%, as docs/rates.md quotes
+    assert all(1 <= a <= 2 for a in result.attacks)  # a frame or two of every walk
