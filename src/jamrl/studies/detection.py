@@ -835,9 +835,15 @@ def report(
     lines = [
         "# Detection: damage against detectability\n",
         f"Each cell: {job.episodes} episodes (the oracle: {job.oracle_episodes}) on seeds "
-        f"{seed}.. (the clean run's, so every attacked episode has a clean twin), episodes "
-        f"cut at T = {job.horizon if job.horizon is not None else 'the env limit'} steps; "
-        f"rates {', '.join(f'{100 * r:g}%' for r in job.rates)} of T (`lin`/`wma` "
+        f"{seed}.. (the clean run's, so every attacked episode has a clean twin), "
+        + (
+            f"episodes cut at T = {job.horizon} steps; "
+            if job.horizon is not None
+            else "whole episodes (T: each env's step limit, "
+            + ", ".join(f"{v} {iv.horizon}" for v, iv in info.items())
+            + "); "
+        )
+        + f"rates {', '.join(f'{100 * r:g}%' for r in job.rates)} of T (`lin`/`wma` "
         "`rate=r`, `random` H = round(r·T)); each noise at its defaults. Detection "
         f"figures at {100 * job.fpr:g}% of the clean twin's frames (threshold set on the "
         "clean twin); 95% percentile-bootstrap intervals over seeds (attacked and clean "
