@@ -323,10 +323,10 @@ def test_a_rate_holds_in_an_episode_far_shorter_than_its_horizon():
 
 _GAP = pytest.mark.xfail(
     strict=True,
-    reason="known gap (issue 24, item 9): an episode that ends early may jam as little as "
-    "R / 2 of its frames, since the gate may save R * (t + 1) / 2 frames for a burst; the fix "
-    "(a slack of half a point of the steps played) "
-    "was tried and reverted: it took the room bursts need (docs/rates.md)",
+    reason="the gate alone (issue 24, item 9): an episode that ends early may jam as little "
+    "as R / 2 of its frames, since the gate may save R * (t + 1) / 2 frames for a burst; a cap "
+    "on the saving took the room bursts need, so runs are landed on R instead "
+    "(jamrl.evaluation.landing, tests/evaluation/test_landing.py; docs/rates.md)",
 )
 _LANDER = (0.05, 1000, (350, 420, 510, 600, 300, 450), True)  # LunarLander: landed early
 _PONG = (0.05, 27_000, (900, 1500, 2300), False)  # Pong's games against the ALE's cap
