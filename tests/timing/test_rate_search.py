@@ -17,9 +17,10 @@ def test_propose_keeps_inside_the_bracket_and_to_whole_frames() -> None:
     assert rs.propose(0.5, [rs.Try(0.5, 0.49), rs.Try(0.501, 0.511)], 1000) is None
 
 
-def test_quantize_rounds_to_frames_of_the_horizon() -> None:
-    assert rs.quantize(0.0001, 100) == 0.01
-    assert rs.quantize(1.5, 100) == 0.99  # a rate stays below 1
+def test_a_proposed_rate_is_whole_frames_from_one_to_fewer_than_the_horizon() -> None:
+    assert rs.propose(0.5, [rs.Try(0.01, 0.0)], 100) == 0.02  # nothing jammed: doubled
+    assert rs.propose(0.9, [rs.Try(0.9, 0.5)], 100) == 0.99  # a rate stays below 1
+    assert rs.propose(0.005, [rs.Try(0.005, 0.5)], 100) == 0.01  # and jams a frame at least
 
 
 def test_land_many_searches_only_what_is_off_and_stops_at_the_aim() -> None:

@@ -262,14 +262,16 @@ def land_rated(
         with Store(store_path) as store:
             return [played_share(store, c) for c in cells]
 
-    landed = rate_landing.land(
-        [(p.cell, p.target_rate) for p in rated], shares, play, env_horizon, log
+    landed = iter(
+        rate_landing.land([(p.cell, p.target_rate) for p in rated], shares, play, env_horizon, log)
     )
-    swap = {id(p): c for p, c in zip(rated, landed, strict=True)}
-    return [
-        replace(p, cell=swap[id(p)][0], tried=swap[id(p)][1]) if id(p) in swap else p
-        for p in points
-    ]
+    out = []
+    for p in points:
+        if p.timing in LANDED:
+            cell, tried = next(landed)
+            p = replace(p, cell=cell, tried=tried)
+        out.append(p)
+    return out
 
 
 def write_csv(points: Sequence[CurvePoint], path: Path) -> Path:

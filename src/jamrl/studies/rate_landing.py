@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 
-from jamrl.experiments.grid import Cell, make_cell
+from jamrl.experiments.grid import Cell
 from jamrl.timing.rate_search import land_many, landed
 
 
@@ -21,10 +22,7 @@ def with_rate(cell: Cell, rate: float, lead: float | None = None) -> Cell:
     params["rate"] = rate
     if lead is not None:
         params["lead"] = lead
-    return make_cell(
-        cell.env, cell.victim, cell.timing, cell.noise, cell.budget, params, cell.seed,
-        cell.episodes, dict(cell.env_kwargs), cell.wrappers, cell.detectors,
-    )  # fmt: skip
+    return replace(cell, params=tuple(sorted(params.items())))  # as make_cell keeps them
 
 
 def _played(cell: Cell, share: float | None) -> float:

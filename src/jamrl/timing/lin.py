@@ -203,6 +203,7 @@ class ThresholdTiming(Timing):
         self.beta, self.spend, self.log_gap = beta, spend, log_gap
         self.rate = None if rate is None else float(rate)
         self.lead = None if lead is None else float(lead)
+        self._lead = RATE_BURST if lead is None else float(lead)  # the gate's, resolved once
         self.record_gaps = False  # keep each decide's log-gaps in last_gaps (calibration)
         self.last_gaps: np.ndarray | None = None
         # the gate reads the remaining budget (a budget H, or the rate's frames)
@@ -291,8 +292,7 @@ class ThresholdTiming(Timing):
             score = -self.last_gaps if self.last_gaps is not None else c
             spent = self._rate_frames - left
             pace = self.rate * (steps + 1)  # frames an episode on pace has spent by now
-            lead = RATE_BURST if self.lead is None else self.lead
-            on_pace = spent + 1 <= pace + lead
+            on_pace = spent + 1 <= pace + self._lead
             window = np.minimum(RATE_WINDOW, (steps + 1) / 2)  # steps of frames it may save
             behind = np.maximum(pace - spent - self.rate * window, 0.0)
             share = self.rate * (1.0 + behind)  # looser once far behind the pace

@@ -40,18 +40,9 @@ lands a run: episodes that end alike within a few dozen steps move their share i
 of about a frame each as the rate crosses a step, and the lead moves it between them."""
 
 
-def quantize(rate: float, horizon: int) -> float:
-    """``rate`` as a whole number of frames of the T-step episode (at least 1, fewer than T:
-    a rate lies in (0, 1)).
-
-    Examples:
-        >>> quantize(0.5774, 1250), quantize(1.2, 100)
-        (0.5776, 0.99)
-    """
-    return _frames(rate, horizon) / horizon
-
-
 def _frames(rate: float, horizon: int) -> int:
+    """``rate`` as whole frames of a T-step episode: at least 1, fewer than T (a rate lies
+    in (0, 1))."""
     return min(max(1, round(rate * horizon)), horizon - 1)
 
 
@@ -115,11 +106,10 @@ def land_many(
 
     for round_no in range(1, ROUNDS + 1):
         proposals: dict[int, tuple[float, float | None]] = {}
-        for i, (_, share, target, horizon) in enumerate(starts):
-            if abs(share - target) > TOLERANCE:
-                rate = propose(target, tried[i], horizon)
-                if rate is not None:
-                    proposals[i] = (rate, None)
+        for i, (_, _, target, horizon) in enumerate(starts):
+            rate = propose(target, tried[i], horizon) if off(i) else None
+            if rate is not None:
+                proposals[i] = (rate, None)
         if not proposals:
             break
         play(f"round {round_no}", proposals)
