@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import sys
@@ -10,8 +11,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-
-pytest.importorskip("rl_zoo3")
 from stable_baselines3 import PPO
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -25,6 +24,11 @@ from jamrl.evaluation import evaluate
 from jamrl.victims.base import processing_of
 from jamrl.victims.load import entry_env, load_victim
 from jamrl.victims.processing import FrozenNormalize
+
+# rl_zoo3 is imported where it is used (the folder fixture, jamrl's loaders), not at collection.
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("rl_zoo3") is None, reason="rl_zoo3 is not installed"
+)
 
 HYPERPARAMS = """\
 CartPole-v1:

@@ -9,6 +9,7 @@ inputs ``obs_0`` / ``action_masks``, the version / memory / shape constants, a
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 import warnings
 from pathlib import Path
@@ -19,14 +20,19 @@ import pytest
 import torch
 from torch import nn
 
-pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
-
 from jamrl.attack import AttackSpec
 from jamrl.errors import VictimError
 from jamrl.evaluation import evaluate
 from jamrl.victims import onnx as jonnx
 from jamrl.victims.onnx import OnnxVictim, load_onnx, load_onnx_spec
+
+# onnx and onnxruntime are imported by jamrl when a model is loaded, not here at collection.
+pytestmark = [
+    pytest.mark.skipif(importlib.util.find_spec("onnx") is None, reason="onnx is not installed"),
+    pytest.mark.skipif(
+        importlib.util.find_spec("onnxruntime") is None, reason="onnxruntime is not installed"
+    ),
+]
 
 EPSILON = 1e-7  # ML-Agents' distributions.EPSILON
 

@@ -7,6 +7,7 @@ what is checked is that jamrl reads the numbers Tianshou computes.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import gymnasium as gym
@@ -14,28 +15,26 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("tianshou")
-
-from tianshou.algorithm.modelfree.discrete_sac import DiscreteSACPolicy
-from tianshou.algorithm.modelfree.dqn import DQN, DiscreteQLearningPolicy
-from tianshou.algorithm.modelfree.ppo import PPO
-from tianshou.algorithm.modelfree.reinforce import DiscreteActorPolicy
-from tianshou.algorithm.optim import AdamOptimizerFactory
-from tianshou.data import Batch
-from tianshou.utils.net.common import Net
-from tianshou.utils.net.discrete import DiscreteActor, DiscreteCritic
-
 from jamrl.attack import AttackSpec
 from jamrl.errors import VictimError
 from jamrl.evaluation import evaluate
 from jamrl.victims.adapt import as_victim
 from jamrl.victims.tianshou import from_tianshou, load_tianshou
 
+# tianshou is imported where it is used, not here: importing it at collection costs a second.
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("tianshou") is None, reason="tianshou is not installed"
+)
+
 OBS, ACTS = gym.spaces.Box(-np.inf, np.inf, (4,), np.float32), gym.spaces.Discrete(2)
 X = np.random.default_rng(0).normal(size=(9, 4)).astype(np.float32)
 
 
 def dqn(hidden=(16, 16)):
+    from tianshou.algorithm.modelfree.dqn import DQN, DiscreteQLearningPolicy
+    from tianshou.algorithm.optim import AdamOptimizerFactory
+    from tianshou.utils.net.common import Net
+
     torch.manual_seed(0)
     net = Net(state_shape=4, action_shape=2, hidden_sizes=list(hidden))
     policy = DiscreteQLearningPolicy(model=net, action_space=ACTS, observation_space=OBS)
@@ -43,6 +42,12 @@ def dqn(hidden=(16, 16)):
 
 
 def ppo(softmax_output=True):
+    from tianshou.algorithm.modelfree.ppo import PPO
+    from tianshou.algorithm.modelfree.reinforce import DiscreteActorPolicy
+    from tianshou.algorithm.optim import AdamOptimizerFactory
+    from tianshou.utils.net.common import Net
+    from tianshou.utils.net.discrete import DiscreteActor, DiscreteCritic
+
     torch.manual_seed(0)
     actor = DiscreteActor(
         preprocess_net=Net(state_shape=4, hidden_sizes=[16], activation=torch.nn.Tanh),
@@ -57,6 +62,8 @@ def ppo(softmax_output=True):
 
 
 def tianshou_out(policy):
+    from tianshou.data import Batch
+
     with torch.no_grad():
         return policy(Batch(obs=X, info={}))
 
@@ -85,6 +92,10 @@ def test_a_discrete_actor_policy_reads_the_log_probabilities_of_its_own_distribu
 
 
 def test_a_discrete_sac_policy_is_a_policy_victim():
+    from tianshou.algorithm.modelfree.discrete_sac import DiscreteSACPolicy
+    from tianshou.utils.net.common import Net
+    from tianshou.utils.net.discrete import DiscreteActor
+
     torch.manual_seed(0)
     actor = DiscreteActor(
         preprocess_net=Net(state_shape=4, hidden_sizes=[8]), action_shape=2, softmax_output=False
@@ -111,6 +122,7 @@ def test_what_a_tianshou_policy_knows_is_not_passed_again():
 
 def test_a_continuous_tianshou_policy_is_refused_in_one_line():
     from tianshou.algorithm.modelfree.ddpg import ContinuousDeterministicPolicy
+    from tianshou.utils.net.common import Net
     from tianshou.utils.net.continuous import ContinuousActorDeterministic
 
     box = gym.spaces.Box(-1, 1, (1,), np.float32)
