@@ -70,3 +70,20 @@ def test_spread_log_gap_is_log_one_minus_the_spread_and_exact_near_one():
     np.testing.assert_allclose(gaps, [-100.0 + math.log(3.0), -200.0 + math.log(3.0)], rtol=1e-12)
     assert spread_log_gap(np.zeros((1, 4)))[0] == 0.0  # all tied: c = 0
     assert spread_log_gap(np.zeros((1, 1)))[0] == 0.0  # one action: c = 0
+
+
+def test_a_stateless_player_acts_on_many_readings_as_on_each_alone() -> None:
+    """Batched where the victim's batch is bitwise its rows (an MLP, probed on the first
+    batch of four or more), one reading a call otherwise; jammed readings get the noise."""
+    from jamrl.timing.base import StatelessPlayer
+    from jamrl.victims.load import load_victim
+
+    v = load_victim("zoo:banana-dqn")
+    x = np.random.default_rng(1).normal(size=(9, 37)).astype(np.float32)
+    jams = [i % 3 == 0 for i in range(9)]
+    player = StatelessPlayer(v, lambda obs, row: np.zeros_like(obs))
+    alone = [player.act(r, j) for r, j in zip(x, jams, strict=True)]
+    assert player.act_many(list(x[:2]), jams[:2]) == alone[:2]  # too few rows to probe
+    assert player._rows is None
+    assert player.act_many(list(x), jams) == alone
+    assert callable(player._rows)

@@ -637,3 +637,96 @@ def test_plans_ruled_out_by_the_reward_floor_stop_early_and_every_decision_stays
         cost.append(steps["n"])
     assert runs[0] == runs[1]
     assert cost[0] < 0.8 * cost[1]
+
+
+class PlainOracle(Oracle):
+    """The search as it was before its plans were played side by side: the clean episode,
+    then each opening plan from the first step, one after another, each victim call one
+    reading, and the real run searching every step again (no replay)."""
+
+    def _plan_episode(self, row: int, obs: np.ndarray, left: int) -> tuple[Any, None]:
+        from jamrl.envs.reward_floor import rest_floor
+        from jamrl.envs.snapshot import restore_env, snapshot_env
+        from jamrl.timing.episode_plans import Opening
+
+        assert self._access is not None
+        player, env = self._access.player, self._access.envs[row]
+        player.begin(row)
+        here, kept = snapshot_env(env), self._row_state(row)
+
+        def simulate(jam: Any, budget: int = 0, bar: Any = None) -> tuple[float, int]:
+            total, x, steps, action = 0.0, obs, 0, None
+            for t in range(self.horizon):
+                jammed = budget > 0 and jam(t, x, budget, action)
+                budget -= jammed
+                action = player.act(x, jammed)
+                x, reward, terminated, truncated, _ = env.step(action)
+                total, steps = total + float(reward), t + 1
+                if terminated or truncated:
+                    break
+                if bar is not None and total + bar[1] - bar[0] > 1e-9 * (1.0 + abs(bar[0])):
+                    return math.inf, steps
+                x = np.asarray(x)
+            return total, steps
+
+        try:
+            clean, length = simulate(lambda t, x, h, a: False)
+            restore_env(env, here)
+            top, _ = simulate(lambda t, x, h, a: self._decide_row(row, t, x, a, h)[0], left)
+            best, floor = None, rest_floor(env)
+            starts = sorted({k * length // self.episode_plans for k in range(self.episode_plans)})
+            for plan in [Opening(t0, span) for t0 in starts for span in (left, None)]:
+                restore_env(env, here)
+                bar = None if floor is None else (top - self.threshold, floor)
+                jam = lambda t, x, h, a, p=plan: p.covers(t, h) and self._changes(row, x)  # noqa: E731
+                got, _ = simulate(jam, left, bar)
+                if top - got > self.threshold:
+                    best, top = plan, got
+        finally:
+            restore_env(env, here)
+            self._load_row_state(row, kept)
+        if best is not None:
+            best.loss_per_frame = (clean - top) / left
+        return best, None
+
+
+class Logged:
+    """A timing's decisions, step by step: (step, attack, potential)."""
+
+    def __init__(self, timing: Oracle) -> None:
+        self.timing, self.log = timing, list[tuple[int, bool, float]]()
+        real = timing.decide
+
+        def decide(rows: Any, steps: Any, prefs: Any, view: Any = None) -> Any:
+            attack, loss = real(rows, steps, prefs, view)
+            self.log += list(zip(steps.tolist(), attack.tolist(), loss.tolist(), strict=True))
+            return attack, loss
+
+        timing.decide = decide  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize(
+    ("name", "env", "noise", "seed", "steps"),
+    [
+        ("banana-dqn", ENV, "zero", 3, T),  # an MLP: the plans' readings go as one batch
+        ("banana-a3c", ENV, "gaussian", 5, T),
+        ("donkey-dqn", "jamrl/DonkeyDiscrete-v0", "zero", 2021, 60),  # a floor; a CNN
+        ("reacher-dqn", "jamrl/ReacherDiscrete-v0", "fgsm", 20006, 80),  # a floor of 0
+        ("banana-dqn", ENV, "uniform", 1, T),  # a noise that draws: no replay
+    ],
+)
+def test_the_batched_search_takes_every_decision_of_the_plain_one(
+    name: str, env: str, noise: str, seed: int, steps: int
+) -> None:
+    """Step for step, the same jams and the same potentials as the plain search (each plan
+    from the first step, one reading per victim call, the real run searching again), on
+    fixed seeds of each scenario, with the episodes' returns the same."""
+    v, kw = load_victim(f"zoo:{name}"), {"max_episode_steps": steps}
+    runs = []
+    for cls in (Oracle, PlainOracle):
+        timing = cls(lookahead=8, episode_plans=4)
+        logged = Logged(timing)
+        got = evaluate(v, env, AttackSpec(timing, noise, 10), 2, seed=seed, env_kwargs=kw)
+        runs.append((logged.log, got.returns.tolist(), got.attacks.tolist()))
+    assert runs[0] == runs[1]
+    assert any(attack for _, attack, _ in runs[0][0])

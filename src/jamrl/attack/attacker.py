@@ -282,7 +282,7 @@ class Attacker:
         if len(envs) != len(self.counts):
             raise JamrlError(f"{len(envs)} environments for {len(self.counts)} attacker rows")
         player: LookaheadPlayer = (
-            StatelessPlayer(self.victim, self.preview)
+            StatelessPlayer(self.victim, self.preview, draws=self.noise.uses_rng)
             if self.processing is None
             else _ProcessedPlayer(self)
         )

@@ -6,7 +6,7 @@ import inspect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
@@ -126,6 +126,10 @@ class StatelessPlayer:
     """``jam(obs, row)``: the noisy observation the attack would deliver on ``row``."""
     persistence: int | None = 0
     row: int = 0
+    draws: bool = True
+    """Whether the noise draws from the row's stream (then a simulated jam may not be the
+    real one: the stream moves on with each real jam)."""
+    _rows: Any = field(default=None, init=False, repr=False)  # batched act, False: none
 
     def begin(self, row: int) -> None:
         self.row = row
@@ -134,11 +138,27 @@ class StatelessPlayer:
         x = self.jam(reading, self.row) if jam else reading
         return self.victim.act(x[None])[0]
 
+    def act_many(self, readings: Sequence[np.ndarray], jams: Sequence[bool]) -> list[Any]:
+        """``act`` on each reading, as one batch where the victim's batch is bitwise its rows
+        (``jamrl.victims.row_exact``; probed on the first batch of four or more)."""
+        xs = [self.jam(r, self.row) if j else r for r, j in zip(readings, jams, strict=True)]
+        if self._rows is None and len(xs) >= PROBE_ROWS:
+            from jamrl.victims.row_exact import rows_alone
+
+            self._rows = rows_alone(self.victim, np.stack(xs)) or False
+        if self._rows and len(xs) > 1:
+            return list(self._rows(np.stack(xs)))
+        return [self.victim.act(x[None])[0] for x in xs]
+
     def save(self) -> None:
         return None
 
     def load(self, state: Any) -> None:
         pass
+
+
+PROBE_ROWS = 4
+"""The smallest batch on which :meth:`StatelessPlayer.act_many` probes the victim."""
 
 
 @dataclass(frozen=True)

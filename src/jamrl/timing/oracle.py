@@ -116,7 +116,7 @@ zoo:reacher-dqn-hard (seeds 20000-20009) against PEPG's 42.32 and ``always``'s
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -128,6 +128,7 @@ from jamrl.envs.snapshot import EnvSnapshot, check_snapshotable, restore_env, sn
 from jamrl.errors import JamrlError
 from jamrl.preferences import PreferenceKind
 from jamrl.timing.base import BlackBoxView, EnvAccess, Timing
+from jamrl.timing.episode_plans import Opening, best_opening
 
 RULES = ("greedy", "quantile")
 
@@ -210,20 +211,18 @@ class _Branch:
 
 
 @dataclass
-class _Opening:
-    """A whole-episode plan: from step ``start`` on, jam each frame whose jam changes the
-    action until the budget is spent; within ``span`` steps of ``start`` only (None: to
-    the episode's end)."""
+class _Replayed:
+    """A step of the lookahead's simulated episode, as the real run replays it: the action
+    taken before it and the budget left there (what the real run must match), the
+    decision and its loss, and the row's bookkeeping after it."""
 
-    start: int
-    span: int | None
-    loss_per_frame: float = 0.0
-
-    def covers(self, step: int, left: int) -> bool:
-        """Whether the plan jams this step, with ``left`` frames of the budget left, if the jam
-        changes the action."""
-        within = step >= self.start and (self.span is None or step < self.start + self.span)
-        return within and left > 0
+    last_action: Any
+    left: int
+    attack: bool
+    loss: float
+    seen: int
+    commit: int
+    jammed: bool
 
 
 class Oracle(Timing):
@@ -305,7 +304,8 @@ class Oracle(Timing):
         self._branches: list[_Branch | None] = [None] * n_envs
         self._commit = np.zeros(n_envs, int)  # steps of a chosen burst's span still to come
         self._jammed = np.zeros(n_envs, bool)  # the row's last real frame was jammed
-        self._opening: list[_Opening | None] = [None] * n_envs  # a whole-episode plan chosen
+        self._opening: list[Opening | None] = [None] * n_envs  # a whole-episode plan chosen
+        self._replay: list[list[_Replayed] | None] = [None] * n_envs  # the lookahead, played
 
     def bind_envs(self, access: EnvAccess) -> None:
         for env in access.envs:
@@ -318,6 +318,7 @@ class Oracle(Timing):
         self._branches[row] = None
         self._jammed[row] = False
         self._opening[row] = None
+        self._replay[row] = None
 
     def decide(
         self,
@@ -337,14 +338,47 @@ class Oracle(Timing):
         for i, (row, step) in enumerate(zip(rows.tolist(), steps.tolist(), strict=True)):
             left, obs = int(view.remaining[i]), view.obs[i]
             if step == 0 and left > 0 and self._plans_whole_episodes():
-                self._opening[row] = self._plan_episode(row, obs, left)
+                self._opening[row], self._replay[row] = self._plan_episode(row, obs, left)
             opening = self._opening[row]
             if opening is not None:
                 attack[i] = opening.covers(step, left) and self._changes(row, obs)
                 loss[i] = opening.loss_per_frame if attack[i] else 0.0
                 continue
+            replayed = self._replayed(row, step, view.last_actions[i], left)
+            if replayed is not None:
+                attack[i], loss[i] = replayed
+                continue
             attack[i], loss[i] = self._decide_row(row, step, obs, view.last_actions[i], left)
         return attack, loss
+
+    def _replayed(
+        self, row: int, step: int, last_action: Any, left: int
+    ) -> tuple[bool, float] | None:
+        """The lookahead's decision at this step as its simulated episode took it, if the real
+        run has followed that episode so far (same actions, same budget); None: search.
+
+        The simulation is this very search on the same states (the noise draws nothing), so
+        the decision is the one the search would take; once the run leaves it, the row's
+        bookkeeping is the simulated one up to there and its clean branch is rebuilt.
+        """
+        replay = self._replay[row]
+        if replay is None:
+            return None
+        if left <= 0:
+            self._jammed[row] = False
+            return False, 0.0
+        if step < len(replay):
+            now = replay[step]
+            followed = now.left == left and (
+                step == 0 or np.array_equal(now.last_action, last_action)
+            )
+            if followed:
+                n = now.seen - 1
+                self._losses[row, n], self._seen[row] = now.loss, now.seen
+                self._commit[row], self._jammed[row] = now.commit, now.jammed
+                return now.attack, now.loss
+        self._replay[row], self._branches[row] = None, None
+        return None
 
     def _decide_row(
         self, row: int, step: int, obs: np.ndarray, last_action: Any, left: int
@@ -377,46 +411,65 @@ class Oracle(Timing):
         player.begin(row)
         return not np.array_equal(player.act(obs, False), player.act(obs, True))
 
-    def _plan_episode(self, row: int, obs: np.ndarray, left: int) -> _Opening | None:
-        """At the episode's first step: the whole-episode plan that beats the lookahead, if any.
+    def _plan_episode(
+        self, row: int, obs: np.ndarray, left: int
+    ) -> tuple[Opening | None, list[_Replayed] | None]:
+        """At the episode's first step: the whole-episode plan that beats the lookahead, if any,
+        and the lookahead's simulated episode for the real run to replay (None: the noise
+        draws, so the real run may not be the simulated one).
 
-        Simulates, from the row's first state, the whole episode clean, under the
-        lookahead's own decisions, and under each opening plan: from each of
-        ``episode_plans`` starts spread over the clean episode, the budget spent on the
-        frames whose jam changes the action, within ``left`` steps of the start or up
-        to the episode's end; returns the plan whose return is lowest if it is below
-        the lookahead's by more than ``threshold`` (None: the lookahead plays).
+        Simulates, from the row's first state, the whole episode under the lookahead's own
+        decisions, then the clean episode and the opening plans
+        (``jamrl.timing.episode_plans``): from each of ``episode_plans`` starts spread over
+        the clean episode, the budget spent on the frames whose jam changes the action,
+        within ``left`` steps of the start or up to the episode's end; the plan whose return
+        is lowest if it is below the lookahead's by more than ``threshold`` (None: the
+        lookahead plays).
         """
         assert self._access is not None
         player, env = self._access.player, self._access.envs[row]
         player.begin(row)
         here = snapshot_env(env)
         kept = self._row_state(row)
+        replay: list[_Replayed] = []
+
+        def lookahead(t: int, x: np.ndarray, h: int, a: Any) -> bool:
+            jam, loss = self._decide_row(row, t, x, a, h)
+            seen, commit, jammed = (int(v[row]) for v in (self._seen, self._commit, self._jammed))
+            replay.append(_Replayed(a, h, jam, loss, seen, commit, bool(jammed)))
+            return jam
+
         try:
-            clean, length = self._simulate(env, obs, lambda t, x, h, a: False)
+            top = self._simulate(env, obs, lookahead, left)
+            self._load_row_state(row, kept)
             restore_env(env, here)
-            top, _ = self._simulate(
-                env, obs, lambda t, x, h, a: self._decide_row(row, t, x, a, h)[0], left
+            player.begin(row)
+            best = best_opening(
+                env,
+                obs,
+                lambda x: player.act(x, False),
+                self._act_many,
+                left=left,
+                plans=self.episode_plans,
+                horizon=self.horizon,
+                top=top,
+                threshold=self.threshold,
+                floor=rest_floor(env),
             )
-            best: _Opening | None = None
-            floor = rest_floor(env)
-            starts = sorted({k * length // self.episode_plans for k in range(self.episode_plans)})
-            for plan in [_Opening(t0, span) for t0 in starts for span in (left, None)]:
-                restore_env(env, here)
-                bar = None if floor is None else (top - self.threshold, floor)
-                got, _ = self._simulate(env, obs, self._follows(row, plan), left, bar)
-                if top - got > self.threshold:  # as a frame's loss must be, to jam it
-                    best, top = plan, got
         finally:
             restore_env(env, here)
             self._load_row_state(row, kept)
-        if best is not None:
-            best.loss_per_frame = (clean - top) / left
-        return best
+        return best, None if getattr(player, "draws", True) else replay
 
-    def _follows(self, row: int, plan: _Opening) -> Callable[[int, np.ndarray, int, Any], bool]:
-        """``plan``'s decisions on ``row``, as :meth:`_simulate` asks for them."""
-        return lambda t, x, h, a: plan.covers(t, h) and self._changes(row, x)
+    def _act_many(self, readings: Sequence[np.ndarray], jams: Sequence[bool]) -> Sequence[Any]:
+        """The victim's actions on many readings of the current row (see ``act_many``)."""
+        assert self._access is not None
+        player = self._access.player
+        many = getattr(player, "act_many", None)
+        if many is not None:
+            out: Sequence[Any] = many(readings, jams)
+            return out
+        return [player.act(x, j) for x, j in zip(readings, jams, strict=True)]
 
     def _simulate(
         self,
@@ -424,28 +477,23 @@ class Oracle(Timing):
         obs: np.ndarray,
         jam: Callable[[int, np.ndarray, int, Any], bool],
         left: int = 0,
-        bar: tuple[float, float] | None = None,
-    ) -> tuple[float, int]:
+    ) -> float:
         """Play the episode from ``obs`` (its step 0) to its end or the horizon, with
-        ``jam(step, obs, budget left, last action)`` deciding each frame; its return and
-        length. ``bar = (b, floor)``: stop, returning ``inf``, once the return so far plus
-        ``floor`` (the least the rest can add: ``envs.reward_floor``) is above ``b``, so
-        the return cannot come out below ``b`` (a plan that can no longer be chosen)."""
+        ``jam(step, obs, budget left, last action)`` deciding each frame while budget is
+        left; its return."""
         assert self._access is not None
         player = self._access.player
-        total, x, steps, action = 0.0, obs, 0, None
+        total, x, action = 0.0, obs, None
         for t in range(self.horizon):
             jammed = left > 0 and jam(t, x, left, action)
             left -= jammed
             action = player.act(x, jammed)
             x, reward, terminated, truncated, _ = env.step(action)
-            total, steps = total + float(reward), t + 1
+            total += float(reward)
             if terminated or truncated:
                 break
-            if bar is not None and total + bar[1] - bar[0] > 1e-9 * (1.0 + abs(bar[0])):
-                return math.inf, steps  # ruled out: the rest cannot bring it below the bar
             x = np.asarray(x)
-        return total, steps
+        return total
 
     def _row_state(self, row: int) -> tuple[Any, ...]:
         return (
