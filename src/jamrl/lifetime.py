@@ -161,15 +161,34 @@ def sigint_held() -> Iterator[None]:
     stops them anyway. SIGINT is blocked in this thread for the block; a process
     started then inherits the mask and keeps it (Python never unblocks it), and a
     Ctrl-C that came meanwhile reaches this process when the block ends.
+
+    The mask is this thread's only: the process's other threads (OpenBLAS's and
+    torch's pools, which no Python code can mask) still take a SIGINT sent to the
+    process, and Python then runs its handler in the main thread, ``KeyboardInterrupt``
+    and all, in the middle of the block: in ``Process.start`` between spawning a worker
+    and writing its pickled start-up data, the worker reads EOF and prints an
+    ``EOFError`` traceback. So in the main thread the block also holds the Python
+    handler: a SIGINT is noted, and raised again once the handler is back.
     """
     if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not on POSIX
         yield
         return
+    handler = None
+    if threading.current_thread() is threading.main_thread():
+        handler = signal.getsignal(signal.SIGINT)  # None: not installed from Python
+    held = handler not in (None, signal.SIG_IGN)
+    came: list[int] = []
+    if held:
+        signal.signal(signal.SIGINT, lambda signum, frame: came.append(signum))
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # one pending lands in came
+        if held:
+            signal.signal(signal.SIGINT, handler)
+            if came:
+                signal.raise_signal(signal.SIGINT)  # the handler's turn now (or SIG_DFL's)
 
 
 def start_reaper(

@@ -463,3 +463,48 @@ def test_ctrl_c_stops_an_a3c_training_with_one_line_and_no_worker_traceback(
     assert proc.returncode == 130, output
     assert "Traceback" not in output and "KeyboardInterrupt" not in output, output
     assert [line for line in output.splitlines() if "abort" in line] == ["aborted"], output
+
+
+def test_ctrl_c_while_a_worker_is_spawned_lets_it_start_then_stops_it_quietly(
+    monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """The ``workers-starting`` case above at its narrowest: the SIGINT lands between
+    spawning worker 1 and writing its pickled start-up data, and another thread of this
+    process (as OpenBLAS's and torch's are) takes it. ``sigint_held`` holds the handler
+    till every worker has its data: none reads EOF from its pipe (``EOFError: Ran out of
+    input``), and ``train_a3c`` raises ``KeyboardInterrupt`` after, stopping them all."""
+    import threading
+    from multiprocessing import util
+
+    from jamrl.lifetime import alive
+
+    spawned: list[int] = []
+    spawn = util.spawnv_passfds
+
+    def spawn_then_ctrl_c(path: Any, args: Any, passfds: Any) -> int:
+        pid = spawn(path, args, passfds)
+        if "spawn_main" in str(args):  # a worker, not the resource tracker
+            spawned.append(pid)
+            if len(spawned) == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # process-directed, as killpg sends it
+                time.sleep(0.2)  # the handler runs in the main thread at its next check
+        return pid
+
+    monkeypatch.setattr(util, "spawnv_passfds", spawn_then_ctrl_c)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    idle = threading.Event()
+    other = threading.Thread(target=idle.wait, daemon=True)  # SIGINT unblocked there
+    other.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train_a3c(A3CConfig("CartPole-v1", total_steps=10**9, n_workers=2))
+    finally:
+        idle.set()
+        other.join()
+        signal.signal(signal.SIGINT, previous)
+    gone = time.monotonic() + 30
+    while any(alive(p) for p in spawned) and time.monotonic() < gone:
+        time.sleep(0.1)
+    assert len(spawned) == 2 and not [p for p in spawned if alive(p)]
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "EOFError" not in err, err
