@@ -20,7 +20,7 @@ def test_the_zoos_mlp_victims_batch_bitwise_as_their_rows(name: str) -> None:
     assert act is not None
     alone = np.concatenate([v.act(x[i : i + 1]) for i in range(len(x))])
     np.testing.assert_array_equal(act(x), alone)
-    with row_exact(v.module):
+    with row_exact(v.module), v.through_module():
         batch = v.preferences(x)
     assert np.array_equal(batch, np.concatenate([v.preferences(r[None]) for r in x]))
     assert not np.array_equal(v.preferences(x), batch)  # what the plain batch rounds to

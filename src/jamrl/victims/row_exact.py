@@ -85,7 +85,7 @@ def rows_alone(victim: Any, probe: np.ndarray) -> Callable[[np.ndarray], np.ndar
         return None
 
     def preferences(x: np.ndarray) -> np.ndarray:
-        with row_exact(module):
+        with row_exact(module), victim.through_module():
             out: np.ndarray = victim.preferences(x)
         return out
 

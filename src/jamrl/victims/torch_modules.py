@@ -13,6 +13,8 @@ through the one named by ``output=`` (an index or a key: ``pick_output``).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -22,6 +24,7 @@ from torch import nn
 
 from jamrl.errors import NonFiniteError, VictimError
 from jamrl.preferences import PreferenceKind
+from jamrl.victims.direct import direct_forward
 
 __all__ = [
     "CleanRLLogits",
@@ -414,6 +417,7 @@ class TorchVictim:
             raise VictimError("a TorchVictim needs a Discrete action space")
         self.module = module  # run in eval mode, its own mode given back (``EvalMode``)
         self._submodules = list(module.modules())
+        self._direct = direct_forward(module)  # bitwise the module's, without its machinery
         self.kind: PreferenceKind = kind
         self.observation_space: gym.Space[Any] = observation_space
         self.action_space: gym.Space[Any] = action_space
@@ -448,8 +452,11 @@ class TorchVictim:
 
     def torch_preferences(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs if self._transform is None else self._transform(obs)
-        with EvalMode(self.module, self._submodules):
-            out = pick_output(self.module(x), self.output)
+        if self._direct is not None:  # no layer that reads the mode: no EvalMode needed
+            out = pick_output(self._direct(x), self.output)
+        else:
+            with EvalMode(self.module, self._submodules):
+                out = pick_output(self.module(x), self.output)
         if self.kind == "policy":
             out = torch.log_softmax(out, dim=-1)
         return out
@@ -466,3 +473,13 @@ class TorchVictim:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         return np.asarray(self.preferences(obs).argmax(axis=-1))
+
+    @contextmanager
+    def through_module(self) -> Iterator[None]:
+        """Within the block, the forward pass goes through ``module`` itself (its layers'
+        ``forward``, hooks registered since, as ``jamrl.victims.row_exact`` needs)."""
+        direct, self._direct = self._direct, None
+        try:
+            yield
+        finally:
+            self._direct = direct
