@@ -56,6 +56,20 @@ def test_cartpole_the_demos_env_has_an_adapter() -> None:
         assert np.array_equal(a[0], b[0]) and a[1:] == b[1:]
 
 
+def test_rl_zoo3s_time_limit_imported_after_the_first_snapshot_is_saved() -> None:
+    """rl-zoo3, once imported, puts its own TimeLimit in Gymnasium's place: an env made after
+    that import, with jamrl's savers already chosen, still restores exactly."""
+    snapshot_env(gym.make("CartPole-v1"))  # the known savers are chosen now
+    patches = pytest.importorskip("rl_zoo3.gym_patches")
+    env = patches.PatchedTimeLimit(gym.make("jamrl/Banana-v0"), max_episode_steps=8)
+    env.reset(seed=3)
+    env.step(0)
+    snap = snapshot_env(env)
+    first = [env.step(1)[1:4] for _ in range(7)]
+    restore_env(env, snap)
+    assert [env.step(1)[1:4] for _ in range(7)] == first  # truncated at step 8 both times
+
+
 def test_an_env_whose_deep_copy_fails_is_named() -> None:
     pytest.importorskip("Box2D")
     env = gym.make("LunarLander-v3")  # its Box2D world cannot be deep-copied

@@ -170,6 +170,11 @@ _STATELESS: Saver = (lambda layer: None, lambda layer, state: None)
 STATELESS_WRAPPERS: frozenset[str] = frozenset({"jamrl.envs.discrete.DiscreteActions"})
 """Wrappers (by module and class name, to import nothing) that hold no state to save."""
 
+TIME_LIMITS: frozenset[str] = frozenset({"rl_zoo3.gym_patches.PatchedTimeLimit"})
+"""Time limits that keep Gymnasium's ``TimeLimit`` state (its step count) and only change
+``info``: rl-zoo3, once imported, puts its own in Gymnasium's place, so an env made after
+that import has one even where jamrl saw Gymnasium's first."""
+
 
 def _wrapper_savers() -> dict[type, Saver]:
     from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
@@ -292,8 +297,12 @@ def _saver(layer: gym.Env[Any, Any], top: gym.Env[Any, Any]) -> Saver:
     if isinstance(layer, Snapshotable):
         saver = _SAVERS[type(layer)] = (type(layer).snapshot, type(layer).restore)
         return saver
-    if f"{type(layer).__module__}.{type(layer).__qualname__}" in STATELESS_WRAPPERS:
+    name = f"{type(layer).__module__}.{type(layer).__qualname__}"
+    if name in STATELESS_WRAPPERS:
         saver = _SAVERS[type(layer)] = _STATELESS
+        return saver
+    if name in TIME_LIMITS:  # rl-zoo3's, imported after the first snapshot
+        saver = _SAVERS[type(layer)] = _attrs("_elapsed_steps")
         return saver
     if not isinstance(layer, gym.Wrapper):  # the base env: a verified deep copy
         saver = _SAVERS[type(layer)] = _GENERIC

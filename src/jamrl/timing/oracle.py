@@ -77,12 +77,19 @@ than ``threshold``, and the lookahead otherwise: for deterministic noises
 (``zero``, ``gaussian``, the gradient ones) the real episode is the simulated one,
 so on every seed the
 oracle's return is at most the lookahead's and every plan's (``always`` at H
-included). The cost: the lookahead twice, plus 2P + 1 whole episodes of one
-simulated step per step -- less where the scenario states a floor on the reward the
-rest of an episode can add (``jamrl.envs.reward_floor``: Donkey, Reacher): a plan then
-stops once its return so far plus that floor cannot come out below the best found,
-which changes no decision (on Donkey, once one plan drives the car off the road, the
-others stop within a few steps).
+included). The cost: the lookahead once in simulation; the real run replays its
+decisions while it follows the simulated episode (a noise that draws from the row's
+stream searches again: its real jams may differ). Then the clean episode and the 2P
+plans, played side by side (``jamrl.timing.episode_plans``): from the clean episode's
+state at their starts, a burst and its to-the-end plan as one until they part, the
+readings of all plans through the victim as one batch where that batch is bitwise
+their rows (``jamrl.victims.row_exact``: the MLPs, not the CNNs). Where the scenario
+states a floor on the reward the rest of an episode can add
+(``jamrl.envs.reward_floor``: Donkey, Reacher), a plan stops once its return so far
+plus that floor cannot come out below the best found before it, and the clean episode
+once only the plans from step 0 can still win; neither changes a decision (on Donkey,
+once the lookahead has driven the car off the road, the clean episode stops within a
+few dozen steps and most plans at once).
 
 Every decision is deterministic given the episode's seed: the environments are
 restored exactly, the victim is greedy, the noise stream is copied, not drawn.
