@@ -4,8 +4,8 @@ At one observation a step, a small MLP victim spends more time in PyTorch's modu
 machinery (hooks, ``__call__``, ``__getattr__``, one call per layer) than in its
 arithmetic: about 100 µs against 45 µs for its three linear layers called directly
 (zoo:banana-dqn, this 2-core machine). :func:`direct_forward` builds, for a network made
-of layers it knows, the same torch calls on the same tensors (``F.linear`` with the
-layer's own weight and bias, ``torch.relu``, ...): the outputs are bitwise the
+of layers it knows, the same torch calls on the same tensors (``F.linear`` and ``F.conv2d`` with the
+layer's own weights, ``torch.relu``, ...): the outputs are bitwise the
 module's. A network with any other layer, a forward or backward hook, or a layer
 whose output depends on its mode (dropout, batch norm) gets None, and keeps its module.
 """
@@ -55,6 +55,11 @@ def _layer(module: nn.Module) -> Forward | None:
         return torch.relu
     if type(module) is nn.Tanh:
         return torch.tanh
+    if type(module) is nn.Conv2d and module.padding_mode == "zeros":
+        conv = module
+        kernel, shift = conv.weight, conv.bias
+        stride, padding, dilation, groups = conv.stride, conv.padding, conv.dilation, conv.groups
+        return lambda x: F.conv2d(x, kernel, shift, stride, padding, dilation, groups)
     if type(module) is nn.Identity:
         return lambda x: x
     if type(module) is nn.Flatten:
@@ -76,17 +81,36 @@ def _layer(module: nn.Module) -> Forward | None:
 
 
 def _jamrl_net(module: nn.Module) -> Forward | None:
-    """jamrl's own A3C policy head (``nets.PolicyLogits`` of an MLP ``ActorCritic``)."""
-    from jamrl.nets import ActorCritic, PolicyLogits
+    """jamrl's own networks (``jamrl.nets``): the A3C policy head, the image Q-network, the
+    SB3 image policy's acting half and their Nature CNN, each as its ``forward`` reads."""
+    from jamrl import nets
 
-    if type(module) is not PolicyLogits or type(module.model) is not ActorCritic:
+    kind = type(module)
+    if kind is nets._NatureCNN:
+        cnn, linear = _direct(module.cnn), _direct(module.linear)  # type: ignore[arg-type]
+        if cnn is None or linear is None:
+            return None
+        return lambda x: linear(cnn(x))
+    if kind is nets.CnnQ:
+        features = _direct(module.features_extractor)  # type: ignore[arg-type]
+        q = _direct(module.q_net)  # type: ignore[arg-type]
+        if features is None or q is None:
+            return None
+        return lambda x: q(features(x.permute(0, 3, 1, 2) / 255.0))
+    if kind is nets.CnnPolicyLogits:
+        extract = _direct(module.features_extractor)  # type: ignore[arg-type]
+        action = _direct(module.action_net)  # type: ignore[arg-type]
+        if extract is None or action is None:
+            return None
+        return lambda x: torch.log_softmax(action(extract(x.float() / 255.0)), dim=-1)
+    if kind is not nets.PolicyLogits or type(module.model) is not nets.ActorCritic:
         return None
-    model = module.model
-    if model.torso_kind == "cnn":
-        return None
+    model: nets.ActorCritic = module.model
     torso, head = _direct(model.torso), _direct(model.policy_head)
     if torso is None or head is None:
         return None
+    if model.torso_kind == "cnn":
+        return lambda x: head(torso(x.float().permute(0, 3, 1, 2) / 255.0))
     return lambda x: head(torso(x.float()))
 
 
