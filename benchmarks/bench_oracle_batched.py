@@ -25,11 +25,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_oracle import env_of, oracle_at  # noqa: E402
-
-from jamrl.attack import AttackSpec  # noqa: E402
-from jamrl.evaluation import evaluate  # noqa: E402
-from jamrl.victims.load import load_victim  # noqa: E402
+from bench_oracle import env_of, oracle_at
+from jamrl.attack import AttackSpec
+from jamrl.evaluation import evaluate
+from jamrl.victims.load import load_victim
 
 TARGETS = {"banana": 5.0, "donkey": 50.0}
 EPISODES = {"banana": 2, "reacher": 1, "donkey": 4}
