@@ -13,6 +13,7 @@ from jamrl.cli.common import (
     UsageError,
     console,
     env_source,
+    one_torch_thread,
     parse_wrappers,
     result_table,
     victim_env,
@@ -227,6 +228,7 @@ def attack(
     if horizon is not None and horizon < 1:
         raise UsageError(f"--horizon must be >= 1 step, got {horizon}")
     wrappers = parse_wrappers(wrapper)  # each module imported and checked before any victim
+    one_torch_thread()
     env, space, agent = victim_env(
         victim, env, horizon, trust_pickle=trust_pickle, wrappers=wrappers
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -20,6 +21,19 @@ DEBUG = False
 
 class UsageError(JamrlError):
     """Bad command-line input: reported as one ``error: ...`` line and exit code 2."""
+
+
+def one_torch_thread() -> None:
+    """Torch on one thread, unless ``OMP_NUM_THREADS`` says how many: a command's work is
+    small networks on a few rows a call, which a second thread only slows down (on this
+    2-core machine ``jamrl attack`` of zoo:banana-dqn, lin / FGSM, 20 episodes: 7.1 s wall
+    and 10.1 s CPU on two threads, 5.0 s and 4.8 s on one; zoo:donkey-dqn, lin / zero-out,
+    3 episodes: 13.8 s and 23.5 s against 12.3 s and 11.9 s)."""
+    if "OMP_NUM_THREADS" in os.environ:
+        return
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def first_line(doc: str | None) -> str:

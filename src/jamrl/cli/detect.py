@@ -20,7 +20,7 @@ from typing import Annotated, Any
 import typer
 
 from jamrl.cli.attack import FLAG_NAMES, FLAGS, check_flags
-from jamrl.cli.common import UsageError, check_out_prefix, victim_env
+from jamrl.cli.common import UsageError, check_out_prefix, one_torch_thread, victim_env
 from jamrl.cli.names import DETECTORS
 from jamrl.cli.options import (
     Adversary,
@@ -65,14 +65,6 @@ FIGURES = (
 def _say(message: str) -> None:
     """A progress line on stderr."""
     print(message, file=sys.stderr, flush=True)
-
-
-def _one_thread() -> None:
-    """Torch on one thread: a detector's work is small nets on one frame at a time, which
-    more threads only slow down (on a busy machine about 4x)."""
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def _at_least(flag: str, value: float | None, least: float, strict: bool = False) -> None:
@@ -194,7 +186,7 @@ def train_detector(
         *(["--horizon", str(horizon)] if horizon is not None else []),
         *(["--max-seconds", f"{max_seconds:g}"] if max_seconds is not None else []),
     ]  # fmt: skip
-    _one_thread()
+    one_torch_thread()
     try:
         trained = train(config, None, log=_say)
         trained.manifest["train"]["command"] = shlex.join(words)
@@ -353,7 +345,7 @@ def detect(
     env, _, _ = victim_env(victim, env, horizon)
     check_provenance(env, victim, adversary, allow_env_mismatch)
     trained = load_detector(detector, victim, env)
-    _one_thread()
+    one_torch_thread()
     at = float(trained.manifest["fpr"]) if fpr is None else fpr
     params: dict[str, object] = {FLAGS[f]: v for f, v in given.items() if v is not None}
     if rate is not None:
