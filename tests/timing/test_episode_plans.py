@@ -63,7 +63,7 @@ def test_the_clean_episode_stops_once_only_the_first_start_can_win(floor: Any) -
         return v.act(x[None])[0]
 
     def act_many(xs: Any, jams: Any) -> list[Any]:
-        return [v.act(x[None])[0] for x in xs]  # the zero frame: jams never change a Q here
+        return [v.act(x[None])[0] for x in xs]  # jams ignored: every plan plays the clean run
 
     best_opening(env, obs, act, act_many, left=5, plans=4, horizon=400, top=0.0,
                  threshold=0.0, floor=floor)  # fmt: skip

@@ -713,6 +713,7 @@ class Logged:
         ("donkey-dqn", "jamrl/DonkeyDiscrete-v0", "zero", 2021, 60),  # a floor; a CNN
         ("reacher-dqn", "jamrl/ReacherDiscrete-v0", "fgsm", 20006, 80),  # a floor of 0
         ("banana-dqn", ENV, "uniform", 1, T),  # a noise that draws: no replay
+        ("normalised", ENV, "zero", 3, T),  # a processing that keeps no reading: replayed
     ],
 )
 def test_the_batched_search_takes_every_decision_of_the_plain_one(
@@ -721,7 +722,16 @@ def test_the_batched_search_takes_every_decision_of_the_plain_one(
     """Step for step, the same jams and the same potentials as the plain search (each plan
     from the first step, one reading per victim call, the real run searching again), on
     fixed seeds of each scenario, with the episodes' returns the same."""
-    v, kw = load_victim(f"zoo:{name}"), {"max_episode_steps": steps}
+    kw = {"max_episode_steps": steps}
+    if name == "normalised":  # zoo:banana-dqn behind frozen observation statistics
+        from jamrl.victims.processed import ProcessedVictim
+        from jamrl.victims.processing import FrozenNormalize, Processing
+
+        inner, space = load_victim("zoo:banana-dqn"), banana().observation_space
+        stage = FrozenNormalize(np.full(37, 0.1), np.full(37, 0.8), clip=5.0)
+        v: Any = ProcessedVictim(inner, Processing([stage], space))
+    else:
+        v = load_victim(f"zoo:{name}")
     runs = []
     for cls in (Oracle, PlainOracle):
         timing = cls(lookahead=8, episode_plans=4)

@@ -137,6 +137,7 @@ class _ProcessedPlayer:
         assert attacker.processing is not None
         self._attacker, self._real = attacker, attacker.processing
         self.persistence = attacker.processing.persistence
+        self.draws = attacker.noise.uses_rng
         self._proc = attacker.processing.start(1)
         self._row = 0
 
@@ -154,6 +155,10 @@ class _ProcessedPlayer:
         else:
             obs = self._proc.push(x, self._ROW)
         return a.victim.act(obs)[0]
+
+    def act_many(self, readings: Sequence[np.ndarray], jams: Sequence[bool]) -> list[Any]:
+        """``act`` on each reading in turn: each goes through the simulated processing."""
+        return [self.act(x, j) for x, j in zip(readings, jams, strict=True)]
 
     def save(self) -> list[Any]:
         return self._proc.save(0)

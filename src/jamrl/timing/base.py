@@ -103,14 +103,20 @@ class LookaheadPlayer(Protocol):
     resumed. ``persistence``: how many steps a jammed reading stays in the
     victim's state after it arrives (0 without processing, ``n - 1`` for a frame
     stack of n, None for a recurrent memory, which may never forget it): a jam
-    that changes no action while it stays changes nothing after.
+    that changes no action while it stays changes nothing after. ``draws``: the
+    noise draws from the row's stream, so a simulated jam may not be the real one
+    (the stream moves on with each real jam). ``act_many`` is ``act`` on many
+    readings of the row, in order.
     """
 
     persistence: int | None
+    draws: bool
 
     def begin(self, row: int) -> None: ...
 
     def act(self, reading: np.ndarray, jam: bool) -> Any: ...
+
+    def act_many(self, readings: Sequence[np.ndarray], jams: Sequence[bool]) -> list[Any]: ...
 
     def save(self) -> Any: ...
 
@@ -127,8 +133,6 @@ class StatelessPlayer:
     persistence: int | None = 0
     row: int = 0
     draws: bool = True
-    """Whether the noise draws from the row's stream (then a simulated jam may not be the
-    real one: the stream moves on with each real jam)."""
     _rows: Any = field(default=None, init=False, repr=False)  # batched act, False: none
 
     def begin(self, row: int) -> None:

@@ -123,7 +123,7 @@ zoo:reacher-dqn-hard (seeds 20000-20009) against PEPG's 42.32 and ``always``'s
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -455,7 +455,7 @@ class Oracle(Timing):
                 env,
                 obs,
                 lambda x: player.act(x, False),
-                self._act_many,
+                player.act_many,
                 left=left,
                 plans=self.episode_plans,
                 horizon=self.horizon,
@@ -466,17 +466,7 @@ class Oracle(Timing):
         finally:
             restore_env(env, here)
             self._load_row_state(row, kept)
-        return best, None if getattr(player, "draws", True) else replay
-
-    def _act_many(self, readings: Sequence[np.ndarray], jams: Sequence[bool]) -> Sequence[Any]:
-        """The victim's actions on many readings of the current row (see ``act_many``)."""
-        assert self._access is not None
-        player = self._access.player
-        many = getattr(player, "act_many", None)
-        if many is not None:
-            out: Sequence[Any] = many(readings, jams)
-            return out
-        return [player.act(x, j) for x, j in zip(readings, jams, strict=True)]
+        return best, None if player.draws else replay
 
     def _simulate(
         self,
